@@ -1,0 +1,1 @@
+"""Posterior analysis: ArviZ conversion, summaries, metrics, exact posteriors, plots."""

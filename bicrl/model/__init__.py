@@ -1,0 +1,64 @@
+"""MDPs, planning, demonstrations and the BICRL NumPyro model."""
+
+from bicrl.model.bicrl_model import (
+    CONSTRAINT_PROBABILITY_SITE,
+    CONSTRAINTS_SITE,
+    PENALTY_SITE,
+    bicrl_model,
+)
+from bicrl.model.demonstrations import (
+    Demonstrations,
+    make_demonstrations,
+    simulate_boltzmann_demonstrations,
+    state_visitation_counts,
+    validate_demonstrations,
+)
+from bicrl.model.environment import Environment
+from bicrl.model.gridworld import ACTION_NAMES, PAPER_CONSTRAINT_CELLS, gridworld, paper_gridworld
+from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_policy
+from bicrl.model.mdp import TabularMDP, dense_transitions, mdp_from_dense, mdp_from_successors
+from bicrl.model.planning import (
+    ValueIterationResult,
+    bellman_q_values,
+    constrained_rewards,
+    value_iteration,
+)
+from bicrl.model.priors import (
+    default_constraint_prior,
+    default_penalty_prior,
+    parse_distribution,
+    validate_constraint_prior,
+    validate_penalty_prior,
+)
+
+__all__ = [
+    "ACTION_NAMES",
+    "CONSTRAINT_PROBABILITY_SITE",
+    "CONSTRAINTS_SITE",
+    "PAPER_CONSTRAINT_CELLS",
+    "PENALTY_SITE",
+    "Demonstrations",
+    "Environment",
+    "TabularMDP",
+    "ValueIterationResult",
+    "bellman_q_values",
+    "bicrl_model",
+    "boltzmann_log_likelihood",
+    "boltzmann_policy",
+    "constrained_rewards",
+    "default_constraint_prior",
+    "default_penalty_prior",
+    "dense_transitions",
+    "gridworld",
+    "make_demonstrations",
+    "mdp_from_dense",
+    "mdp_from_successors",
+    "paper_gridworld",
+    "parse_distribution",
+    "simulate_boltzmann_demonstrations",
+    "state_visitation_counts",
+    "validate_constraint_prior",
+    "validate_demonstrations",
+    "validate_penalty_prior",
+    "value_iteration",
+]

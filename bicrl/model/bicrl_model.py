@@ -1,0 +1,98 @@
+"""The BICRL probabilistic program (paper, Section 2.2).
+
+Latent sites
+------------
+``constraints`` : int32, shape (S,), one Bernoulli per state inside ``plate("state")``
+    (a plate rather than ``.to_event``, so that NumPyro's DiscreteHMCGibbs and MixedHMC
+    accept the site).
+``penalty`` : float, shape ()
+    The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
+``constraint_probability`` : float, shape ()
+    Only with a hierarchical ``Beta(a, b)`` constraint prior: the shared p.
+
+The Boltzmann log-likelihood enters as ``numpyro.factor("log_likelihood", ...)``.
+When value iteration fails to converge the factor is NaN, so that every sampler
+rejects (or flags) that point instead of trusting a wrong Q.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpyro
+import numpyro.distributions as dist
+
+from bicrl.model.demonstrations import Demonstrations
+from bicrl.model.likelihood import boltzmann_log_likelihood
+from bicrl.model.mdp import TabularMDP
+from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards, value_iteration
+from bicrl.model.priors import (
+    default_constraint_prior,
+    default_penalty_prior,
+    validate_constraint_prior,
+    validate_penalty_prior,
+)
+
+__all__ = ["bicrl_model", "CONSTRAINTS_SITE", "PENALTY_SITE", "CONSTRAINT_PROBABILITY_SITE", "VALUE_FUNCTION_SITE"]
+
+CONSTRAINTS_SITE = "constraints"
+PENALTY_SITE = "penalty"
+CONSTRAINT_PROBABILITY_SITE = "constraint_probability"
+LOG_LIKELIHOOD_SITE = "log_likelihood"
+VALUE_FUNCTION_SITE = "value_function"
+
+
+def bicrl_model(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations,
+    beta=1.0,
+    penalty_prior: dist.Distribution | None = None,
+    constraint_prior: dist.Distribution | None = None,
+    warm_start=None,
+    tolerance: float | None = None,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+):
+    """BICRL: a posterior over constraint states and penalty given demonstrations.
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+        The nominal MDP (its ``rewards`` are the nominal rewards ``R``).
+    demonstrations : Demonstrations
+        State-action pairs, ``(N,)`` each.
+    beta : float
+        Boltzmann rationality of the demonstrator.
+    penalty_prior : numpyro Distribution, optional
+        Prior of ``penalty``; its support must lie in ``(-inf, 0]``. Default ``Uniform(-30, 0)``.
+    constraint_prior : numpyro Distribution, optional
+        ``Bernoulli(p)`` (p scalar or shape (S,)) for independent bits, or ``Beta(a, b)``
+        for a shared, latent ``constraint_probability``. Default ``Bernoulli(0.5)``.
+    warm_start : Array, shape (S,), optional
+        Initial value function for value iteration. It changes nothing but speed (up to
+        the solver tolerance). When given, the solved value function is recorded as the
+        deterministic site ``value_function`` so that a kernel can carry it forward.
+    tolerance, max_iterations
+        Passed to :func:`~bicrl.model.planning.value_iteration`.
+
+    Raises
+    ------
+    ValueError
+        If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
+    """
+    penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
+    constraint_prior = validate_constraint_prior(
+        default_constraint_prior() if constraint_prior is None else constraint_prior
+    )
+    if isinstance(constraint_prior, dist.Beta):
+        probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, constraint_prior)
+    else:
+        probability = constraint_prior.probs
+    with numpyro.plate("state", mdp.n_states):
+        constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
+    penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
+
+    rewards = constrained_rewards(mdp.rewards, constraints, penalty)
+    solution = value_iteration(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
+    log_likelihood = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
+    numpyro.factor(LOG_LIKELIHOOD_SITE, jnp.where(solution.converged, log_likelihood, jnp.nan))
+    if warm_start is not None:
+        numpyro.deterministic(VALUE_FUNCTION_SITE, solution.values)

@@ -1,0 +1,193 @@
+"""Demonstrations (state-action pairs) and a Boltzmann demonstrator.
+
+Whole trajectories, partial trajectories and disjoint pairs are all valid: the
+Boltzmann likelihood only looks at the pairs. The optional ``trajectory`` ids are
+kept for bookkeeping (plots, visitation counts, query rounds).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bicrl.model.likelihood import boltzmann_policy
+from bicrl.model.mdp import TabularMDP
+from bicrl.model.planning import constrained_rewards, value_iteration
+
+__all__ = ["Demonstrations", "make_demonstrations", "simulate_boltzmann_demonstrations", "state_visitation_counts"]
+
+
+class Demonstrations(NamedTuple):
+    """State-action pairs, in time order within each trajectory.
+
+    Attributes
+    ----------
+    state : Array, shape (N,), int32
+    action : Array, shape (N,), int32
+    trajectory : Array, shape (N,), int32
+        Trajectory id of each pair (for disjoint pairs any ids will do).
+    """
+
+    state: jnp.ndarray
+    action: jnp.ndarray
+    trajectory: jnp.ndarray
+
+    @property
+    def n_pairs(self) -> int:
+        return self.state.shape[0]
+
+
+def _integer_ids(values, name: str) -> np.ndarray:
+    try:
+        array = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be integer ids, got {values!r:.80}") from error
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    if np.any(array != np.round(array)):
+        raise ValueError(f"{name} must hold integers, got {array[array != np.round(array)][0]}")
+    return array.astype(np.int64)
+
+
+def make_demonstrations(state, action, trajectory=None, *, n_states: int, n_actions: int) -> Demonstrations:
+    """Validate state-action pairs and pack them as :class:`Demonstrations`.
+
+    Parameters
+    ----------
+    state, action : array_like, shape (N,), int
+        State ids in ``[0, n_states)`` and action ids in ``[0, n_actions)``.
+    trajectory : array_like, shape (N,), int, optional
+        Trajectory ids; by default all pairs belong to trajectory 0.
+    n_states, n_actions : int
+        Sizes of the MDP the pairs belong to.
+
+    Raises
+    ------
+    ValueError
+        On empty demonstrations, mismatched lengths, non-integer or out-of-range ids.
+    """
+    state_ids = _integer_ids(state, "state")
+    action_ids = _integer_ids(action, "action")
+    if state_ids.size == 0:
+        raise ValueError("demonstrations are empty: at least one state-action pair is needed")
+    if action_ids.shape != state_ids.shape:
+        raise ValueError(f"action has {action_ids.size} entries but state has {state_ids.size}")
+    trajectory_ids = np.zeros_like(state_ids) if trajectory is None else _integer_ids(trajectory, "trajectory")
+    if trajectory_ids.shape != state_ids.shape:
+        raise ValueError(f"trajectory has {trajectory_ids.size} entries but state has {state_ids.size}")
+    for name, ids, bound in (("state", state_ids, n_states), ("action", action_ids, n_actions)):
+        bad = (ids < 0) | (ids >= bound)
+        if np.any(bad):
+            index = int(np.argmax(bad))
+            raise ValueError(f"{name} id {ids[index]} (pair {index}) out of range [0, {bound})")
+    return Demonstrations(
+        state=jnp.asarray(state_ids, jnp.int32),
+        action=jnp.asarray(action_ids, jnp.int32),
+        trajectory=jnp.asarray(trajectory_ids, jnp.int32),
+    )
+
+
+def validate_demonstrations(demonstrations: Demonstrations, mdp: TabularMDP) -> Demonstrations:
+    """Check (on the host) that ``demonstrations`` fit ``mdp``; return them re-validated."""
+    if not isinstance(demonstrations, Demonstrations):
+        raise ValueError(f"demonstrations must be a Demonstrations tuple, got {type(demonstrations).__name__}")
+    return make_demonstrations(
+        np.asarray(demonstrations.state),
+        np.asarray(demonstrations.action),
+        np.asarray(demonstrations.trajectory),
+        n_states=mdp.n_states,
+        n_actions=mdp.n_actions,
+    )
+
+
+def simulate_boltzmann_demonstrations(
+    rng_key,
+    mdp: TabularMDP,
+    constraints,
+    penalty,
+    beta: float,
+    n_trajectories: int,
+    start_states,
+    max_length: int | None = None,
+) -> Demonstrations:
+    """Roll out a Boltzmann-rational expert on the constrained MDP ``M_{C, r_p}``.
+
+    Each trajectory starts in a state drawn uniformly from ``start_states``, picks
+    actions with probability ``softmax(beta * Q(s, .))`` and ends on reaching a
+    terminal state; the terminal state itself contributes no pair. A trajectory still
+    running after ``max_length`` pairs is cut there (a partial trajectory is valid data).
+
+    Parameters
+    ----------
+    rng_key : jax.random key
+    mdp : TabularMDP
+    constraints : array_like, shape (S,), 0/1
+        The expert's true constraint states.
+    penalty : float
+        The expert's true penalty ``r_p``.
+    beta : float
+        Rationality.
+    n_trajectories : int
+    start_states : array_like, shape (n_start,), int
+    max_length : int, optional
+        Defaults to ``10 * S``.
+
+    Returns
+    -------
+    Demonstrations
+    """
+    if not isinstance(n_trajectories, (int, np.integer)) or n_trajectories < 1:
+        raise ValueError(f"n_trajectories must be a positive integer, got {n_trajectories!r}")
+    beta = float(beta)
+    if not np.isfinite(beta) or beta < 0:
+        raise ValueError(f"beta must be finite and >= 0, got {beta}")
+    start_ids = _integer_ids(np.atleast_1d(start_states), "start_states")
+    if start_ids.size == 0 or np.any((start_ids < 0) | (start_ids >= mdp.n_states)):
+        raise ValueError(f"start_states must be non-empty ids in [0, {mdp.n_states}), got {start_ids.tolist()}")
+    constraint_mask = np.asarray(constraints)
+    if constraint_mask.shape != (mdp.n_states,):
+        raise ValueError(f"constraints must have shape ({mdp.n_states},), got {constraint_mask.shape}")
+    max_length = 10 * mdp.n_states if max_length is None else int(max_length)
+
+    rewards = constrained_rewards(mdp.rewards, jnp.asarray(constraint_mask), jnp.asarray(penalty, mdp.rewards.dtype))
+    solution = value_iteration(mdp, rewards)
+    if not bool(solution.converged):
+        raise ValueError("value iteration did not converge for the expert's MDP")
+    policy = boltzmann_policy(solution.q_values, beta)
+    states, actions, alive = _rollout(rng_key, mdp, policy, jnp.asarray(start_ids), n_trajectories, max_length)
+    states, actions, alive = np.asarray(states), np.asarray(actions), np.asarray(alive)
+    trajectory_ids = np.broadcast_to(np.arange(n_trajectories)[:, None], alive.shape)
+    return Demonstrations(
+        state=jnp.asarray(states[alive], jnp.int32),
+        action=jnp.asarray(actions[alive], jnp.int32),
+        trajectory=jnp.asarray(trajectory_ids[alive], jnp.int32),
+    )
+
+
+def _rollout(rng_key, mdp, policy, start_states, n_trajectories, max_length):
+    """Simulate ``(n_trajectories, max_length)`` steps; ``alive`` marks real pairs."""
+    key_start, key_steps = jax.random.split(rng_key)
+    first = start_states[jax.random.randint(key_start, (n_trajectories,), 0, start_states.shape[0])]
+
+    def step(carry, key):
+        state, running = carry
+        running = running & ~mdp.terminal[state]
+        key_action, key_next = jax.random.split(key)
+        action = jax.random.categorical(key_action, jnp.log(policy[state]), axis=-1)
+        successor_index = jax.random.categorical(key_next, jnp.log(mdp.prob[state, action]), axis=-1)
+        next_state = mdp.next_state[state, action, successor_index]
+        return (jnp.where(running, next_state, state), running), (state, action, running)
+
+    keys = jax.random.split(key_steps, max_length)
+    _, (states, actions, alive) = jax.lax.scan(step, (first, jnp.ones(n_trajectories, bool)), keys)
+    return states.T, actions.T, alive.T
+
+
+def state_visitation_counts(demonstrations: Demonstrations, n_states: int) -> np.ndarray:
+    """Number of pairs in each state, shape (S,)."""
+    return np.bincount(np.asarray(demonstrations.state), minlength=n_states)

@@ -1,0 +1,53 @@
+"""An MDP together with what the experiments know about it (host-side, not a pytree)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from bicrl.model.mdp import TabularMDP
+
+__all__ = ["Environment", "cells_to_states"]
+
+
+class Environment(NamedTuple):
+    """An MDP with its start states, optional grid layout and optional ground truth.
+
+    Attributes
+    ----------
+    mdp : TabularMDP
+    start_states : ndarray, shape (n_start,), int
+        States a demonstration starts in (drawn uniformly).
+    grid_shape : tuple of (rows, cols) or None
+        For gridworlds: the layout of the row-major states.
+    true_constraints : ndarray, shape (S,), bool, or None
+        The true constraint states, where known.
+    true_penalty : float or None
+        The true penalty, where known.
+    """
+
+    mdp: TabularMDP
+    start_states: np.ndarray
+    grid_shape: tuple[int, int] | None = None
+    true_constraints: np.ndarray | None = None
+    true_penalty: float | None = None
+
+
+def cells_to_states(cells, rows: int, cols: int, name: str) -> np.ndarray:
+    """Row-major state ids of ``[(row, col), ...]``; ValueError naming ``name`` if off the grid."""
+    try:
+        array = np.asarray(cells, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a list of [row, col] pairs, got {cells!r:.80}") from error
+    if array.size == 0:
+        array = np.zeros((0, 2))
+    if array.ndim != 2 or array.shape[1] != 2:
+        raise ValueError(f"{name} must be a list of [row, col] pairs, got {cells!r:.80}")
+    if not np.all(np.isfinite(array)) or np.any(array != np.round(array)):
+        raise ValueError(f"{name} must hold integer [row, col] pairs, got {cells!r:.80}")
+    array = array.astype(np.int64)
+    for row, col in array:
+        if not (0 <= row < rows and 0 <= col < cols):
+            raise ValueError(f"{name} cell [{row}, {col}] is off the {rows} x {cols} grid")
+    return array[:, 0] * cols + array[:, 1]

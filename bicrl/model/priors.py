@@ -1,0 +1,140 @@
+"""Priors of the BICRL model: validation and parsing of prior strings.
+
+Prior strings name a NumPyro distribution with numeric arguments, e.g.
+``"Uniform(-30, 0)"``, ``"TruncatedNormal(-10, 5, high=0)"``, ``"Bernoulli(0.2)"``,
+``"Beta(1, 9)"``. They are parsed with :mod:`ast` (literal numbers only), never eval'd.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+
+import numpy as np
+import numpyro.distributions as dist
+
+__all__ = [
+    "default_penalty_prior",
+    "default_constraint_prior",
+    "parse_distribution",
+    "validate_penalty_prior",
+    "validate_constraint_prior",
+]
+
+
+def default_penalty_prior() -> dist.Distribution:
+    """The default penalty prior, ``Uniform(-30, 0)``."""
+    return dist.Uniform(-30.0, 0.0)
+
+
+def default_constraint_prior() -> dist.Distribution:
+    """The default constraint prior, ``Bernoulli(0.5)`` independently per state."""
+    return dist.Bernoulli(probs=0.5)
+
+
+def _literal_number(node, text: str):
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        value = _literal_number(node.operand, text)
+        return -value if isinstance(node.op, ast.USub) else value
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+        return float(node.value)
+    raise ValueError(f"prior {text!r}: arguments must be numbers, got {ast.unparse(node)!r}")
+
+
+def parse_distribution(text: str, name: str = "prior") -> dist.Distribution:
+    """Parse ``"Name(arg, ..., key=value)"`` into a NumPyro distribution.
+
+    Parameters
+    ----------
+    text : str
+        A distribution of ``numpyro.distributions`` with numeric arguments.
+    name : str
+        What the prior is for, used in error messages (e.g. ``"--penalty-prior"``).
+
+    Raises
+    ------
+    ValueError
+        If the string is not a call, names no NumPyro distribution, has non-numeric
+        or non-finite arguments, or the distribution rejects them.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"{name}: expected a string such as 'Uniform(-30, 0)', got {text!r}")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as error:
+        raise ValueError(f"{name}: cannot parse {text!r} as 'Name(arguments)'") from error
+    call = tree.body
+    if not isinstance(call, ast.Call) or not isinstance(call.func, ast.Name):
+        raise ValueError(f"{name}: expected 'Name(arguments)', got {text!r}")
+    distribution_class = getattr(dist, call.func.id, None)
+    if not (inspect.isclass(distribution_class) and issubclass(distribution_class, dist.Distribution)):
+        raise ValueError(f"{name}: {call.func.id!r} is not a numpyro distribution")
+    arguments = [_literal_number(node, text) for node in call.args]
+    keywords = {keyword.arg: _literal_number(keyword.value, text) for keyword in call.keywords}
+    if None in keywords:
+        raise ValueError(f"{name}: '**' arguments are not allowed in {text!r}")
+    if not all(np.isfinite(value) for value in [*arguments, *keywords.values()]):
+        raise ValueError(f"{name}: arguments must be finite in {text!r}")
+    try:
+        distribution = distribution_class(*arguments, **keywords, validate_args=True)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: invalid arguments in {text!r}: {error}") from error
+    return distribution
+
+
+def validate_penalty_prior(prior, name: str = "penalty_prior") -> dist.Distribution:
+    """Check that ``prior`` is a scalar continuous distribution with support <= 0.
+
+    Raises
+    ------
+    ValueError
+        If the prior is not a NumPyro distribution, is discrete, is not scalar, or its
+        support reaches above 0 (the penalty of a constraint state must be <= 0).
+    """
+    if not isinstance(prior, dist.Distribution):
+        raise ValueError(f"{name} must be a numpyro distribution, got {type(prior).__name__}")
+    if prior.is_discrete:
+        raise ValueError(f"{name} must be continuous, got {type(prior).__name__}")
+    if prior.batch_shape != () or prior.event_shape != ():
+        raise ValueError(
+            f"{name} must be scalar, got batch shape {prior.batch_shape} and event shape {prior.event_shape}"
+        )
+    upper_bound = getattr(prior.support, "upper_bound", None)
+    if upper_bound is None:
+        raise ValueError(
+            f"{name} must have support bounded above by 0 (penalty <= 0); {type(prior).__name__} has support {prior.support}"
+        )
+    try:
+        upper_value = float(np.asarray(upper_bound))
+    except (TypeError, ValueError, Exception):  # a traced bound cannot be checked on the host
+        return prior
+    if upper_value > 0:
+        raise ValueError(f"{name} allows a positive penalty: its support reaches {upper_value} > 0")
+    return prior
+
+
+def validate_constraint_prior(prior, name: str = "constraint_prior") -> dist.Distribution:
+    """Check that ``prior`` is ``Bernoulli(p)`` (scalar or per state) or ``Beta(a, b)`` on a shared p.
+
+    Raises
+    ------
+    ValueError
+        Otherwise, or when a probability lies outside [0, 1].
+    """
+    if isinstance(prior, dist.BernoulliProbs):
+        probs = _concrete(prior.probs)
+        if probs is not None and (not np.all(np.isfinite(probs)) or np.any((probs < 0) | (probs > 1))):
+            raise ValueError(f"{name}: Bernoulli probability must lie in [0, 1], got {probs}")
+        return prior
+    if isinstance(prior, dist.Beta):
+        if prior.batch_shape != ():
+            raise ValueError(f"{name}: Beta prior on the shared probability must be scalar, got {prior.batch_shape}")
+        return prior
+    raise ValueError(f"{name} must be Bernoulli(p) or Beta(a, b), got {type(prior).__name__}")
+
+
+def _concrete(value):
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except Exception:  # a tracer: nothing to check on the host
+        return None

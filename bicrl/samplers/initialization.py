@@ -1,0 +1,59 @@
+"""Starting points shared by every kernel, so that one seed gives one start.
+
+Strategies
+----------
+``"all_off"`` (default)
+    Every constraint bit off, ``penalty`` (and ``constraint_probability``) drawn from
+    the prior. The paper's random start traps single-site samplers on a ridge where the
+    penalty sits near the nominal reward and dozens of bits are on (a flip then changes
+    nothing); measured at top-m TPR 0.63 against 0.88 from this start.
+``"prior"``
+    All latent sites drawn from their priors (the paper's initialisation, up to the prior).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from numpyro import handlers
+
+from bicrl.model.bicrl_model import CONSTRAINTS_SITE
+
+__all__ = ["INIT_STRATEGIES", "initial_latent_values", "latent_site_names"]
+
+INIT_STRATEGIES = ("all_off", "prior")
+
+
+def latent_site_names(model, model_args, model_kwargs) -> tuple[str, ...]:
+    """Names of the model's latent sample sites, in model order."""
+    trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
+    return tuple(name for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"])
+
+
+def initial_latent_values(rng_key, model, model_args, model_kwargs, strategy: str = "all_off") -> dict:
+    """Draw one chain's starting values of all latent sites.
+
+    Parameters
+    ----------
+    rng_key : jax.random key
+    model : callable
+        The BICRL model (or one with the same sites).
+    model_args, model_kwargs
+        Its arguments.
+    strategy : {"all_off", "prior"}
+
+    Returns
+    -------
+    dict
+        Site name -> value (constrained space; ``constraints`` int32 of shape (S,)).
+    """
+    if strategy not in INIT_STRATEGIES:
+        raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {strategy!r}")
+    trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
+    values = {
+        name: site["value"] for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"]
+    }
+    values[CONSTRAINTS_SITE] = jnp.asarray(values[CONSTRAINTS_SITE], jnp.int32)
+    if strategy == "all_off":
+        values[CONSTRAINTS_SITE] = jnp.zeros_like(values[CONSTRAINTS_SITE])
+    return values
