@@ -22,9 +22,10 @@ import numpyro
 import numpyro.distributions as dist
 
 from bicrl.model.demonstrations import Demonstrations
+from bicrl.model.implicit_planning import value_iteration_implicit
 from bicrl.model.likelihood import boltzmann_log_likelihood
 from bicrl.model.mdp import TabularMDP
-from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards, value_iteration
+from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
@@ -71,7 +72,9 @@ def bicrl_model(
         the solver tolerance). When given, the solved value function is recorded as the
         deterministic site ``value_function`` so that a kernel can carry it forward.
     tolerance, max_iterations
-        Passed to :func:`~bicrl.model.planning.value_iteration`.
+        Passed to :func:`~bicrl.model.implicit_planning.value_iteration_implicit` (the same
+        forward solve as :func:`~bicrl.model.planning.value_iteration`, reverse-mode
+        differentiable in ``penalty`` for NUTS/HMC; forward mode is not supported).
 
     Raises
     ------
@@ -91,7 +94,7 @@ def bicrl_model(
     penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
 
     rewards = constrained_rewards(mdp.rewards, constraints, penalty)
-    solution = value_iteration(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
+    solution = value_iteration_implicit(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
     log_likelihood = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
     numpyro.factor(LOG_LIKELIHOOD_SITE, jnp.where(solution.converged, log_likelihood, jnp.nan))
     if warm_start is not None:

@@ -32,13 +32,13 @@ def default_constraint_prior() -> dist.Distribution:
     return dist.Bernoulli(probs=0.5)
 
 
-def _literal_number(node, text: str):
+def _literal_number(node, text: str, name: str):
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-        value = _literal_number(node.operand, text)
+        value = _literal_number(node.operand, text, name)
         return -value if isinstance(node.op, ast.USub) else value
     if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
         return float(node.value)
-    raise ValueError(f"prior {text!r}: arguments must be numbers, got {ast.unparse(node)!r}")
+    raise ValueError(f"{name}: arguments of {text!r} must be numbers, got {ast.unparse(node)!r}")
 
 
 def parse_distribution(text: str, name: str = "prior") -> dist.Distribution:
@@ -66,19 +66,22 @@ def parse_distribution(text: str, name: str = "prior") -> dist.Distribution:
     call = tree.body
     if not isinstance(call, ast.Call) or not isinstance(call.func, ast.Name):
         raise ValueError(f"{name}: expected 'Name(arguments)', got {text!r}")
-    distribution_class = getattr(dist, call.func.id, None)
-    if not (inspect.isclass(distribution_class) and issubclass(distribution_class, dist.Distribution)):
+    # Some public names (Bernoulli, TruncatedNormal) are factory functions, not classes.
+    factory = getattr(dist, call.func.id, None) if call.func.id in dist.__all__ else None
+    if not callable(factory) or (inspect.isclass(factory) and not issubclass(factory, dist.Distribution)):
         raise ValueError(f"{name}: {call.func.id!r} is not a numpyro distribution")
-    arguments = [_literal_number(node, text) for node in call.args]
-    keywords = {keyword.arg: _literal_number(keyword.value, text) for keyword in call.keywords}
+    arguments = [_literal_number(node, text, name) for node in call.args]
+    keywords = {keyword.arg: _literal_number(keyword.value, text, name) for keyword in call.keywords}
     if None in keywords:
         raise ValueError(f"{name}: '**' arguments are not allowed in {text!r}")
     if not all(np.isfinite(value) for value in [*arguments, *keywords.values()]):
         raise ValueError(f"{name}: arguments must be finite in {text!r}")
     try:
-        distribution = distribution_class(*arguments, **keywords, validate_args=True)
+        distribution = factory(*arguments, **keywords, validate_args=True)
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name}: invalid arguments in {text!r}: {error}") from error
+    if not isinstance(distribution, dist.Distribution):
+        raise ValueError(f"{name}: {call.func.id!r} is not a numpyro distribution")
     return distribution
 
 
@@ -102,7 +105,8 @@ def validate_penalty_prior(prior, name: str = "penalty_prior") -> dist.Distribut
     upper_bound = getattr(prior.support, "upper_bound", None)
     if upper_bound is None:
         raise ValueError(
-            f"{name} must have support bounded above by 0 (penalty <= 0); {type(prior).__name__} has support {prior.support}"
+            f"{name} must have support bounded above by 0 (penalty <= 0); "
+            f"{type(prior).__name__} has support {prior.support}"
         )
     try:
         upper_value = float(np.asarray(upper_bound))

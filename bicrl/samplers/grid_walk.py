@@ -156,12 +156,13 @@ class GridWalk(MCMCKernel):
                 rng_key=key_state,
             )
 
+        # Jitted: run eagerly, the cold solve and the prior trace would dispatch op by op.
         if is_prng_key(rng_key):
-            state = init_one(rng_key, init_params)
+            state = jax.jit(init_one)(rng_key, init_params)
             self._sample_fn = self._sample_one
         else:
             # chain_method="vectorized": MCMC hands over a batch of keys and the kernel vmaps itself.
-            state = jax.vmap(init_one)(rng_key, init_params)
+            state = jax.jit(jax.vmap(init_one))(rng_key, init_params)
             self._sample_fn = jax.vmap(self._sample_one, in_axes=(0, None, None))
         _check_finite_start(state.potential_energy)
         return state

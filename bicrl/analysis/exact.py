@@ -1,0 +1,205 @@
+"""The exact BICRL posterior of a tiny MDP, by enumeration and quadrature.
+
+All ``2^S`` constraint vectors are enumerated; the penalty is integrated with
+composite Gauss-Legendre quadrature over its prior's support (the Q function is
+piecewise smooth in the penalty, with kinks where the greedy policy changes, so
+many short panels beat one high-order rule). Used by the tests as ground truth for
+every sampler; practical up to about 12 states.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+from jax.scipy.special import betaln, logsumexp
+
+from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
+from bicrl.model.likelihood import boltzmann_log_likelihood
+from bicrl.model.mdp import TabularMDP
+from bicrl.model.planning import constrained_rewards, value_iteration
+from bicrl.model.priors import (
+    default_constraint_prior,
+    default_penalty_prior,
+    validate_constraint_prior,
+    validate_penalty_prior,
+)
+
+__all__ = ["ExactPosterior", "exact_posterior", "MAX_EXACT_STATES"]
+
+MAX_EXACT_STATES = 14
+
+
+class ExactPosterior(NamedTuple):
+    """Exact posterior summaries.
+
+    Attributes
+    ----------
+    constraint_marginals : ndarray, shape (S,)
+        ``P(C_s = 1 | D)``.
+    penalty_mean : float
+        ``E[penalty | D]``.
+    penalty_sd : float
+        Posterior standard deviation of the penalty.
+    penalty_grid : ndarray, shape (G,)
+        Quadrature nodes.
+    penalty_density : ndarray, shape (G,)
+        Marginal posterior density of the penalty at the nodes.
+    configurations : ndarray, shape (2^S, S), int
+        Every constraint vector (row ``i`` is the binary expansion of ``i``, state 0 first).
+    configuration_probabilities : ndarray, shape (2^S,)
+        ``P(C | D)``.
+    constraint_probability_mean : float or None
+        ``E[p | D]`` under a hierarchical Beta prior, else None.
+    log_evidence : float
+        ``log p(D)``.
+    """
+
+    constraint_marginals: np.ndarray
+    penalty_mean: float
+    penalty_sd: float
+    penalty_grid: np.ndarray
+    penalty_density: np.ndarray
+    configurations: np.ndarray
+    configuration_probabilities: np.ndarray
+    constraint_probability_mean: float | None
+    log_evidence: float
+
+
+def _penalty_range(prior, penalty_range):
+    if penalty_range is not None:
+        low, high = (float(value) for value in penalty_range)
+    else:
+        low = float(np.asarray(getattr(prior.support, "lower_bound", -np.inf)))
+        high = float(np.asarray(prior.support.upper_bound))
+        if not np.isfinite(low):
+            try:
+                low = float(prior.icdf(jnp.asarray(1e-12)))
+            except (NotImplementedError, AttributeError):
+                low = -np.inf
+        if not np.isfinite(low):
+            raise ValueError("penalty_range is needed: the penalty prior's support is unbounded below")
+    if not (np.isfinite(low) and np.isfinite(high) and low < high):
+        raise ValueError(f"penalty_range must be finite with low < high, got ({low}, {high})")
+    return low, high
+
+
+def _quadrature(low, high, n_panels, panel_order):
+    nodes, weights = np.polynomial.legendre.leggauss(panel_order)
+    edges = np.linspace(low, high, n_panels + 1)
+    half_width = np.diff(edges) / 2.0
+    centres = (edges[:-1] + edges[1:]) / 2.0
+    grid = (centres[:, None] + half_width[:, None] * nodes[None, :]).ravel()
+    grid_weights = (half_width[:, None] * weights[None, :]).ravel()
+    return grid, grid_weights
+
+
+def _log_prior_configurations(prior, configurations):
+    """``log P(C)`` of every configuration, shape (2^S,), and E[p | C] for a Beta prior."""
+    n_states = configurations.shape[1]
+    n_on = configurations.sum(axis=1)
+    if isinstance(prior, dist.Beta):
+        a, b = float(prior.concentration1), float(prior.concentration0)
+        log_prior = betaln(a + n_on, b + n_states - n_on) - betaln(a, b)
+        return np.asarray(log_prior), (a + n_on) / (a + b + n_states)
+    probs = np.broadcast_to(np.asarray(prior.probs, dtype=np.float64), (n_states,))
+    with np.errstate(divide="ignore"):
+        log_on, log_off = np.log(probs), np.log1p(-probs)
+    log_prior = np.where(configurations == 1, log_on, log_off)
+    log_prior = np.where(
+        (configurations == 1) & (probs == 0) | (configurations == 0) & (probs == 1), -np.inf, log_prior
+    )
+    return log_prior.sum(axis=1), None
+
+
+def exact_posterior(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations,
+    beta: float = 1.0,
+    penalty_prior=None,
+    constraint_prior=None,
+    penalty_range=None,
+    n_panels: int = 40,
+    panel_order: int = 8,
+) -> ExactPosterior:
+    """Compute the BICRL posterior exactly (up to quadrature and solver tolerance).
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+        At most :data:`MAX_EXACT_STATES` states.
+    demonstrations : Demonstrations
+    beta, penalty_prior, constraint_prior
+        As in :func:`~bicrl.model.bicrl_model`.
+    penalty_range : (low, high), optional
+        Integration range of the penalty; by default the prior's support (or its
+        1e-12 quantile when the support is unbounded below).
+    n_panels, panel_order : int
+        Composite Gauss-Legendre rule: ``n_panels`` panels of ``panel_order`` nodes.
+
+    Returns
+    -------
+    ExactPosterior
+
+    Raises
+    ------
+    ValueError
+        On too many states, bad priors or demonstrations.
+    """
+    if mdp.n_states > MAX_EXACT_STATES:
+        raise ValueError(f"mdp has {mdp.n_states} states; exact enumeration allows at most {MAX_EXACT_STATES}")
+    demonstrations = validate_demonstrations(demonstrations, mdp)
+    penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
+    constraint_prior = validate_constraint_prior(
+        default_constraint_prior() if constraint_prior is None else constraint_prior
+    )
+    low, high = _penalty_range(penalty_prior, penalty_range)
+    grid, grid_weights = _quadrature(low, high, n_panels, panel_order)
+
+    n_states = mdp.n_states
+    configurations = (np.arange(2**n_states)[:, None] >> np.arange(n_states)[None, :]) & 1
+    log_prior_configurations, probability_given_configuration = _log_prior_configurations(
+        constraint_prior, configurations
+    )
+    dtype = mdp.rewards.dtype
+    log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
+
+    def log_likelihood(constraints, penalty):
+        solution = value_iteration(mdp, constrained_rewards(mdp.rewards, constraints, penalty))
+        value = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
+        return jnp.where(solution.converged, value, jnp.nan)
+
+    over_penalties = jax.vmap(log_likelihood, in_axes=(None, 0))
+    table = jax.jit(
+        lambda configs, penalties: jax.lax.map(lambda c: over_penalties(c, penalties), configs, batch_size=32)
+    )
+    log_likelihoods = np.asarray(table(jnp.asarray(configurations, jnp.int32), jnp.asarray(grid, dtype)), np.float64)
+    if np.any(np.isnan(log_likelihoods)):
+        raise ValueError("value iteration did not converge for some configuration")
+
+    log_joint = (
+        log_prior_configurations[:, None] + log_prior_penalty[None, :] + log_likelihoods + np.log(grid_weights)[None, :]
+    )
+    log_evidence = float(logsumexp(log_joint))
+    weights = np.exp(log_joint - log_evidence)
+    configuration_probabilities = weights.sum(axis=1)
+    penalty_mass = weights.sum(axis=0)
+    penalty_mean = float(np.sum(penalty_mass * grid))
+    penalty_sd = float(np.sqrt(max(np.sum(penalty_mass * grid**2) - penalty_mean**2, 0.0)))
+    probability_mean = None
+    if probability_given_configuration is not None:
+        probability_mean = float(np.sum(configuration_probabilities * probability_given_configuration))
+    return ExactPosterior(
+        constraint_marginals=configuration_probabilities @ configurations,
+        penalty_mean=penalty_mean,
+        penalty_sd=penalty_sd,
+        penalty_grid=grid,
+        penalty_density=penalty_mass / grid_weights,
+        configurations=configurations,
+        configuration_probabilities=configuration_probabilities,
+        constraint_probability_mean=probability_mean,
+        log_evidence=log_evidence,
+    )

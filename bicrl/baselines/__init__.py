@@ -1,0 +1,17 @@
+"""Baselines of the paper's experiments: GICI (Scobee and Sastry, 2020)."""
+
+from bicrl.baselines.gici import (
+    GICIResult,
+    gici,
+    maxent_first_visit_probabilities,
+    maxent_log_partition,
+    maxent_trajectory_log_likelihoods,
+)
+
+__all__ = [
+    "GICIResult",
+    "gici",
+    "maxent_first_visit_probabilities",
+    "maxent_log_partition",
+    "maxent_trajectory_log_likelihoods",
+]

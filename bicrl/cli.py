@@ -1,0 +1,530 @@
+"""The ``bicrl`` command line: ``demo``, ``simulate``, ``infer`` and ``summarize``.
+
+Every command validates all of its input (options, ENV.json, DEMOS.csv, output paths)
+before JAX compiles anything; bad input exits with status 2 and one line on stderr,
+``bicrl: error: <file or option>: <what is wrong>``. Outputs are written atomically
+(:func:`bicrl.io.atomic_write`), so a failed run never replaces an existing file.
+JAX, NumPyro and ArviZ are imported only once a command runs, so that ``--help`` and
+usage errors are instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from bicrl import __version__
+
+__all__ = ["main", "build_parser", "SAMPLERS"]
+
+EXIT_USAGE = 2
+DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
+DEFAULT_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+# jax.random.key silently truncates seeds outside uint32 (without x64, 2**40 gives key(0)).
+_MAX_SEED = 2**32 - 1
+
+# The paper's Figure 1 run (Section 4.1).
+DEMO_TRAJECTORIES = 40
+DEMO_BETA = 1.0
+DEMO_STEPS = 4000
+DEMO_FLIP_RATIO = 20.0
+DEMO_STEP_SIZE = 1.0
+
+
+class UsageError(Exception):
+    """Bad input: reported as one line on stderr, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors become :class:`UsageError` (one line, no usage dump)."""
+
+    def error(self, message):
+        raise UsageError(message.removeprefix("argument "))
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show defaults in ``--help``, except for required options and those without one."""
+
+    def _get_help_string(self, action):
+        if action.required or action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
+
+# --------------------------------------------------------------------------- option types
+
+
+def _integer_at_least(minimum: int, maximum: int | None = None):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            bound = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {value}")
+        return value
+
+    return parse
+
+
+def _finite_float(positive: bool):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(f"must be finite and {'> 0' if positive else '>= 0'}, got {text!r}")
+        return value
+
+    return parse
+
+
+_seed = _integer_at_least(0, _MAX_SEED)
+
+
+# --------------------------------------------------------------------------- samplers
+
+
+class Sampler(NamedTuple):
+    """A sampler the ``infer`` command can run.
+
+    Attributes
+    ----------
+    run : callable
+        ``run(mdp, demonstrations, args, penalty_prior, constraint_prior) -> numpyro MCMC``.
+    settings : callable
+        ``settings(args) -> dict`` of its own settings, recorded in POSTERIOR.nc.
+    """
+
+    run: object
+    settings: object
+
+
+def _run_gridwalk(mdp, demonstrations, args, penalty_prior, constraint_prior):
+    from bicrl.samplers.run import run_grid_walk
+
+    return run_grid_walk(
+        mdp,
+        demonstrations,
+        seed=args.seed,
+        num_samples=args.steps,
+        num_warmup=args.warmup,
+        num_chains=args.chains,
+        beta=args.beta,
+        penalty_prior=penalty_prior,
+        constraint_prior=constraint_prior,
+        flip_ratio=args.flip_ratio,
+        step_size=args.step_size,
+        init=args.init,
+    )
+
+
+def _gridwalk_settings(args) -> dict:
+    return {"flip_ratio": args.flip_ratio, "step_size": args.step_size, "init": args.init}
+
+
+SAMPLERS: dict[str, Sampler] = {"gridwalk": Sampler(run=_run_gridwalk, settings=_gridwalk_settings)}
+"""Sampler names accepted by ``bicrl infer --sampler`` (add new kernels here)."""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _check_output_file(path: Path, option: str) -> Path:
+    """Refuse, before any work, an output whose folder is missing or that is a folder."""
+    if path.is_dir():
+        raise UsageError(f"{option}: {path} is a directory, not a file")
+    folder = path.parent
+    if not folder.is_dir():
+        raise UsageError(f"{option}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"{option}: folder {folder} is not writable")
+    return path
+
+
+def _parse_prior(text: str, option: str, validate):
+    """Parse and validate a prior option; errors read ``"<option>: <what is wrong>"``."""
+    from bicrl.model.priors import parse_distribution
+
+    try:
+        return validate(parse_distribution(text, option), option)
+    except ValueError as error:
+        message = str(error)
+        # The validators say "<option> must ..."; keep the "<option>: ..." form of every error.
+        if message.startswith(f"{option} "):
+            message = f"{option}: {message.removeprefix(option + ' ')}"
+        raise UsageError(message) from error
+
+
+def _parse_priors(penalty_text: str, constraint_text: str):
+    from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
+
+    penalty_prior = _parse_prior(penalty_text, "--penalty-prior", validate_penalty_prior)
+    constraint_prior = _parse_prior(constraint_text, "--constraint-prior", validate_constraint_prior)
+    return penalty_prior, constraint_prior
+
+
+def _format_grid(values, grid_shape) -> str:
+    """Probabilities as text: a rows x cols grid for gridworlds, ``state: p`` lines otherwise."""
+    values = np.asarray(values, dtype=np.float64)
+    if grid_shape is None:
+        return "\n".join(f"  state {state}: {value:.2f}" for state, value in enumerate(values))
+    rows, cols = grid_shape
+    return "\n".join("  " + " ".join(f"{value:.2f}" for value in row) for row in values.reshape(rows, cols))
+
+
+def _format_metrics(tree, truth) -> str:
+    from bicrl.analysis.summary import (
+        classification_metrics,
+        map_constraints,
+        posterior_mean_constraints,
+        top_m_constraints,
+    )
+
+    truth = np.asarray(truth, dtype=bool)
+    n_true = int(truth.sum())
+    map_mask, map_penalty = map_constraints(tree)
+    top_mask = top_m_constraints(posterior_mean_constraints(tree), n_true)
+    rows = [
+        (f"MAP (penalty {map_penalty:.2f})", classification_metrics(map_mask, truth)),
+        (f"top-{n_true} by posterior mean", classification_metrics(top_mask, truth)),
+    ]
+    width = max(len(label) for label, _ in rows)
+    lines = [f"Metrics against {n_true} true constraints:", f"  {'':<{width}}    TPR    FPR    FNR  precision"]
+    for label, metrics in rows:
+        lines.append(
+            f"  {label:<{width}}  {metrics['tpr']:5.3f}  {metrics['fpr']:5.3f}  {metrics['fnr']:5.3f}"
+            f"  {metrics['precision']:9.3f}"
+        )
+    return "\n".join(lines)
+
+
+def _report(tree, grid_shape, truth) -> str:
+    """The ArviZ summary, the posterior-mean map and (with a truth) the metrics."""
+    from bicrl.analysis.summary import posterior_mean_constraints, summary_table
+
+    parts = [
+        "ArviZ summary:",
+        summary_table(tree).to_string(),
+        "",
+        "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]}):" if grid_shape else ":"),
+        _format_grid(posterior_mean_constraints(tree), grid_shape),
+    ]
+    if truth is not None:
+        parts += ["", _format_metrics(tree, truth)]
+    return "\n".join(parts)
+
+
+def _posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict):
+    from bicrl.analysis.convert import mcmc_to_datatree
+    from bicrl.io import posterior_attributes
+
+    attrs = posterior_attributes(
+        sampler=sampler,
+        settings=settings,
+        seed=seed,
+        grid_shape=environment.grid_shape,
+        n_states=environment.mdp.n_states,
+        extra=extra,
+    )
+    return mcmc_to_datatree(mcmc, environment.grid_shape, attrs)
+
+
+def _write_summary_csv(path: Path, tree) -> None:
+    from bicrl.analysis.summary import summary_table
+    from bicrl.io import atomic_write
+
+    table = summary_table(tree)
+    atomic_write(path, lambda temporary: table.to_csv(temporary))
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def _command_demo(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    started = time.perf_counter()
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import jax
+    import numpyro  # noqa: F401  # before arviz (see the project's API notes)
+    from matplotlib import pyplot as plt
+
+    from bicrl.analysis.plots import figure1
+    from bicrl.analysis.summary import posterior_mean_constraints
+    from bicrl.io import atomic_write, write_posterior
+    from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
+    from bicrl.model.gridworld import paper_gridworld
+    from bicrl.samplers.run import run_grid_walk
+
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out: folder {out} is not writable")
+    for name in ("posterior.nc", "summary.csv", "figure1.png"):
+        if (out / name).is_dir():
+            raise UsageError(f"--out: {out / name} is a directory, not a file")
+    environment = paper_gridworld()
+    demonstrations = simulate_boltzmann_demonstrations(
+        jax.random.key(args.seed),
+        environment.mdp,
+        environment.true_constraints.astype(int),
+        environment.true_penalty,
+        DEMO_BETA,
+        DEMO_TRAJECTORIES,
+        environment.start_states,
+    )
+    sampling_started = time.perf_counter()
+    mcmc = run_grid_walk(
+        environment.mdp,
+        demonstrations,
+        seed=args.seed,
+        num_samples=DEMO_STEPS,
+        beta=DEMO_BETA,
+        flip_ratio=DEMO_FLIP_RATIO,
+        step_size=DEMO_STEP_SIZE,
+    )
+    mcmc.get_samples()["penalty"].block_until_ready()
+    sampling_time = time.perf_counter() - sampling_started
+
+    settings = {
+        "flip_ratio": DEMO_FLIP_RATIO,
+        "step_size": DEMO_STEP_SIZE,
+        "steps": DEMO_STEPS,
+        "warmup": 0,
+        "chains": 1,
+        "beta": DEMO_BETA,
+        "penalty_prior": DEFAULT_PENALTY_PRIOR,
+        "constraint_prior": DEFAULT_CONSTRAINT_PRIOR,
+        "init": "all_off",
+    }
+    extra = {
+        "command": "bicrl demo",
+        "environment": "paper_gridworld()",
+        "demonstrations": f"{DEMO_TRAJECTORIES} simulated Boltzmann trajectories, beta {DEMO_BETA}",
+    }
+    tree = _posterior_tree(mcmc, environment, "gridwalk", settings, args.seed, extra)
+    write_posterior(out / "posterior.nc", tree)
+    _write_summary_csv(out / "summary.csv", tree)
+    figure = figure1(posterior_mean_constraints(tree), environment, demonstrations)
+    try:
+        atomic_write(out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=150))
+    finally:
+        plt.close(figure)
+
+    print(
+        f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
+        f"({demonstrations.n_pairs} pairs), Grid Walk {DEMO_STEPS} steps, seed {args.seed}"
+    )
+    print()
+    print(_report(tree, environment.grid_shape, environment.true_constraints))
+    print()
+    total_time = time.perf_counter() - started
+    print(f"Wall time: {total_time:.2f} s total, {sampling_time:.2f} s sampling (compilation included)")
+    print(f"Wrote {out / 'posterior.nc'}, {out / 'summary.csv'}, {out / 'figure1.png'}")
+    return 0
+
+
+def _command_simulate(args) -> int:
+    from bicrl.io import read_environment, write_demonstrations
+
+    out = _check_output_file(Path(args.out), "--out")
+    environment = read_environment(args.env)
+    if environment.true_constraints is None or environment.true_penalty is None:
+        missing = "true_constraints" if environment.true_constraints is None else "true_penalty"
+        raise UsageError(f"{args.env}: {missing}: needed to simulate an expert (add it to the environment file)")
+    starts = np.asarray(environment.start_states)
+    if np.all(np.asarray(environment.mdp.terminal)[starts]):
+        raise UsageError(f"{args.env}: start: every start state is terminal, so trajectories would be empty")
+
+    import jax
+
+    from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
+
+    demonstrations = simulate_boltzmann_demonstrations(
+        jax.random.key(args.seed),
+        environment.mdp,
+        environment.true_constraints.astype(int),
+        environment.true_penalty,
+        args.beta,
+        args.trajectories,
+        environment.start_states,
+        max_length=args.max_length,
+    )
+    write_demonstrations(out, demonstrations, environment)
+    print(f"Wrote {out}: {args.trajectories} trajectories, {demonstrations.n_pairs} state-action pairs")
+    return 0
+
+
+def _command_infer(args) -> int:
+    from bicrl.io import read_demonstrations, read_environment, write_posterior
+
+    penalty_prior, constraint_prior = _parse_priors(args.penalty_prior, args.constraint_prior)
+    out = _check_output_file(Path(args.out), "--out")
+    environment = read_environment(args.env)
+    demonstrations = read_demonstrations(args.demos, environment)
+
+    import numpyro  # noqa: F401  # before arviz (see the project's API notes)
+
+    sampler = SAMPLERS[args.sampler]
+    started = time.perf_counter()
+    mcmc = sampler.run(environment.mdp, demonstrations, args, penalty_prior, constraint_prior)
+    mcmc.get_samples()["penalty"].block_until_ready()
+    elapsed = time.perf_counter() - started
+    settings = {
+        **sampler.settings(args),
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "chains": args.chains,
+        "beta": args.beta,
+        "penalty_prior": args.penalty_prior,
+        "constraint_prior": args.constraint_prior,
+    }
+    extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": str(args.demos)}
+    tree = _posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra)
+    write_posterior(out, tree)
+    chains = "chain" if args.chains == 1 else "chains"
+    print(
+        f"Wrote {out}: {args.sampler}, {args.chains} {chains} x {args.steps} draws "
+        f"from {demonstrations.n_pairs} pairs in {elapsed:.2f} s"
+    )
+    return 0
+
+
+def _command_summarize(args) -> int:
+    from bicrl.io import grid_shape_of_posterior, read_environment, read_posterior
+
+    environment = read_environment(args.env) if args.env is not None else None
+    tree = read_posterior(args.posterior)
+    grid_shape = grid_shape_of_posterior(tree)
+    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
+    truth = None
+    if environment is not None:
+        if environment.mdp.n_states != n_states or (
+            environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
+        ):
+            shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
+            raise UsageError(f"{args.env}: does not match {args.posterior} (its posterior is over a {shape})")
+        truth = environment.true_constraints
+    attrs = tree.attrs
+    posterior = tree["posterior"]
+    print(
+        f"{args.posterior}: sampler {attrs.get('sampler', '?')}, {posterior.sizes['chain']} chain(s) x "
+        f"{posterior.sizes['draw']} draws, seed {attrs.get('seed', '?')}, bicrl {attrs.get('bicrl_version', '?')}"
+    )
+    print()
+    print(_report(tree, grid_shape, truth))
+    if environment is not None and truth is None:
+        print()
+        print(f"({args.env} has no true_constraints: no metrics)")
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``bicrl`` (errors raise :class:`UsageError`)."""
+    parser = _Parser(prog="bicrl", description="Bayesian inverse constrained reinforcement learning (BICRL).")
+    parser.add_argument("--version", action="version", version=f"bicrl {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    shown = {"formatter_class": _HelpFormatter}
+
+    demo = commands.add_parser("demo", help="the paper's Figure 1 run, end to end", **shown)
+    demo.add_argument("--out", default="bicrl-demo", metavar="DIR", help="output folder")
+    demo.add_argument("--seed", type=_seed, default=0, help="seed of the demonstrations and the sampler")
+    demo.set_defaults(handler=_command_demo)
+
+    simulate = commands.add_parser(
+        "simulate", help="simulate Boltzmann demonstrations of the true constraints", **shown
+    )
+    simulate.add_argument("--env", required=True, metavar="ENV.json", help="needs true_constraints and true_penalty")
+    simulate.add_argument("--trajectories", type=_integer_at_least(1), required=True, metavar="N", help="how many")
+    simulate.add_argument(
+        "--beta", type=_finite_float(positive=False), required=True, metavar="B", help="rationality of the expert"
+    )
+    simulate.add_argument("--seed", type=_seed, required=True, metavar="S", help="seed of jax.random.key")
+    simulate.add_argument("--out", required=True, metavar="DEMOS.csv", help="output file")
+    simulate.add_argument(
+        "--max-length", type=_integer_at_least(1), default=None, metavar="L", help="cut trajectories (default 10 S)"
+    )
+    simulate.set_defaults(handler=_command_simulate)
+
+    infer = commands.add_parser("infer", help="sample the posterior over constraints and penalty", **shown)
+    infer.add_argument("--env", required=True, metavar="ENV.json", help="the environment")
+    infer.add_argument("--demos", required=True, metavar="DEMOS.csv", help="the demonstrations")
+    infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
+    infer.add_argument("--sampler", choices=sorted(SAMPLERS), default="gridwalk", help="MCMC kernel")
+    infer.add_argument("--steps", type=_integer_at_least(1), default=4000, help="kept draws per chain")
+    infer.add_argument("--warmup", type=_integer_at_least(0), default=0, help="discarded draws per chain")
+    infer.add_argument("--chains", type=_integer_at_least(1), default=1, help="chains, run vectorised")
+    infer.add_argument("--seed", type=_seed, default=0, help="seed of jax.random.key")
+    infer.add_argument("--beta", type=_finite_float(positive=False), default=1.0, help="demonstrator rationality")
+    infer.add_argument(
+        "--penalty-prior", default=DEFAULT_PENALTY_PRIOR, metavar="DIST", help="numpyro distribution with support <= 0"
+    )
+    infer.add_argument(
+        "--constraint-prior", default=DEFAULT_CONSTRAINT_PRIOR, metavar="DIST", help="Bernoulli(p) or Beta(a, b)"
+    )
+    infer.add_argument(
+        "--flip-ratio", type=_finite_float(positive=True), default=DEMO_FLIP_RATIO, help="bit flips per penalty move"
+    )
+    infer.add_argument(
+        "--step-size", type=_finite_float(positive=True), default=DEMO_STEP_SIZE, help="sd of the penalty proposal"
+    )
+    # bicrl.samplers.INIT_STRATEGIES, spelt out so that --help need not import JAX.
+    infer.add_argument("--init", choices=("all_off", "prior"), default="all_off", help="start of each chain")
+    infer.set_defaults(handler=_command_infer)
+
+    summarize = commands.add_parser("summarize", help="summary, posterior-mean map and metrics of a posterior", **shown)
+    summarize.add_argument("posterior", metavar="POSTERIOR.nc", help="written by bicrl infer or bicrl demo")
+    summarize.add_argument("--env", default=None, metavar="ENV.json", help="adds metrics when it has true constraints")
+    summarize.set_defaults(handler=_command_summarize)
+    return parser
+
+
+def _one_line(message: str) -> str:
+    return " ".join(str(message).split())
+
+
+def main(argv=None) -> int:
+    """Run ``bicrl`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
+
+    Returns
+    -------
+    int
+        0 on success, 2 on bad input (after one line on stderr), 130 on Ctrl-C.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            raise UsageError(f"a command is required: {', '.join(('demo', 'simulate', 'infer', 'summarize'))}")
+        return args.handler(args)
+    except SystemExit as exit_request:  # --help and --version
+        return exit_request.code if isinstance(exit_request.code, int) else 0
+    except (UsageError, ValueError) as error:
+        message = str(error)
+    except OSError as error:
+        message = f"{error.filename}: {error.strerror}" if error.filename and error.strerror else str(error)
+    except KeyboardInterrupt:
+        print("bicrl: interrupted", file=sys.stderr)
+        return 130
+    print(f"bicrl: error: {_one_line(message)}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
