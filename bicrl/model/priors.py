@@ -114,6 +114,9 @@ def validate_penalty_prior(prior, name: str = "penalty_prior") -> dist.Distribut
         return prior
     if upper_value > 0:
         raise ValueError(f"{name} allows a positive penalty: its support reaches {upper_value} > 0")
+    lower_bound = getattr(prior.support, "lower_bound", None)
+    if lower_bound is not None and not float(np.asarray(lower_bound)) < upper_value:
+        raise ValueError(f"{name} has an empty support: lower bound {float(np.asarray(lower_bound))} >= {upper_value}")
     return prior
 
 

@@ -26,7 +26,7 @@ def test_parse_valid_priors(text, kind):
         ("Foo(1)", "'Foo' is not a numpyro distribution"),
         ("Uniform(a, 0)", "must be numbers"),
         ("Uniform(-1e999, 0)", "finite"),
-        ("Uniform(0, -20)", "invalid arguments"),
+        ("Beta(-1, 2)", "invalid arguments"),
         ("constraints(1)", "is not a numpyro distribution"),
         ("", "expected a string"),
     ],
@@ -45,6 +45,7 @@ def test_parse_rejects_bad_strings(text, match):
         (dist.Poisson(1.0), "continuous"),
         (dist.Uniform(-10.0 * dist.Uniform(0, 1).sample(__import__("jax").random.key(0), (2,)), 0.0), "scalar"),
         ("Uniform(-1, 0)", "numpyro distribution"),
+        (dist.Uniform(0.0, -20.0), "empty support"),
     ],
 )
 def test_penalty_prior_support_must_be_non_positive(prior, match):
