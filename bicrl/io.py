@@ -47,6 +47,7 @@ from bicrl.model.demonstrations import Demonstrations, make_demonstrations, vali
 from bicrl.model.environment import Environment
 from bicrl.model.gridworld import gridworld
 from bicrl.model.mdp import mdp_from_dense
+from bicrl.model.text_files import read_utf8_text
 
 __all__ = [
     "ENVIRONMENT_FORMATS",
@@ -369,15 +370,7 @@ def load_environment_spec(path) -> dict:
         Naming the file, if it cannot be read, is not UTF-8 or not a JSON object.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise ValueError(f"{path}: cannot read: {error.strerror or error}") from error
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as error:
-        line = data[: error.start].count(b"\n") + 1
-        raise ValueError(f"{path}: line {line}: not valid UTF-8") from error
+    text = read_utf8_text(path)
     try:
         spec = json.loads(text, object_pairs_hook=_reject_duplicate_keys)
     except _SpecError as error:
@@ -513,15 +506,7 @@ def read_demonstrations(path, environment: Environment) -> Demonstrations:
     """
     path = Path(path)
     source = str(path)
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise ValueError(f"{source}: cannot read: {error.strerror or error}") from error
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as error:
-        line = data[: error.start].count(b"\n") + 1
-        raise ValueError(f"{source}: line {line}: not valid UTF-8") from error
+    text = read_utf8_text(path)
 
     mdp = environment.mdp
     grid_shape = environment.grid_shape

@@ -219,14 +219,14 @@ def test_reads_headers_crlf_bom_and_blank_lines(tmp_path):
         ("", 1, "no positions"),
         ("\n\n", 3, "no positions"),
         ("x,y\n", 2, "no positions"),
-        (b"0.1,0.2\n0.3,0.4\n0.5,0.6\xff\n", 3, "not UTF-8"),
+        (b"0.1,0.2\n0.3,0.4\n0.5,0.6\xff\n", 3, "not valid UTF-8"),
     ],
 )
 def test_bad_position_files_name_file_and_line(tmp_path, content, line, match):
     path = write(tmp_path / "bad.csv", content)
     with pytest.raises(ValueError, match=match) as error:
         read_position_files(path)
-    assert f"{path}, line {line}:" in str(error.value)
+    assert f"{path}: line {line}:" in str(error.value)
 
 
 def test_missing_files_and_patterns_raise(tmp_path):

@@ -15,6 +15,7 @@ from bicrl.model.demonstrations import (
 )
 from bicrl.model.environment import Environment
 from bicrl.model.gridworld import ACTION_NAMES, PAPER_CONSTRAINT_CELLS, gridworld, paper_gridworld
+from bicrl.model.implicit_planning import value_iteration_fixed_sweeps, value_iteration_implicit
 from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_policy
 from bicrl.model.mdp import TabularMDP, dense_transitions, mdp_from_dense, mdp_from_successors
 from bicrl.model.planning import (
@@ -23,6 +24,8 @@ from bicrl.model.planning import (
     constrained_rewards,
     value_iteration,
 )
+from bicrl.model.pointmass import PointMassEnvironment, pointmass, pointmass_from_json_dict
+from bicrl.model.positions import positions_to_demonstrations, read_position_files
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
@@ -39,6 +42,7 @@ __all__ = [
     "PENALTY_SITE",
     "Demonstrations",
     "Environment",
+    "PointMassEnvironment",
     "TabularMDP",
     "ValueIterationResult",
     "bellman_q_values",
@@ -54,6 +58,10 @@ __all__ = [
     "mdp_from_dense",
     "mdp_from_successors",
     "paper_gridworld",
+    "pointmass",
+    "pointmass_from_json_dict",
+    "positions_to_demonstrations",
+    "read_position_files",
     "parse_distribution",
     "simulate_boltzmann_demonstrations",
     "state_visitation_counts",
@@ -61,4 +69,6 @@ __all__ = [
     "validate_demonstrations",
     "validate_penalty_prior",
     "value_iteration",
+    "value_iteration_fixed_sweeps",
+    "value_iteration_implicit",
 ]

@@ -35,7 +35,6 @@ Position files (:func:`read_position_files`): one CSV per trajectory, UTF-8, row
 
 from __future__ import annotations
 
-import codecs
 import glob
 import os
 from pathlib import Path
@@ -44,6 +43,7 @@ import numpy as np
 
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
 from bicrl.model.pointmass import PointMassEnvironment, nearest_grid_states
+from bicrl.model.text_files import read_utf8_text
 
 __all__ = ["position_file_paths", "positions_to_demonstrations", "read_position_files"]
 
@@ -220,14 +220,7 @@ def read_position_files(pattern_or_paths) -> list[np.ndarray]:
 
 
 def _read_position_file(path: Path) -> np.ndarray:
-    raw = path.read_bytes()
-    if raw.startswith(codecs.BOM_UTF8):
-        raw = raw[len(codecs.BOM_UTF8) :]
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as error:
-        line = raw.count(b"\n", 0, error.start) + 1
-        raise ValueError(f"{path}, line {line}: not UTF-8 text (byte {raw[error.start]:#04x})") from error
+    text = read_utf8_text(path)
     lines = text.split("\n")
     rows = []
     for number, line in enumerate(lines, start=1):
@@ -236,7 +229,7 @@ def _read_position_file(path: Path) -> np.ndarray:
             continue
         cells = [cell.strip() for cell in line.split(",")]
         if len(cells) != 2:
-            raise ValueError(f"{path}, line {number}: expected 2 columns x,y, got {len(cells)}: {line!r:.80}")
+            raise ValueError(f"{path}: line {number}: expected 2 columns x,y, got {len(cells)}: {line!r:.80}")
         if not rows and [cell.strip("\"'").lower() for cell in cells] == ["x", "y"]:
             rows.append(None)  # the header (first non-blank row only): not a position
             continue
@@ -244,13 +237,13 @@ def _read_position_file(path: Path) -> np.ndarray:
             x, y = float(cells[0]), float(cells[1])
         except ValueError:
             expected = "two numbers or the header x,y" if not rows else "two numbers"
-            raise ValueError(f"{path}, line {number}: expected {expected}, got {line!r:.80}") from None
+            raise ValueError(f"{path}: line {number}: expected {expected}, got {line!r:.80}") from None
         if not (np.isfinite(x) and np.isfinite(y)):
-            raise ValueError(f"{path}, line {number}: position ({x}, {y}) is not finite")
+            raise ValueError(f"{path}: line {number}: position ({x}, {y}) is not finite")
         if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
-            raise ValueError(f"{path}, line {number}: position ({x}, {y}) lies outside the unit square [0, 1]^2")
+            raise ValueError(f"{path}: line {number}: position ({x}, {y}) lies outside the unit square [0, 1]^2")
         rows.append((x, y))
     positions = [row for row in rows if row is not None]
     if not positions:
-        raise ValueError(f"{path}, line {len(lines)}: no positions (expected rows x,y)")
+        raise ValueError(f"{path}: line {len(lines)}: no positions (expected rows x,y)")
     return np.asarray(positions, dtype=np.float64)
