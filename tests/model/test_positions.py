@@ -8,7 +8,7 @@ import pytest
 from bicrl.model.pointmass import nearest_grid_states, pointmass
 from bicrl.model.positions import position_file_paths, positions_to_demonstrations, read_position_files
 
-HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"
+HUMAN_DATA = Path(__file__).resolve().parents[2] / "paper_figures" / "data" / "human_navigation"
 HUMAN_SPEEDS = (0.04, 0.08, 0.12, 0.16)
 
 
