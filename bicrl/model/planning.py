@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -163,5 +162,3 @@ def value_iteration(
     converged = residual <= tolerance * (1.0 + jnp.max(jnp.abs(values)))
     return ValueIterationResult(values, q_values, iterations, residual, converged)
 
-
-value_iteration_jit = jax.jit(value_iteration, static_argnames=("tolerance", "max_iterations"))

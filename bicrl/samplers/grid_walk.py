@@ -116,10 +116,6 @@ class GridWalk(MCMCKernel):
     def model(self):
         return self._model
 
-    @property
-    def default_fields(self):
-        return ("z",)
-
     def _log_joint(self, z, warm_start, model_args, model_kwargs):
         """Log joint of ``z`` and the value function solved from ``warm_start``."""
         log_joint, trace = log_density(self._model, model_args, {**model_kwargs, "warm_start": warm_start}, z)

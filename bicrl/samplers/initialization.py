@@ -13,21 +13,14 @@ Strategies
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from numpyro import handlers
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 
-__all__ = ["INIT_STRATEGIES", "initial_latent_values", "latent_site_names"]
+__all__ = ["INIT_STRATEGIES", "initial_latent_values"]
 
 INIT_STRATEGIES = ("all_off", "prior")
-
-
-def latent_site_names(model, model_args, model_kwargs) -> tuple[str, ...]:
-    """Names of the model's latent sample sites, in model order."""
-    trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
-    return tuple(name for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"])
 
 
 def initial_latent_values(rng_key, model, model_args, model_kwargs, strategy: str = "all_off") -> dict:
