@@ -256,12 +256,8 @@ def _command_demo(args) -> int:
         raise UsageError(f"--out: {out} exists and is not a directory")
     started = time.perf_counter()
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import jax
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
-    from matplotlib import pyplot as plt
 
     from bicrl.analysis.plots import figure1
     from bicrl.analysis.summary import posterior_mean_constraints
@@ -319,10 +315,7 @@ def _command_demo(args) -> int:
     write_posterior(out / "posterior.nc", tree)
     _write_summary_csv(out / "summary.csv", tree)
     figure = figure1(posterior_mean_constraints(tree), environment, demonstrations)
-    try:
-        atomic_write(out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=150))
-    finally:
-        plt.close(figure)
+    atomic_write(out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=150))
 
     print(
         f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "

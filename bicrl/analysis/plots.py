@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
-matplotlib.use("Agg")  # no display anywhere bicrl runs headless
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-
-from bicrl.model.demonstrations import Demonstrations, state_visitation_counts  # noqa: E402
-from bicrl.model.environment import Environment  # noqa: E402
+from bicrl.model.demonstrations import Demonstrations, state_visitation_counts
+from bicrl.model.environment import Environment
 
 __all__ = ["figure1", "plot_constraint_map"]
 
@@ -69,13 +66,16 @@ def figure1(posterior_mean, environment: Environment, demonstrations: Demonstrat
     Returns
     -------
     matplotlib.figure.Figure
+        Made without pyplot, so it needs no display or backend and no ``plt.close``;
+        ``figure.savefig(path)`` writes it.
     """
     if environment.grid_shape is None:
         raise ValueError("environment must be a gridworld (grid_shape is None)")
     rows, cols = environment.grid_shape
     counts = state_visitation_counts(demonstrations, environment.mdp.n_states)
     frequency = counts / max(counts.sum(), 1)
-    figure, (ax_visits, ax_map) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    figure = Figure(figsize=(11, 4.2), layout="constrained")
+    ax_visits, ax_map = figure.subplots(1, 2)
     image = ax_visits.imshow(frequency.reshape(rows, cols), cmap="Blues")
     figure.colorbar(image, ax=ax_visits, fraction=0.04, label="visitation frequency")
     _mark_cells(ax_visits, environment)
