@@ -17,10 +17,9 @@ import numpy as np
 import numpyro.distributions as dist
 from jax.scipy.special import betaln, logsumexp
 
+from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.likelihood import boltzmann_log_likelihood
 from bicrl.model.mdp import TabularMDP
-from bicrl.model.planning import constrained_rewards, value_iteration
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
@@ -108,10 +107,8 @@ def _log_prior_configurations(prior, configurations):
     probs = np.broadcast_to(np.asarray(prior.probs, dtype=np.float64), (n_states,))
     with np.errstate(divide="ignore"):
         log_on, log_off = np.log(probs), np.log1p(-probs)
+    # log(0) = -inf already excludes a bit on where p = 0 (or off where p = 1).
     log_prior = np.where(configurations == 1, log_on, log_off)
-    log_prior = np.where(
-        (configurations == 1) & (probs == 0) | (configurations == 0) & (probs == 1), -np.inf, log_prior
-    )
     return log_prior.sum(axis=1), None
 
 
@@ -168,9 +165,7 @@ def exact_posterior(
     log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
 
     def log_likelihood(constraints, penalty):
-        solution = value_iteration(mdp, constrained_rewards(mdp.rewards, constraints, penalty))
-        value = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
-        return jnp.where(solution.converged, value, jnp.nan)
+        return constraint_log_likelihood(mdp, demonstrations, constraints, penalty, beta)[0]
 
     over_penalties = jax.vmap(log_likelihood, in_axes=(None, 0))
     table = jax.jit(

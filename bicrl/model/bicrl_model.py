@@ -33,13 +33,56 @@ from bicrl.model.priors import (
     validate_penalty_prior,
 )
 
-__all__ = ["bicrl_model", "CONSTRAINTS_SITE", "PENALTY_SITE", "CONSTRAINT_PROBABILITY_SITE", "VALUE_FUNCTION_SITE"]
+__all__ = [
+    "bicrl_model",
+    "constraint_log_likelihood",
+    "CONSTRAINTS_SITE",
+    "PENALTY_SITE",
+    "CONSTRAINT_PROBABILITY_SITE",
+    "VALUE_FUNCTION_SITE",
+]
 
 CONSTRAINTS_SITE = "constraints"
 PENALTY_SITE = "penalty"
 CONSTRAINT_PROBABILITY_SITE = "constraint_probability"
 LOG_LIKELIHOOD_SITE = "log_likelihood"
 VALUE_FUNCTION_SITE = "value_function"
+
+
+def constraint_log_likelihood(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations,
+    constraints,
+    penalty,
+    beta,
+    warm_start=None,
+    tolerance: float | None = None,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+):
+    """Boltzmann log-likelihood of ``demonstrations`` under the constrained MDP ``M_{C, r_p}``.
+
+    The likelihood of the model's factor, also used by the exact enumeration.
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+    demonstrations : Demonstrations
+    constraints : Array, shape (S,), 0/1
+    penalty : Array, shape ()
+    beta : float
+    warm_start, tolerance, max_iterations
+        As in :func:`bicrl_model`.
+
+    Returns
+    -------
+    log_likelihood : Array, shape ()
+        NaN when value iteration did not converge (so that no sampler trusts a wrong Q).
+    solution : ValueIterationResult
+    """
+    rewards = constrained_rewards(mdp.rewards, constraints, penalty)
+    solution = value_iteration_implicit(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
+    log_likelihood = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
+    return jnp.where(solution.converged, log_likelihood, jnp.nan), solution
 
 
 def bicrl_model(
@@ -93,9 +136,9 @@ def bicrl_model(
         constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
     penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
 
-    rewards = constrained_rewards(mdp.rewards, constraints, penalty)
-    solution = value_iteration_implicit(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
-    log_likelihood = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
-    numpyro.factor(LOG_LIKELIHOOD_SITE, jnp.where(solution.converged, log_likelihood, jnp.nan))
+    log_likelihood, solution = constraint_log_likelihood(
+        mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
+    )
+    numpyro.factor(LOG_LIKELIHOOD_SITE, log_likelihood)
     if warm_start is not None:
         numpyro.deterministic(VALUE_FUNCTION_SITE, solution.values)

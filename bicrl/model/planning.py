@@ -161,4 +161,3 @@ def value_iteration(
     values, q_values, iterations, residual = lax.while_loop(not_done, body, carry)
     converged = residual <= tolerance * (1.0 + jnp.max(jnp.abs(values)))
     return ValueIterationResult(values, q_values, iterations, residual, converged)
-
