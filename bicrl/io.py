@@ -46,7 +46,7 @@ import numpy as np
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations, validate_demonstrations
 from bicrl.model.environment import Environment
 from bicrl.model.gridworld import gridworld
-from bicrl.model.mdp import mdp_from_dense
+from bicrl.model.mdp import ROW_SUM_TOLERANCE, mdp_from_dense
 from bicrl.model.text_files import read_utf8_text
 
 __all__ = [
@@ -65,8 +65,6 @@ __all__ = [
     "write_posterior",
 ]
 
-# Row sums of a transition tensor may be off by this much (as in bicrl.model.mdp).
-_ROW_SUM_TOLERANCE = 1e-6
 # jax.random.key truncates larger seeds and int32 ids cannot hold more.
 _MAX_INT32 = 2**31 - 1
 _INTEGER_CELL = re.compile(r"[+-]?[0-9]+")
@@ -317,7 +315,7 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
     terminal_mask = np.zeros(n_states, dtype=bool)
     terminal_mask[terminal] = True
     row_sums = transitions.sum(axis=-1)
-    bad_rows = (np.abs(row_sums - 1.0) > _ROW_SUM_TOLERANCE) & ~terminal_mask[:, None]
+    bad_rows = (np.abs(row_sums - 1.0) > ROW_SUM_TOLERANCE) & ~terminal_mask[:, None]
     if np.any(bad_rows):
         state, action = np.argwhere(bad_rows)[0]
         raise _SpecError(

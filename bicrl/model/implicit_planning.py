@@ -63,7 +63,8 @@ from bicrl.model.mdp import TabularMDP
 from bicrl.model.planning import (
     DEFAULT_MAX_ITERATIONS,
     ValueIterationResult,
-    bellman_q_values,
+    bellman_sweep,
+    convergence_threshold,
     default_tolerance,
     value_iteration,
 )
@@ -225,13 +226,12 @@ def value_iteration_fixed_sweeps(mdp: TabularMDP, rewards, n_sweeps: int, initia
 
     def sweep(carry, _):
         values, _, _ = carry
-        q_values = bellman_q_values(mdp, rewards, values)
-        new_values = jnp.max(q_values, axis=-1)
+        new_values, q_values = bellman_sweep(mdp, rewards, values)
         return (new_values, q_values, jnp.max(jnp.abs(new_values - values))), None
 
     q_init = jnp.zeros((mdp.n_states, mdp.n_actions), rewards.dtype)
     carry = (values, q_init, jnp.zeros((), rewards.dtype))
     (values, q_values, residual), _ = lax.scan(sweep, carry, None, length=n_sweeps)
     residual = lax.stop_gradient(residual)
-    converged = residual <= default_tolerance(rewards.dtype) * (1.0 + jnp.max(jnp.abs(lax.stop_gradient(values))))
+    converged = residual <= convergence_threshold(lax.stop_gradient(values), default_tolerance(rewards.dtype))
     return ValueIterationResult(values, q_values, jnp.asarray(n_sweeps, jnp.int32), residual, converged)

@@ -17,9 +17,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["TabularMDP", "mdp_from_dense", "mdp_from_successors", "dense_transitions"]
+__all__ = ["ROW_SUM_TOLERANCE", "TabularMDP", "mdp_from_dense", "mdp_from_successors", "dense_transitions"]
 
-_ROW_SUM_TOLERANCE = 1e-6
+# How far a transition row may sum from 1 (float rounding in users' files).
+ROW_SUM_TOLERANCE = 1e-6
 
 
 class TabularMDP(NamedTuple):
@@ -132,7 +133,7 @@ def mdp_from_successors(next_state, prob, rewards, terminal, gamma) -> TabularMD
     rewards_array = _as_finite_float_array(rewards, "rewards", shape=(n_states,))
     terminal_mask = _validate_terminal(terminal, n_states)
     row_sums = prob_array.sum(axis=-1)
-    bad_rows = (np.abs(row_sums - 1.0) > _ROW_SUM_TOLERANCE) & ~terminal_mask[:, None]
+    bad_rows = (np.abs(row_sums - 1.0) > ROW_SUM_TOLERANCE) & ~terminal_mask[:, None]
     if np.any(bad_rows):
         s, a = np.argwhere(bad_rows)[0]
         raise ValueError(f"prob rows must sum to 1: row (state {s}, action {a}) sums to {row_sums[s, a]:.6g}")

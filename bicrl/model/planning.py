@@ -27,7 +27,9 @@ from bicrl.model.mdp import TabularMDP
 __all__ = [
     "ValueIterationResult",
     "bellman_q_values",
+    "bellman_sweep",
     "constrained_rewards",
+    "convergence_threshold",
     "default_tolerance",
     "value_iteration",
     "DEFAULT_MAX_ITERATIONS",
@@ -105,6 +107,23 @@ def default_tolerance(dtype) -> float:
     return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-6
 
 
+def bellman_sweep(mdp: TabularMDP, rewards, values):
+    """One sweep of value iteration: ``(max_a Q, Q)`` with ``Q = bellman_q_values(mdp, rewards, values)``.
+
+    Returns
+    -------
+    new_values : Array, shape (S,)
+    q_values : Array, shape (S, A)
+    """
+    q_values = bellman_q_values(mdp, rewards, values)
+    return jnp.max(q_values, axis=-1), q_values
+
+
+def convergence_threshold(values, tolerance: float):
+    """The residual at which value iteration stops: ``tolerance * (1 + max_s |V(s)|)``."""
+    return tolerance * (1.0 + jnp.max(jnp.abs(values)))
+
+
 def value_iteration(
     mdp: TabularMDP,
     rewards,
@@ -139,25 +158,19 @@ def value_iteration(
         tolerance = default_tolerance(rewards.dtype)
     values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
 
-    def sweep(values):
-        q_values = bellman_q_values(mdp, rewards, values)
-        new_values = jnp.max(q_values, axis=-1)
-        return new_values, q_values
-
     def not_done(carry):
         values, q_values, iteration, residual = carry
-        threshold = tolerance * (1.0 + jnp.max(jnp.abs(values)))
-        return (residual > threshold) & (iteration < max_iterations)
+        return (residual > convergence_threshold(values, tolerance)) & (iteration < max_iterations)
 
     def body(carry):
         values, _, iteration, _ = carry
-        new_values, q_values = sweep(values)
+        new_values, q_values = bellman_sweep(mdp, rewards, values)
         residual = jnp.max(jnp.abs(new_values - values))
         return new_values, q_values, iteration + 1, residual
 
-    first_values, first_q = sweep(values)
+    first_values, first_q = bellman_sweep(mdp, rewards, values)
     first_residual = jnp.max(jnp.abs(first_values - values))
     carry = (first_values, first_q, jnp.asarray(1, jnp.int32), first_residual)
     values, q_values, iterations, residual = lax.while_loop(not_done, body, carry)
-    converged = residual <= tolerance * (1.0 + jnp.max(jnp.abs(values)))
+    converged = residual <= convergence_threshold(values, tolerance)
     return ValueIterationResult(values, q_values, iterations, residual, converged)
