@@ -53,7 +53,7 @@ RESULTS = Path(__file__).parent / "results"
 PAPER_DRAWS = {
     "gridwalk": (4000, 1000),
     "dhmcgibbs": (300, 60),
-    "mixedhmc": (300, 60),
+    "mixedhmc": (60, 60),
     "informed": (400, 80),
     "tempered": (4000, 1000),
     "multiflip": (400, 80),
@@ -66,7 +66,25 @@ SMALL_DRAWS = {
     "tempered": (5000, 1200),
     "multiflip": (3000, 600),
 }
-HMC_WARMUP = (100, 30)
+# Warm-up of the HMC kernels (step-size adaptation), full / quick. MixedHMC takes n or more
+# leapfrog steps per iteration (one sub-trajectory per bit update; from prior draws on the
+# 8 x 10 grid its step size adapts to 0.01 in some chains: ~500 steps), so it gets fewer.
+HMC_WARMUP = {"dhmcgibbs": (100, 30), "mixedhmc": (30, 30)}
+# The rows: every kernel at its defaults, then tuned variants (same draws as their kernel).
+# The penalty is the random-walk kernels' slow direction; the variants show what moving it
+# more often (flip ratio 1), farther (step 3) or by prior draws (penalty_jump) buys.
+RUNS = (
+    *((name, {}) for name in KERNEL_NAMES),
+    ("gridwalk", {"flip_ratio": 1.0, "step_size": 3.0}),
+    ("informed", {"flip_ratio": 1.0, "penalty_jump": 0.5}),
+)
+
+
+def run_label(name, settings):
+    """A row's name: the kernel, and its settings where they differ from the defaults."""
+    if not settings:
+        return name
+    return f"{name} ({' '.join(f'{key}={value:g}' for key, value in settings.items())})"
 
 
 def _simulate(environment, constraints, penalty, n_trajectories, seed):
@@ -83,8 +101,8 @@ def _simulate(environment, constraints, penalty, n_trajectories, seed):
 
 def _measure_all(environment, demonstrations, draws, quick, seed, log, **options):
     rows = []
-    for name in KERNEL_NAMES:
-        warmup = HMC_WARMUP[quick] if KERNELS[name].hmc else 0
+    for name, settings in RUNS:
+        warmup = HMC_WARMUP[name][quick] if KERNELS[name].hmc else 0
         started = time.perf_counter()
         row = measure_kernel(
             name,
@@ -96,10 +114,11 @@ def _measure_all(environment, demonstrations, draws, quick, seed, log, **options
             seed=seed,
             init="prior",
             grid_shape=environment.grid_shape,
+            settings=settings,
             **options,
         )
         log(
-            f"  {name}: wall {row.wall_s:.1f} s, min ESS {row.min_ess_constraints:.0f}, "
+            f"  {run_label(name, settings)}: wall {row.wall_s:.1f} s, min ESS {row.min_ess_constraints:.0f}, "
             f"ESS r_p {row.ess_bulk_penalty:.0f}, R-hat {row.max_rhat:.2f} ({time.perf_counter() - started:.0f} s)"
         )
         rows.append(row)
@@ -121,7 +140,7 @@ def ridge_layouts(n_layouts: int, seed: int):
     return layouts
 
 
-def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_iteration):
+def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_iteration, settings=None):
     """Fraction of 4 chains from prior draws whose final log-likelihood is within ``margin`` of the truth's.
 
     ``per_iteration``: the kernel's log-likelihood evaluations per iteration (for the HMC
@@ -139,6 +158,7 @@ def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_it
         num_warmup=warmup,
         num_chains=4,
         init="prior",
+        **(settings or {}),
     )
     samples = mcmc.get_samples(group_by_chain=True)
     final_constraints = jnp.asarray(samples["constraints"][:, -1])
@@ -156,9 +176,15 @@ def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_it
 
 def _combined_rows(paper, small, escape):
     combined = []
-    for row, small_row in zip(paper, small, strict=True):
+    for (name, settings), row, small_row in zip(RUNS, paper, small, strict=True):
+        label = run_label(name, settings)
         combined.append(
-            {**row._asdict(), "small_max_marginal_error": small_row.max_marginal_error, **escape[row.sampler]}
+            {
+                **row._asdict(),
+                "sampler": label,
+                "small_max_marginal_error": small_row.max_marginal_error,
+                **escape[label],
+            }
         )
     return combined
 
@@ -172,7 +198,7 @@ COMBINED = (
     ("min_ess_per_s", "min ESS/s", "{:.3g}"),
     ("evaluations_per_draw", "evals/draw", "{:.0f}"),
     ("min_ess_per_1k_evaluations", "min ESS/1k evals", "{:.3g}"),
-    ("max_rhat", "max R-hat", "{:.2f}"),
+    ("max_rhat", "max R-hat", "{:.3g}"),
     ("top_m_tpr", "top-6 TPR", "{:.2f}"),
     ("top_m_fpr", "top-6 FPR", "{:.2f}"),
     ("small_max_marginal_error", "max marg. err (3x3)", "{:.3f}"),
@@ -241,7 +267,8 @@ def main():
     layout_demos = [
         _simulate(env, env.true_constraints, -10.0, 40, options.seed + 10 + i) for i, env in enumerate(layouts)
     ]
-    for name, paper_row in zip(KERNEL_NAMES, paper_rows, strict=True):
+    for (name, settings), paper_row in zip(RUNS, paper_rows, strict=True):
+        label = run_label(name, settings)
         fractions = []
         for index, (environment, demonstrations) in enumerate(zip(layouts, layout_demos, strict=True)):
             fraction, gap = ridge_escape(
@@ -252,11 +279,12 @@ def main():
                 options.ridge_margin,
                 options.seed + 100 + index,
                 paper_row.evaluations_per_draw,
+                settings,
             )
             fractions.append(fraction)
-            gaps.setdefault(name, []).append(np.round(gap, 1).tolist())
-        escape[name] = {"ridge_escape": float(np.mean(fractions))}
-        log(f"  {name}: escape {np.mean(fractions):.2f} (final log-lik minus truth's: {gaps[name]})")
+            gaps.setdefault(label, []).append(np.round(gap, 1).tolist())
+        escape[label] = {"ridge_escape": float(np.mean(fractions))}
+        log(f"  {label}: escape {np.mean(fractions):.2f} (final log-lik minus truth's: {gaps[label]})")
 
     rows = _combined_rows(paper_rows, small_rows, escape)
     text = [
@@ -276,7 +304,7 @@ def main():
         markdown_table(small_rows),
         "## Ridge: final log-likelihood minus the truth's, per layout and chain",
         "",
-        *[f"- {name}: {gaps[name]}" for name in KERNEL_NAMES],
+        *[f"- {label}: {gap}" for label, gap in gaps.items()],
         "",
         f"Total benchmark time {time.perf_counter() - started:.0f} s.",
         "",
@@ -287,9 +315,9 @@ def main():
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
     for problem, problem_rows in (("paper", paper_rows), ("small", small_rows)):
-        for row in problem_rows:
+        for (name, settings), row in zip(RUNS, problem_rows, strict=True):
             values = [f"{v:.6g}" if isinstance(v, float) else v for v in row]
-            writer.writerow([problem, *values, f"{escape[row.sampler]['ridge_escape']:.3g}"])
+            writer.writerow([problem, *values, f"{escape[run_label(name, settings)]['ridge_escape']:.3g}"])
     atomic_write(out.with_suffix(".md"), lambda temporary: temporary.write_text(markdown, encoding="utf-8"))
     atomic_write(out.with_suffix(".csv"), lambda temporary: temporary.write_text(buffer.getvalue(), encoding="utf-8"))
     print()

@@ -77,22 +77,28 @@ COLUMNS = KernelComparison._fields
 _MARKDOWN = (
     ("sampler", "sampler", "{}"),
     ("draws", "draws x chains", None),
-    ("wall_s", "wall s", "{:.1f}"),
+    ("wall_s", "wall s", "{:.3g}"),
     ("ess_bulk_penalty", "ESS bulk r_p", "{:.0f}"),
     ("ess_tail_penalty", "ESS tail r_p", "{:.0f}"),
     ("min_ess_constraints", "min ESS C", "{:.0f}"),
     ("min_ess_per_s", "min ESS/s", "{:.3g}"),
     ("evaluations_per_draw", "evals/draw", "{:.0f}"),
     ("min_ess_per_1k_evaluations", "min ESS/1k evals", "{:.3g}"),
-    ("max_rhat", "max R-hat", "{:.3f}"),
+    ("max_rhat", "max R-hat", "{:.3g}"),
     ("max_marginal_error", "max marg. err", "{:.3f}"),
     ("top_m_tpr", "top-m TPR", "{:.2f}"),
     ("top_m_fpr", "top-m FPR", "{:.2f}"),
 )
 
 
-def _settings_text(settings: dict) -> str:
-    return " ".join(f"{key}={value}" for key, value in settings.items() if key != "init")
+def _settings_text(name: str, settings: dict) -> str:
+    """The settings that differ from the kernel's defaults (``init`` aside), as ``key=value``."""
+    from bicrl.samplers.registry import recorded_settings
+
+    defaults = recorded_settings(name, {})
+    recorded = recorded_settings(name, settings)
+    changed = {key: value for key, value in recorded.items() if key != "init" and value != defaults.get(key)}
+    return " ".join(f"{key}={value}" for key, value in changed.items())
 
 
 def _diagnostics(tree, grid_shape):
@@ -235,7 +241,7 @@ def measure_kernel(
         tpr, fpr = metrics["tpr"], metrics["fpr"]
     return KernelComparison(
         sampler=name,
-        settings=_settings_text(settings),
+        settings=_settings_text(name, settings),
         chains=num_chains,
         warmup=warmup,
         draws=num_samples,

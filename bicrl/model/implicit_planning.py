@@ -66,6 +66,7 @@ from bicrl.model.planning import (
     bellman_sweep,
     convergence_threshold,
     default_tolerance,
+    transition_table,
     value_iteration,
 )
 
@@ -110,19 +111,24 @@ def value_iteration_implicit(
     if tolerance is None:
         tolerance = default_tolerance(rewards.dtype)
     initial_values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
+    # The layout is chosen here, where the transitions may still be concrete: inside the
+    # custom_vjp they are traced, and only concrete ones get the merged successor lists.
+    table = transition_table(mdp)
     values, q_values, iterations, residual, converged = _implicit_solve(
-        tolerance, max_iterations, mdp, rewards, initial_values
+        tolerance, max_iterations, mdp, table, rewards, initial_values
     )
     return ValueIterationResult(values, q_values, iterations, lax.stop_gradient(residual), converged)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1))
-def _implicit_solve(tolerance, max_iterations, mdp, rewards, initial_values):
-    return tuple(value_iteration(mdp, rewards, initial_values, tolerance=tolerance, max_iterations=max_iterations))
+def _implicit_solve(tolerance, max_iterations, mdp, table, rewards, initial_values):
+    return tuple(
+        value_iteration(mdp, rewards, initial_values, tolerance=tolerance, max_iterations=max_iterations, table=table)
+    )
 
 
-def _implicit_solve_fwd(tolerance, max_iterations, mdp, rewards, initial_values):
-    outputs = _implicit_solve(tolerance, max_iterations, mdp, rewards, initial_values)
+def _implicit_solve_fwd(tolerance, max_iterations, mdp, table, rewards, initial_values):
+    outputs = _implicit_solve(tolerance, max_iterations, mdp, table, rewards, initial_values)
     values, q_values = outputs[0], outputs[1]
     return outputs, (mdp, values, q_values)
 
@@ -185,7 +191,8 @@ def _implicit_solve_bwd(tolerance, max_iterations, residuals, cotangents):
         terminal=None,
         gamma=g_gamma.astype(mdp.gamma.dtype),
     )
-    return g_mdp, g_rewards, None
+    # The table is a layout of mdp's transitions: their cotangent is all in g_mdp.
+    return g_mdp, None, g_rewards, None
 
 
 _implicit_solve.defvjp(_implicit_solve_fwd, _implicit_solve_bwd)

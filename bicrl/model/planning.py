@@ -13,24 +13,35 @@ it at any reward scale); the error of ``V`` is then at most ``gamma / (1 - gamma
 times that residual. It accepts a warm start (any initial ``V`` converges, the
 backup being a gamma-contraction): the sampler passes the value function of its
 current state, which cuts the number of sweeps several-fold after a one-state change.
+
+A sweep reads the transitions in the layout of :func:`transition_table`: one 1-D gather
+of ``S`` values per successor slot, which XLA fuses with the multiply-adds and the max
+over actions into one loop (an ``(S, A, K)`` gather ran at ~5 ns an element on CPU), with
+the successors of all actions of a state merged into one list when that saves work (a
+gridworld's 4 actions x 3 successors reach 4 states).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from bicrl.model.mdp import TabularMDP
 
 __all__ = [
+    "TransitionTable",
     "ValueIterationResult",
     "bellman_q_values",
     "bellman_sweep",
     "constrained_rewards",
     "convergence_threshold",
     "default_tolerance",
+    "transition_table",
     "value_iteration",
     "DEFAULT_MAX_ITERATIONS",
 ]
@@ -84,7 +95,128 @@ def constrained_rewards(rewards, constraints, penalty):
     return jnp.where(constraints.astype(bool), penalty, rewards).astype(rewards.dtype)
 
 
-def bellman_q_values(mdp: TabularMDP, rewards, values):
+class TransitionTable(NamedTuple):
+    """The transitions laid out for the planner's sweep (:func:`transition_table`).
+
+    ``Q(s, a) = R'(s) + discount(s) * sum_n weights[a, n, s] * V(successors[g, n, s])``
+    with ``g = 0`` when the successor lists are shared by all actions (``G = 1``) and
+    ``g = a`` otherwise (``G = A``). State-major ``(.., S)`` rows make each term one
+    1-D gather of ``S`` values, which XLA fuses with the multiply-adds and the max over
+    actions into a single loop; the ``(S, A, K)`` gather it replaces ran 6-20 times slower
+    on CPU (benchmarks/README.md).
+
+    Attributes
+    ----------
+    successors : Array, shape (G, N, S), int32
+    weights : Array, shape (A, N, S), float
+    """
+
+    successors: jnp.ndarray
+    weights: jnp.ndarray
+
+
+# Shared-successor tables of concrete MDPs (built on the host once): (next_state, prob, table).
+_SHARED_TABLES: list = []
+_SHARED_TABLES_KEPT = 8
+# Beyond this many gather-and-multiply terms per sweep the unrolled sweep would compile
+# slowly; the planner then uses one (S, A, K) gather instead.
+MAX_UNROLLED_TERMS = 512
+
+
+def transition_table(mdp: TabularMDP) -> TransitionTable:
+    """The planner's layout of ``mdp``'s transitions (see :class:`TransitionTable`).
+
+    When ``next_state`` and ``prob`` are concrete arrays (not traced: the sampler's case,
+    whose MDP is a constant of the compiled loop), the successors of all actions of a
+    state are merged into one list, built once on the host and cached, if that means
+    fewer terms: a gridworld's 4 actions x 3 successors share 4 states, so a sweep does
+    4 gathers instead of 12. Traced transitions (differentiated, or vmapped over MDPs)
+    use the per-action lists, transposed in the graph. The two layouts sum the same
+    terms in a different order (results agree to rounding).
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+
+    Returns
+    -------
+    TransitionTable
+    """
+    next_state, prob = mdp.next_state, mdp.prob
+    concrete = not isinstance(next_state, jax.core.Tracer) and not isinstance(prob, jax.core.Tracer)
+    if concrete:
+        cached = next((table for ns, pr, table in _SHARED_TABLES if ns is next_state and pr is prob), False)
+        if cached is False:
+            cached = _shared_successor_table(np.asarray(next_state), np.asarray(prob))
+            _SHARED_TABLES.append((next_state, prob, cached))
+            del _SHARED_TABLES[:-_SHARED_TABLES_KEPT]
+        if cached is not None:
+            # Kept as numpy, made a JAX array here: inside a trace it becomes a constant of
+            # that trace (a cached JAX array made in one trace would leak into the next).
+            successors, weights = cached
+            return TransitionTable(jnp.asarray(successors), jnp.asarray(weights, dtype=jnp.asarray(prob).dtype))
+    return TransitionTable(jnp.transpose(next_state, (1, 2, 0)), jnp.transpose(prob, (1, 2, 0)))
+
+
+def _shared_successor_table(next_state: np.ndarray, prob: np.ndarray):
+    """``(successors (1, N, S), weights (A, N, S))`` merging each state's actions, or None if no cheaper."""
+    n_states, n_actions, n_successors = next_state.shape
+    flat = next_state.reshape(n_states, -1).astype(np.int64)
+    flat_prob = prob.reshape(n_states, -1)
+    # Zero-probability entries (padding) get the sentinel n_states and sort last.
+    keyed = np.sort(np.where(flat_prob > 0, flat, n_states), axis=1)
+    is_first = np.ones(keyed.shape, bool)
+    is_first[:, 1:] = keyed[:, 1:] != keyed[:, :-1]
+    is_first &= keyed < n_states
+    counts = is_first.sum(axis=1)
+    width = max(int(counts.max(initial=0)), 1)
+    # Cost in gathers and multiply-adds, shared lists vs per-action lists.
+    if width * (n_actions + 1) >= 2 * n_actions * n_successors:
+        return None
+    rank = np.cumsum(is_first, axis=1) - 1
+    rows, columns = np.nonzero(is_first)
+    successors = np.zeros((n_states, width), np.int64)
+    successors[rows, rank[rows, columns]] = keyed[rows, columns]
+    # Where each (s, a, k) successor sits in its state's merged list.
+    positions = np.zeros(flat.shape, np.int64)
+    for slot in range(width):
+        positions = np.where((successors[:, slot : slot + 1] == flat) & (slot < counts[:, None]), slot, positions)
+    weights = np.zeros((n_states, n_actions, width), np.float64)
+    state_index, entry = np.nonzero(flat_prob > 0)
+    np.add.at(
+        weights, (state_index, entry // n_successors, positions[state_index, entry]), flat_prob[state_index, entry]
+    )
+    return successors.T[None].astype(np.int32), np.transpose(weights, (1, 2, 0))
+
+
+def _action_values(mdp: TabularMDP, table: TransitionTable, rewards, values):
+    """``[Q(., a) for a]``: the Bellman backup, one (S,) array per action."""
+    n_groups, width, _ = table.successors.shape
+    n_actions = table.weights.shape[0]
+    if n_actions * width > MAX_UNROLLED_TERMS:
+        gathered = values[table.successors]  # (G, N, S)
+        expected = jnp.sum(table.weights * gathered, axis=1)  # (A, S)
+        return [_backup(mdp, rewards, expected[a]) for a in range(n_actions)]
+    # promise_in_bounds: ids were checked when the MDP was built; no clamp in the loop.
+    gathered = [
+        [values.at[table.successors[g, n]].get(mode="promise_in_bounds") for n in range(width)] for g in range(n_groups)
+    ]
+    q_values = []
+    for a in range(n_actions):
+        row = gathered[0 if n_groups == 1 else a]
+        expected = table.weights[a, 0] * row[0]
+        for n in range(1, width):
+            expected = expected + table.weights[a, n] * row[n]
+        q_values.append(_backup(mdp, rewards, expected))
+    return q_values
+
+
+def _backup(mdp: TabularMDP, rewards, expected_next_value):
+    # where, not a zero discount: a terminal state's Q is its reward exactly, whatever V.
+    return rewards + jnp.where(mdp.terminal, 0.0, mdp.gamma * expected_next_value)
+
+
+def bellman_q_values(mdp: TabularMDP, rewards, values, table: TransitionTable | None = None):
     """One Bellman backup ``Q = R' + gamma * P V`` (no future for terminal states).
 
     Parameters
@@ -92,14 +224,15 @@ def bellman_q_values(mdp: TabularMDP, rewards, values):
     mdp : TabularMDP
     rewards : Array, shape (S,)
     values : Array, shape (S,)
+    table : TransitionTable, optional
+        ``transition_table(mdp)``, when the caller has it already.
 
     Returns
     -------
     q_values : Array, shape (S, A)
     """
-    expected_next_value = jnp.sum(mdp.prob * values[mdp.next_state], axis=-1)
-    future = jnp.where(mdp.terminal[:, None], 0.0, mdp.gamma * expected_next_value)
-    return rewards[:, None] + future
+    table = transition_table(mdp) if table is None else table
+    return jnp.stack(_action_values(mdp, table, rewards, values), axis=-1)
 
 
 def default_tolerance(dtype) -> float:
@@ -107,7 +240,7 @@ def default_tolerance(dtype) -> float:
     return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-6
 
 
-def bellman_sweep(mdp: TabularMDP, rewards, values):
+def bellman_sweep(mdp: TabularMDP, rewards, values, table: TransitionTable | None = None):
     """One sweep of value iteration: ``(max_a Q, Q)`` with ``Q = bellman_q_values(mdp, rewards, values)``.
 
     Returns
@@ -115,8 +248,14 @@ def bellman_sweep(mdp: TabularMDP, rewards, values):
     new_values : Array, shape (S,)
     q_values : Array, shape (S, A)
     """
-    q_values = bellman_q_values(mdp, rewards, values)
-    return jnp.max(q_values, axis=-1), q_values
+    table = transition_table(mdp) if table is None else table
+    q_values = _action_values(mdp, table, rewards, values)
+    return functools.reduce(jnp.maximum, q_values), jnp.stack(q_values, axis=-1)
+
+
+def _max_action_value(mdp: TabularMDP, table: TransitionTable, rewards, values):
+    """``max_a Q(., a)`` without forming ``Q``: the value-iteration loop's sweep."""
+    return functools.reduce(jnp.maximum, _action_values(mdp, table, rewards, values))
 
 
 def convergence_threshold(values, tolerance: float):
@@ -130,6 +269,7 @@ def value_iteration(
     initial_values=None,
     tolerance: float | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    table: TransitionTable | None = None,
 ) -> ValueIterationResult:
     """Solve ``V = max_a Q(., a)`` by value iteration, optionally warm-started.
 
@@ -148,6 +288,8 @@ def value_iteration(
         reward dtype by default.
     max_iterations : int
         Sweeps after which to give up; ``converged`` is then False.
+    table : TransitionTable, optional
+        ``transition_table(mdp)``, when the caller has it already.
 
     Returns
     -------
@@ -158,19 +300,22 @@ def value_iteration(
         tolerance = default_tolerance(rewards.dtype)
     values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
 
+    table = transition_table(mdp) if table is None else table
+
+    # The loop carries V only (Q, an (S, A) array, is formed once after it, from the
+    # value function before the last sweep).
     def not_done(carry):
-        values, q_values, iteration, residual = carry
+        _, values, iteration, residual = carry
         return (residual > convergence_threshold(values, tolerance)) & (iteration < max_iterations)
 
     def body(carry):
-        values, _, iteration, _ = carry
-        new_values, q_values = bellman_sweep(mdp, rewards, values)
-        residual = jnp.max(jnp.abs(new_values - values))
-        return new_values, q_values, iteration + 1, residual
+        _, values, iteration, _ = carry
+        new_values = _max_action_value(mdp, table, rewards, values)
+        return values, new_values, iteration + 1, jnp.max(jnp.abs(new_values - values))
 
-    first_values, first_q = bellman_sweep(mdp, rewards, values)
-    first_residual = jnp.max(jnp.abs(first_values - values))
-    carry = (first_values, first_q, jnp.asarray(1, jnp.int32), first_residual)
-    values, q_values, iterations, residual = lax.while_loop(not_done, body, carry)
+    first_values = _max_action_value(mdp, table, rewards, values)
+    carry = (values, first_values, jnp.asarray(1, jnp.int32), jnp.max(jnp.abs(first_values - values)))
+    previous_values, values, iterations, residual = lax.while_loop(not_done, body, carry)
+    q_values = bellman_q_values(mdp, rewards, previous_values, table)
     converged = residual <= convergence_threshold(values, tolerance)
     return ValueIterationResult(values, q_values, iterations, residual, converged)

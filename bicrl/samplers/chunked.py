@@ -11,7 +11,10 @@ any :class:`~numpyro.infer.mcmc.MCMCKernel`, but runs the kernel in chunks of
 per ``(chunk_size, fields)`` and reused by every chunk and every later ``run`` on the same
 arguments. Between chunks it updates the progress bar, calls ``chunk_callback`` (the
 checkpoints of ``bicrl infer --checkpoint-every``) and can be interrupted with Ctrl-C
-without losing the draws already made.
+without losing the draws already made. Each chunk is queued (dispatch is asynchronous)
+before the previous one's draws are fetched, so that this host work overlaps the
+device's: the 4000 steps of the paper's workload in 10 chunks cost what one chunk costs
+(benchmarks/paper_workload.py; the serial loop added ~1.5 ms a chunk).
 
 A step does the same arithmetic whatever the chunking, so the draws do not depend on
 ``chunk_size`` (tested), and a run resumed from a checkpoint (:meth:`ChunkedMCMC.resume_from`)
@@ -21,16 +24,17 @@ Several chains (``chain_method``):
 
 - ``"vectorized"``: the kernel gets a batch (kernels such as :class:`~bicrl.samplers.GridWalk`
   vectorise themselves). Good on accelerators; on CPU a batch of value-iteration solves runs
-  until its slowest member converges and XLA's batched gathers are slow, so that 4 chains
-  cost ~9x one chain there (benchmarks/chains.py).
-- ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains ~4x one
-  chain on one CPU device).
-- ``"parallel"``: ``pmap`` over the local devices, each device running its share of the
-  chains (``lax.map`` on CPU, ``vmap`` on accelerators); any number of chains (the devices
-  used are the largest divisor of the chain count that there are devices for). On CPU, JAX
-  sees one device unless ``numpyro.set_host_device_count(n)`` (or
-  ``XLA_FLAGS=--xla_force_host_platform_device_count=n``) ran before JAX started; ``bicrl
-  infer --chains`` does that.
+  until its slowest member converges, so that 4 chains cost ~6x one chain there
+  (benchmarks/chains.py).
+- ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains ~3.5x
+  one chain on one CPU device).
+- ``"parallel"``: the chain axis sharded over the local devices (``jax.shard_map`` in one
+  ``jit``), each device running its share of the chains (``lax.map`` on CPU, ``vmap`` on
+  accelerators); any number of chains (the devices used are the largest divisor of the
+  chain count that there are devices for). On 2 CPU cores seen as 2 devices, 4 chains cost
+  ~2.3x one chain. On CPU, JAX sees one device unless ``numpyro.set_host_device_count(n)``
+  (or ``XLA_FLAGS=--xla_force_host_platform_device_count=n``) ran before JAX started;
+  ``bicrl infer --chains`` does that.
 - a callable such as ``jax.vmap`` maps the one-chain chunk (NumPyro's Gibbs-type kernels
   refuse ``"vectorized"``).
 
@@ -223,7 +227,7 @@ class ChunkedMCMC(MCMC):
             return function
         if callable(self.chain_method):
             return self.chain_method(function)
-        # "sequential" ("parallel" maps inside pmap, see _chunk_function)
+        # "sequential" ("parallel" maps inside shard_map, see _chunk_function)
         return _sequential_map(function)
 
     def _initial_state(self, rng_key, init_params, args, kwargs):
@@ -294,16 +298,21 @@ class ChunkedMCMC(MCMC):
             return lax.fori_loop(0, n_steps, body, (state, buffer))
 
         if self.chain_method == "parallel" and self.num_chains > 1:
-            # pmap compiles itself; n_steps must reach every device as an argument.
+            # The chain axis sharded over a mesh of devices, each mapping its own chains: the
+            # state stays sharded from chunk to chunk (a pmap needed eager reshapes of every
+            # state leaf around each call, ~5 ms a chunk).
             groups = _device_groups(self.num_chains)
+            mesh = jax.sharding.Mesh(np.asarray(jax.local_devices()[:groups]), ("chains",))
             per_device = _sequential_map if jax.default_backend() == "cpu" else jax.vmap
-            mapped = jax.pmap(
-                lambda states, n_steps: per_device(lambda s: one_chunk(s, n_steps))(states), in_axes=(0, None)
+            chains = jax.sharding.PartitionSpec("chains")
+            mapped = jax.shard_map(
+                lambda states, n_steps: per_device(lambda s: one_chunk(s, n_steps))(states),
+                mesh=mesh,
+                in_specs=(chains, jax.sharding.PartitionSpec()),
+                out_specs=chains,
+                check_vma=False,
             )
-
-            def function(state, n_steps):
-                grouped = jax.tree.map(lambda leaf: leaf.reshape(groups, -1, *leaf.shape[1:]), state)
-                return jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), mapped(grouped, n_steps))
+            function = jax.jit(mapped)
 
         else:
             # n_steps is a tracer closed over by the mapped function: unbatched, one trip count.
@@ -356,10 +365,24 @@ class ChunkedMCMC(MCMC):
         function = self._chunk_function(args, kwargs, collect_fields, remove_sites, chunk_size)
         bar = self._progress_bar(upper, steps_done)
         committed = (state, draws, steps_done)
+        # The previous run's draws are replaced at the end; released now, they do not add
+        # to this run's peak memory.
+        self._states = self._states_flat = None
+
+        def dispatch(state, done):
+            # A numpy trip count: a jnp scalar would cost an eager dispatch per chunk.
+            n_steps = min(chunk_size, upper - done)
+            return function(state, np.asarray(n_steps, np.int32)), n_steps
+
         try:
-            while steps_done < upper:
-                n_steps = min(chunk_size, upper - steps_done)
-                new_state, buffer = function(state, jnp.asarray(n_steps, jnp.int32))
+            in_flight = dispatch(state, steps_done) if steps_done < upper else None
+            while in_flight is not None:
+                (new_state, buffer), n_steps = in_flight
+                # The next chunk is queued before this one's draws are fetched, so that the
+                # host's work between chunks overlaps the device's (dispatch is asynchronous);
+                # an interrupted run drops the queued chunk.
+                finished = steps_done + n_steps
+                in_flight = dispatch(new_state, finished) if finished < upper else None
                 kept_from = max(lower - steps_done, 0)
                 new_draws = draws
                 if kept_from < n_steps:
@@ -369,7 +392,7 @@ class ChunkedMCMC(MCMC):
                     new_draws = draws + [block]
                 jax.block_until_ready(new_state)
                 # One assignment, so that Ctrl-C leaves either the old or the new chunk, never half.
-                committed = (new_state, new_draws, steps_done + n_steps)
+                committed = (new_state, new_draws, finished)
                 state, draws, steps_done = committed
                 if bar is not None:
                     bar.update(n_steps)
@@ -420,7 +443,11 @@ class ChunkedMCMC(MCMC):
         return _concatenate_blocks(draws, collect_fields)
 
     def _store(self, state, draws, collect_fields):
-        merged = jax.tree.map(jnp.asarray, _concatenate_blocks(draws, collect_fields))
+        merged = _concatenate_blocks(draws, collect_fields)
+        # The chunks' host blocks go before the device copy is made, so that a run's draws
+        # are held at most twice (100 x 100 grid, 4000 draws: 160 MB of constraints each).
+        draws.clear()
+        merged = jax.tree.map(jnp.asarray, merged)
         if not merged:
             merged = {name: None for name in collect_fields}
         self._last_state = state

@@ -19,13 +19,21 @@ log joint (value iteration did not converge) gets zero proposal weight and is ne
 accepted.
 
 A penalty move (chosen with probability ``1 / (flip_ratio + 1)``, as in Grid Walk) is a
-Gaussian random-walk Metropolis step on ``penalty``; its batch evaluates the proposed
-point and its ``n`` neighbours, which become the cache when it is accepted. With a
+Gaussian random-walk Metropolis step on ``penalty`` (optionally, with probability
+``penalty_jump``, an independent draw from the penalty's prior); its batch evaluates the
+proposed point and its ``n`` neighbours, which become the cache when it is accepted. With a
 hierarchical ``Beta(a, b)`` constraint prior, every step first redraws
 ``constraint_probability`` from its conjugate conditional (a Gibbs step, as in Grid Walk).
 
 :class:`InformedMultiFlip` (registry name ``multiflip``) uses the same batch for a
 product proposal that flips many bits per move, each with its scaled Gibbs probability.
+
+Cost: one batch of ``n + 1`` solves per step, all chains' batches flattened into one
+``vmap`` (a ``vmap`` nested in the chains' one is ten times slower on XLA's CPU). On a CPU
+the solves are compute-bound, so a step costs about ``n / 2`` Grid-Walk steps (42 on the
+paper's 8 x 10 grid, 2 cores; the batch runs until its slowest member converges); on an
+accelerator the batch is nearly free, which is where this kernel is meant to pay off (see
+``benchmarks/compare_kernels.py``).
 
 The kernels cache the neighbours' *log-likelihoods*; their priors come from the closed
 form of a one-bit change of the plate of Bernoullis (:func:`~bicrl.samplers.density.bit_log_priors`),

@@ -150,7 +150,11 @@ def test_forward_equals_value_iteration(mdp, constraints, warm):
     expected = value_iteration(mdp, rewards, initial_values)
     for solver in (value_iteration_implicit, jax.jit(value_iteration_implicit)):
         result = solver(mdp, rewards, initial_values)
-        for field in expected._fields:
+        # The same sweeps; under custom_vjp the transitions are traced, so the planner sums
+        # each action's successors instead of the shared lists (a different rounding order).
+        for field in ("values", "q_values", "residual"):
+            np.testing.assert_allclose(getattr(result, field), getattr(expected, field), rtol=1e-13, atol=1e-13)
+        for field in ("iterations", "converged"):
             np.testing.assert_array_equal(getattr(result, field), getattr(expected, field), err_msg=field)
     assert bool(expected.converged)
 
