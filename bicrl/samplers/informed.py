@@ -48,21 +48,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
-from numpyro.infer.mcmc import MCMCKernel
-from numpyro.util import is_prng_key
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
+from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import (
     bit_log_priors,
-    check_finite_start,
     conjugate_probability,
-    evaluate_batch,
-    find_beta_prior,
-    penalty_prior_of,
     propose_penalty,
     validate_penalty_jump,
 )
-from bicrl.samplers.initialization import INIT_STRATEGIES, initial_latent_values
+from bicrl.samplers.initialization import INIT_STRATEGIES
 
 __all__ = [
     "InformedFlip",
@@ -171,7 +166,7 @@ class _MovePlan(NamedTuple):
     key_next: jnp.ndarray
 
 
-class InformedFlip(MCMCKernel):
+class InformedFlip(ChainBatchedKernel):
     """Locally balanced single-bit flips with an exact MH correction, plus Grid-Walk penalty moves.
 
     Parameters
@@ -198,8 +193,6 @@ class InformedFlip(MCMCKernel):
     >>> mcmc.run(jax.random.key(0), mdp, demonstrations, beta=1.0)  # doctest: +SKIP
     """
 
-    sample_field = "z"
-
     def __init__(
         self,
         model=bicrl_model,
@@ -225,17 +218,6 @@ class InformedFlip(MCMCKernel):
         self._beta_prior = None
         self._penalty_prior = None
 
-    @property
-    def model(self):
-        return self._model
-
-    def _evaluate_chains(self, params, warm_starts, model_args, model_kwargs):
-        """Evaluate ``(C, P)`` points (chains x points per chain) in one flat batch of solves."""
-        n_chains, n_points = warm_starts.shape[:2]
-        flat = jax.tree.map(lambda x: x.reshape(n_chains * n_points, *x.shape[2:]), (params, warm_starts))
-        parts = evaluate_batch(self._model, model_args, model_kwargs, *flat)
-        return jax.tree.map(lambda x: x.reshape(n_chains, n_points, *x.shape[1:]), parts)
-
     def _neighbourhoods(self, z, centre_warm, neighbour_warm, model_args, model_kwargs):
         """Every chain's ``z`` and its n one-bit neighbours, in one batch of ``C (n + 1)`` solves.
 
@@ -259,35 +241,8 @@ class InformedFlip(MCMCKernel):
         warm_starts = jnp.concatenate([centre_warm[:, None], neighbour_warm], axis=1)
         return self._evaluate_chains(params, warm_starts, model_args, model_kwargs)
 
-    def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
-        self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, type(self).__name__)
-        self._penalty_prior = penalty_prior_of(self._model, model_args, model_kwargs)
-        single_chain = is_prng_key(rng_key)
-        keys = rng_key[None] if single_chain else rng_key
-        if init_params is not None and single_chain:
-            init_params = jax.tree.map(lambda x: jnp.asarray(x)[None], init_params)
-        # Jitted: run eagerly, the cold solves and the prior trace would dispatch op by op.
-        state = jax.jit(lambda keys, params: self._init_chains(keys, params, model_args, model_kwargs))(
-            keys, init_params
-        )
-        if single_chain:
-            state = jax.tree.map(lambda x: x[0], state)
-            self._sample_fn = self._sample_one
-        else:
-            # chain_method="vectorized": a batch of keys; the kernel batches its chains itself.
-            self._sample_fn = self._sample_chains
-        check_finite_start(state.potential_energy)
-        return state
-
     def _init_chains(self, keys, init_params, model_args, model_kwargs):
-        # The same split as GridWalk's, so that one key gives one start for both kernels.
-        key_init, key_state = jax.vmap(jax.random.split, out_axes=1)(keys)
-        if init_params is None:
-            init_params = jax.vmap(
-                lambda key: initial_latent_values(key, self._model, model_args, model_kwargs, self.init_strategy)
-            )(key_init)
-        z = {name: jnp.asarray(value) for name, value in init_params.items()}
-        z[CONSTRAINTS_SITE] = z[CONSTRAINTS_SITE].astype(jnp.int32)
+        z, key_state = self._starting_points(keys, init_params, model_args, model_kwargs)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
         n_chains, n_states = z[CONSTRAINTS_SITE].shape
         cold_start = jnp.zeros((n_chains, 1, n_states), mdp.rewards.dtype)
@@ -319,13 +274,6 @@ class InformedFlip(MCMCKernel):
             map_potential_energy=-log_joint,
             rng_key=key_state,
         )
-
-    def sample(self, state, model_args, model_kwargs):
-        return self._sample_fn(state, model_args, model_kwargs)
-
-    def _sample_one(self, state, model_args, model_kwargs):
-        states = jax.tree.map(lambda x: x[None], state)
-        return jax.tree.map(lambda x: x[0], self._sample_chains(states, model_args, model_kwargs))
 
     def _sample_chains(self, states, model_args, model_kwargs):
         """One step of every chain (leading chain dim); all solves in one flat batch."""
