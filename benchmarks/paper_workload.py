@@ -11,9 +11,10 @@ Measured in one process (medians over repeats):
 - the same steps of the kernel in a hand-written jitted ``lax.scan`` (what the NumPyro
   machinery is compared with), and plain ``numpyro.infer.MCMC.run`` (which compiles again
   on every run);
-- one warm-started value-iteration solve in the library (from the current state's V, after
-  a random one-bit flip or a penalty move, mixed 20:1 as Grid Walk proposes them), and one
-  cold solve in plain numpy (dense, vectorised);
+- one warm-started value-iteration solve in the library, from the states a continuation of
+  the chain visits (each from its own V, after a random one-bit flip or a penalty move,
+  mixed 20:1 as Grid Walk proposes them: the solves the chain makes), and one cold solve in
+  plain numpy (dense, vectorised);
 - ``bicrl demo`` end to end (import, compile, sample, write, plot) in a subprocess.
 
 Writes ``benchmarks/results/paper_workload.{csv,md}``.
@@ -50,10 +51,15 @@ from workloads import (  # noqa: E402
 )
 
 
-def warm_solve_seconds(mdp, constraints, penalty, repeats: int, flip_ratio: float = 20.0) -> float:
-    """Median time of one warm-started solve for Grid-Walk-like proposals from (constraints, penalty)."""
-    n = 4000
-    values = value_iteration(mdp, constrained_rewards(mdp.rewards, constraints, penalty)).values
+def warm_solve_seconds(mdp, constraints, penalties, values, repeats: int, flip_ratio: float = 20.0) -> float:
+    """Median time of one warm-started solve, from the chain's own states, for Grid-Walk-like proposals.
+
+    ``constraints`` (n, S), ``penalties`` (n,) and ``values`` (n, S) are the states a timed
+    run visited, with their value functions: solve ``i`` starts from ``values[i]`` and
+    solves a random one-bit flip or penalty move (20:1) of state ``i``, which is the solve
+    that step ``i + 1`` of the chain makes.
+    """
+    n = constraints.shape[0]
     key_site, key_kind, key_noise = jax.random.split(jax.random.key(0), 3)
     sites = jax.random.randint(key_site, (n,), 0, mdp.n_states)
     is_flip = jax.random.uniform(key_kind, (n,)) < flip_ratio / (flip_ratio + 1)
@@ -62,12 +68,12 @@ def warm_solve_seconds(mdp, constraints, penalty, repeats: int, flip_ratio: floa
     @jax.jit
     def solves():
         def body(total, inputs):
-            site, flip, step = inputs
-            proposal = jnp.where(flip, constraints.at[site].set(1 - constraints[site]), constraints)
+            current, penalty, warm, site, flip, step = inputs
+            proposal = jnp.where(flip, current.at[site].set(1 - current[site]), current)
             rewards = constrained_rewards(mdp.rewards, proposal, jnp.where(flip, penalty, penalty + step))
-            return total + value_iteration(mdp, rewards, values).values[0], None
+            return total + value_iteration(mdp, rewards, warm).values[0], None
 
-        return jax.lax.scan(body, 0.0, (sites, is_flip, noise))[0]
+        return jax.lax.scan(body, 0.0, (constraints, penalties, values, sites, is_flip, noise))[0]
 
     solves()
     return median_seconds(solves, repeats) / n
@@ -131,8 +137,17 @@ def main():
 
     numpyro_run = median_seconds(plain_numpyro, max(1, options.repeats // 2))
 
-    map_state = mcmc.last_state.map_z
-    warm_solve = warm_solve_seconds(mdp, map_state["constraints"], map_state["penalty"], options.repeats)
+    # The states of one more continuation, with their value functions: the solves it made.
+    mcmc.post_warmup_state = mcmc.last_state
+    mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("value_function",), beta=PAPER_BETA)
+    visited = mcmc.get_samples()
+    warm_solve = warm_solve_seconds(
+        mdp,
+        visited["constraints"],
+        visited["penalty"],
+        mcmc.get_extra_fields()["value_function"],
+        options.repeats,
+    )
     truth = jnp.asarray(environment.true_constraints, jnp.int32)
     rewards = np.asarray(constrained_rewards(mdp.rewards, truth, -10.0), np.float64)
     dense = dense_transitions(mdp).reshape(mdp.n_states * mdp.n_actions, mdp.n_states)

@@ -26,13 +26,13 @@ Several chains (``chain_method``):
   vectorise themselves). Good on accelerators; on CPU a batch of value-iteration solves runs
   until its slowest member converges, so that 4 chains cost ~6x one chain there
   (benchmarks/chains.py).
-- ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains ~3.5x
-  one chain on one CPU device).
+- ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains
+  3.5-3.9x one chain on one CPU device).
 - ``"parallel"``: the chain axis sharded over the local devices (``jax.shard_map`` in one
   ``jit``), each device running its share of the chains (``lax.map`` on CPU, ``vmap`` on
   accelerators); any number of chains (the devices used are the largest divisor of the
   chain count that there are devices for). On 2 CPU cores seen as 2 devices, 4 chains cost
-  ~2.3x one chain. On CPU, JAX sees one device unless ``numpyro.set_host_device_count(n)``
+  2.3-2.7x one chain. On CPU, JAX sees one device unless ``numpyro.set_host_device_count(n)``
   (or ``XLA_FLAGS=--xla_force_host_platform_device_count=n``) ran before JAX started;
   ``bicrl infer --chains`` does that.
 - a callable such as ``jax.vmap`` maps the one-chain chunk (NumPyro's Gibbs-type kernels
