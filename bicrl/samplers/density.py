@@ -36,6 +36,7 @@ __all__ = [
     "penalty_prior_of",
     "propose_penalty",
     "split_log_density",
+    "validate_move_settings",
     "validate_penalty_jump",
 ]
 
@@ -172,6 +173,23 @@ def penalty_prior_of(model, model_args, model_kwargs):
     """The prior distribution of the model's ``penalty`` site (from a seeded trace)."""
     trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
     return trace[PENALTY_SITE]["fn"]
+
+
+def validate_move_settings(flip_ratio, step_size) -> tuple[float, float]:
+    """Check Grid Walk's move settings (constraint moves per penalty move, penalty step); return them as floats.
+
+    Raises
+    ------
+    ValueError
+        Unless both are finite and > 0.
+    """
+    flip_ratio = float(flip_ratio)
+    step_size = float(step_size)
+    if not (np.isfinite(flip_ratio) and flip_ratio > 0):
+        raise ValueError(f"flip_ratio must be finite and > 0, got {flip_ratio}")
+    if not (np.isfinite(step_size) and step_size > 0):
+        raise ValueError(f"step_size must be finite and > 0, got {step_size}")
+    return flip_ratio, step_size
 
 
 def validate_penalty_jump(penalty_jump) -> float:

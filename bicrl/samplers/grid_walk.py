@@ -34,7 +34,8 @@ from bicrl.model.bicrl_model import (
     VALUE_FUNCTION_SITE,
     bicrl_model,
 )
-from bicrl.samplers.initialization import INIT_STRATEGIES, initial_latent_values
+from bicrl.samplers.density import validate_move_settings
+from bicrl.samplers.initialization import initial_latent_values, validate_init_strategy
 
 __all__ = ["GridWalk", "GridWalkState"]
 
@@ -97,14 +98,8 @@ class GridWalk(MCMCKernel):
     sample_field = "z"
 
     def __init__(self, model=bicrl_model, flip_ratio: float = 20.0, step_size: float = 1.0, init: str = "all_off"):
-        flip_ratio = float(flip_ratio)
-        step_size = float(step_size)
-        if not (np.isfinite(flip_ratio) and flip_ratio > 0):
-            raise ValueError(f"flip_ratio must be finite and > 0, got {flip_ratio}")
-        if not (np.isfinite(step_size) and step_size > 0):
-            raise ValueError(f"step_size must be finite and > 0, got {step_size}")
-        if init not in INIT_STRATEGIES:
-            raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {init!r}")
+        flip_ratio, step_size = validate_move_settings(flip_ratio, step_size)
+        init = validate_init_strategy(init)
         self._model = model
         self.flip_ratio = flip_ratio
         self.step_size = step_size

@@ -35,7 +35,7 @@ from numpyro.infer import HMC, NUTS, DiscreteHMCGibbs, MixedHMC
 from numpyro.infer.mcmc import MCMCKernel
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, bicrl_model
-from bicrl.samplers.initialization import INIT_STRATEGIES, initial_latent_values
+from bicrl.samplers.initialization import initial_latent_values, validate_init_strategy
 
 __all__ = ["HMCAdapter", "HMCAdapterState", "discrete_hmc_gibbs", "mixed_hmc", "continuous_transforms"]
 
@@ -88,10 +88,8 @@ class HMCAdapter(MCMCKernel):
     def __init__(self, kernel, init: str = "all_off"):
         if not isinstance(kernel, MCMCKernel):
             raise ValueError(f"kernel must be a numpyro MCMCKernel, got {type(kernel).__name__}")
-        if init not in INIT_STRATEGIES:
-            raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {init!r}")
         self.inner = kernel
-        self.init_strategy = init
+        self.init_strategy = validate_init_strategy(init)
         self._transforms = None
         self._constrain = None
         self._sample_fn = None

@@ -18,7 +18,7 @@ from numpyro import handlers
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 
-__all__ = ["INIT_STRATEGIES", "initial_latent_values"]
+__all__ = ["INIT_STRATEGIES", "initial_latent_values", "validate_init_strategy"]
 
 INIT_STRATEGIES = ("all_off", "prior")
 
@@ -40,8 +40,7 @@ def initial_latent_values(rng_key, model, model_args, model_kwargs, strategy: st
     dict
         Site name -> value (constrained space; ``constraints`` int32 of shape (S,)).
     """
-    if strategy not in INIT_STRATEGIES:
-        raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {strategy!r}")
+    validate_init_strategy(strategy)
     trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
     values = {
         name: site["value"] for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"]
@@ -50,3 +49,16 @@ def initial_latent_values(rng_key, model, model_args, model_kwargs, strategy: st
     if strategy == "all_off":
         values[CONSTRAINTS_SITE] = jnp.zeros_like(values[CONSTRAINTS_SITE])
     return values
+
+
+def validate_init_strategy(init) -> str:
+    """Check a kernel's ``init`` setting; return it.
+
+    Raises
+    ------
+    ValueError
+        Unless it is one of :data:`INIT_STRATEGIES`.
+    """
+    if init not in INIT_STRATEGIES:
+        raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {init!r}")
+    return init

@@ -42,9 +42,10 @@ from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import (
     conjugate_probability,
     propose_penalty,
+    validate_move_settings,
     validate_penalty_jump,
 )
-from bicrl.samplers.initialization import INIT_STRATEGIES
+from bicrl.samplers.initialization import validate_init_strategy
 
 __all__ = [
     "ReplicaExchange",
@@ -199,14 +200,8 @@ class ReplicaExchange(ChainBatchedKernel):
         init: str = "all_off",
         penalty_jump: float = 0.0,
     ):
-        flip_ratio = float(flip_ratio)
-        step_size = float(step_size)
-        if not (np.isfinite(flip_ratio) and flip_ratio > 0):
-            raise ValueError(f"flip_ratio must be finite and > 0, got {flip_ratio}")
-        if not (np.isfinite(step_size) and step_size > 0):
-            raise ValueError(f"step_size must be finite and > 0, got {step_size}")
-        if init not in INIT_STRATEGIES:
-            raise ValueError(f"init must be one of {INIT_STRATEGIES}, got {init!r}")
+        flip_ratio, step_size = validate_move_settings(flip_ratio, step_size)
+        init = validate_init_strategy(init)
         self._model = model
         self.temperatures = validate_temperatures(temperatures)
         self.flip_ratio = flip_ratio
