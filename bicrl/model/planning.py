@@ -119,7 +119,7 @@ class TransitionTable(NamedTuple):
 _SHARED_TABLES: list = []
 _SHARED_TABLES_KEPT = 8
 # Beyond this many gather-and-multiply terms per sweep the unrolled sweep would compile
-# slowly; the planner then uses one (S, A, K) gather instead.
+# slowly; the planner then gathers all (G, N, S) successor values at once instead.
 MAX_UNROLLED_TERMS = 512
 
 
@@ -242,6 +242,11 @@ def default_tolerance(dtype) -> float:
 
 def bellman_sweep(mdp: TabularMDP, rewards, values, table: TransitionTable | None = None):
     """One sweep of value iteration: ``(max_a Q, Q)`` with ``Q = bellman_q_values(mdp, rewards, values)``.
+
+    Parameters
+    ----------
+    mdp, rewards, values, table
+        As in :func:`bellman_q_values`.
 
     Returns
     -------
