@@ -4,11 +4,14 @@ Run: ``.venv/bin/python benchmarks/chains.py [--repeats 3] [--devices 2 4]``
 
 For 1, 4, 16 and 64 Grid-Walk chains of 4000 steps (after compilation, through
 :func:`bicrl.samplers.run.run_kernel`): seconds, and the ratio to one chain measured in
-the same process, with ``chain_method`` "vectorized" (one batched kernel) and "sequential"
-(``lax.map``). Then ``"parallel"`` in subprocesses whose JAX sees N host devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=N``): ``pmap`` over the devices, each
-running its share of the chains (see :class:`~bicrl.samplers.chunked.ChunkedMCMC`). On CPU
-the N "devices" share the machine's cores; on a multi-GPU host the same code uses every GPU.
+the same process (each process times its own one chain, one run of each setting per
+round, so that drifts of the host's load hit all alike), with ``chain_method``
+"vectorized" (one batched kernel) and "sequential" (``lax.map``). Then ``"parallel"`` in
+subprocesses whose JAX sees N host devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``): on CPU every chain is its own
+asynchronous call on device ``chain % N`` (see :class:`~bicrl.samplers.chunked.ChunkedMCMC`);
+the N "devices" share the machine's cores. On a multi-GPU host the chain axis is sharded
+over every GPU instead.
 
 Writes ``benchmarks/results/chains.{csv,md}``.
 """
@@ -25,21 +28,21 @@ CHAIN_COUNTS = (1, 4, 16, 64)
 
 
 def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dict:
+    """Seconds of one chain and of each chain count, interleaved, in this process."""
     import jax
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from workloads import PAPER_BETA, PAPER_STEPS, median_seconds, paper_workload
+    from workloads import PAPER_BETA, PAPER_STEPS, interleaved_median_seconds, paper_workload
 
     from bicrl.samplers import GridWalk
     from bicrl.samplers.run import run_kernel
 
     environment, demonstrations = paper_workload()
     args = (environment.mdp, demonstrations)
-    seconds = {}
-    for chains in chain_counts:
-        mcmc = run_kernel(
-            GridWalk(), *args, seed=1, num_samples=PAPER_STEPS, num_chains=chains, chain_method=chain_method
-        )
+    runs = {}
+    for chains in (1, *chain_counts):
+        method = "vectorized" if chains == 1 else chain_method
+        mcmc = run_kernel(GridWalk(), *args, seed=1, num_samples=PAPER_STEPS, num_chains=chains, chain_method=method)
 
         def again(mcmc=mcmc):
             mcmc.post_warmup_state = mcmc.last_state
@@ -47,8 +50,9 @@ def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dic
             return mcmc.get_samples()["penalty"]
 
         again()  # untimed: the timed runs then reuse everything compiled
-        seconds[chains] = median_seconds(again, repeats)
-    return {"devices": len(jax.devices()), "seconds": seconds}
+        runs[chains] = again
+    seconds = interleaved_median_seconds(runs, repeats)
+    return {"devices": len(jax.devices()), "one_chain": seconds.pop(1), "seconds": seconds}
 
 
 def main():
@@ -69,6 +73,7 @@ def main():
     rows = []
 
     def add_rows(result, method):
+        one_chain = result["one_chain"]
         for chains, seconds in result["seconds"].items():
             rows.append(
                 {
@@ -76,12 +81,12 @@ def main():
                     "devices": result["devices"],
                     "chain_method": method,
                     "seconds_4000_steps": seconds,
+                    "one_chain_seconds": one_chain,
                     "ratio_to_1_chain": seconds / one_chain,
                     "us_per_chain_step": seconds / 4000 / int(chains) * 1e6,
                 }
             )
 
-    one_chain = measure([1], options.repeats)["seconds"][1]
     for method in ("vectorized", "sequential"):
         add_rows(measure(CHAIN_COUNTS[1:], options.repeats, method), method)
     for devices in options.devices:
@@ -95,18 +100,6 @@ def main():
             text=True,
         ).stdout
         add_rows(json.loads(output.strip().splitlines()[-1]), "parallel")
-    rows.insert(
-        0,
-        {
-            **rows[0],
-            "chains": 1,
-            "devices": 1,
-            "chain_method": "(one chain)",
-            "seconds_4000_steps": one_chain,
-            "ratio_to_1_chain": 1.0,
-            "us_per_chain_step": one_chain / 4000 * 1e6,
-        },
-    )
     print(write_table("chains", rows, "Benchmark 2: chains (paper workload, 4000 Grid-Walk steps after compilation)"))
 
 

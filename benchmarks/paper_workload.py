@@ -2,7 +2,9 @@
 
 Run: ``.venv/bin/python benchmarks/paper_workload.py [--repeats 5] [--demo-repeats 3]``
 
-Measured in one process (medians over repeats):
+Measured in one process (medians over repeats; the continuation runs, the hand-written
+scan and the warm solves interleaved, one call of each per round, so that their ratios
+compare them under the same host load):
 
 - the 4000 steps through ``numpy.infer.MCMC``'s interface as users run them
   (:func:`bicrl.samplers.run.run_grid_walk`, i.e. :class:`~bicrl.samplers.chunked.ChunkedMCMC`
@@ -44,6 +46,7 @@ from workloads import (  # noqa: E402
     PAPER_BETA,
     PAPER_STEPS,
     REFERENCE_SECONDS_PER_STEP,
+    interleaved_median_seconds,
     median_seconds,
     numpy_value_iteration,
     paper_workload,
@@ -51,8 +54,8 @@ from workloads import (  # noqa: E402
 )
 
 
-def warm_solve_seconds(mdp, constraints, penalties, values, repeats: int, flip_ratio: float = 20.0) -> float:
-    """Median time of one warm-started solve, from the chain's own states, for Grid-Walk-like proposals.
+def warm_solves(mdp, constraints, penalties, values, flip_ratio: float = 20.0):
+    """A compiled function making ``n`` warm-started solves from the chain's own states, and ``n``.
 
     ``constraints`` (n, S), ``penalties`` (n,) and ``values`` (n, S) are the states a timed
     run visited, with their value functions: solve ``i`` starts from ``values[i]`` and
@@ -76,7 +79,7 @@ def warm_solve_seconds(mdp, constraints, penalties, values, repeats: int, flip_r
         return jax.lax.scan(body, 0.0, (constraints, penalties, values, sites, is_flip, noise))[0]
 
     solves()
-    return median_seconds(solves, repeats) / n
+    return solves, n
 
 
 def demo_seconds(repeats: int) -> float:
@@ -115,20 +118,42 @@ def main():
         mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("potential_energy", "accept_prob"), beta=PAPER_BETA)
         return mcmc.get_samples()["penalty"]
 
+    def continue_run_with_bar():
+        with open(os.devnull, "w") as devnull:
+            stderr, sys.stderr = sys.stderr, devnull
+            try:
+                return continue_run(True)
+            finally:
+                sys.stderr = stderr
+
     continue_run(False)
-    after_compile = median_seconds(lambda: continue_run(False), options.repeats)
-    with open(os.devnull, "w") as devnull:
-        stderr, sys.stderr = sys.stderr, devnull
-        try:
-            with_bar = median_seconds(lambda: continue_run(True), options.repeats)
-        finally:
-            sys.stderr = stderr
+    continue_run_with_bar()
 
     kernel = GridWalk()
     state = kernel.init(jax.random.key(1), 0, None, args, {})
     scan = jax.jit(lambda s: jax.lax.scan(lambda s, _: (kernel.sample(s, args, {}), s.z["penalty"]), s, None, steps))
     jax.block_until_ready(scan(state))
-    hand_written = median_seconds(lambda: scan(state), options.repeats)
+
+    # The states of one more continuation, with their value functions: the solves it made.
+    mcmc.post_warmup_state = mcmc.last_state
+    mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("value_function",), beta=PAPER_BETA)
+    visited = mcmc.get_samples()
+    solves, n_solves = warm_solves(
+        mdp, visited["constraints"], visited["penalty"], mcmc.get_extra_fields()["value_function"]
+    )
+
+    # Interleaved (one call of each per round): the ratios below compare runs under the same host load.
+    seconds = interleaved_median_seconds(
+        {
+            "after_compile": lambda: continue_run(False),
+            "with_bar": continue_run_with_bar,
+            "hand_written": lambda: scan(state),
+            "solves": solves,
+        },
+        options.repeats,
+    )
+    after_compile, with_bar, hand_written = seconds["after_compile"], seconds["with_bar"], seconds["hand_written"]
+    warm_solve = seconds["solves"] / n_solves
 
     def plain_numpyro():
         plain = MCMC(GridWalk(), num_warmup=0, num_samples=steps, progress_bar=False)
@@ -136,18 +161,6 @@ def main():
         return plain.get_samples()["penalty"]
 
     numpyro_run = median_seconds(plain_numpyro, max(1, options.repeats // 2))
-
-    # The states of one more continuation, with their value functions: the solves it made.
-    mcmc.post_warmup_state = mcmc.last_state
-    mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("value_function",), beta=PAPER_BETA)
-    visited = mcmc.get_samples()
-    warm_solve = warm_solve_seconds(
-        mdp,
-        visited["constraints"],
-        visited["penalty"],
-        mcmc.get_extra_fields()["value_function"],
-        options.repeats,
-    )
     truth = jnp.asarray(environment.true_constraints, jnp.int32)
     rewards = np.asarray(constrained_rewards(mdp.rewards, truth, -10.0), np.float64)
     dense = dense_transitions(mdp).reshape(mdp.n_states * mdp.n_actions, mdp.n_states)

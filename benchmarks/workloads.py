@@ -93,6 +93,22 @@ def median_seconds(function, repeats: int) -> float:
     return statistics.median(times)
 
 
+def interleaved_median_seconds(functions: dict, repeats: int) -> dict:
+    """Median wall time of each ``functions[name]()`` over ``repeats`` rounds, one call of each per round.
+
+    Interleaving puts every function under the same host load (on a shared machine the
+    load drifts by tens of percent over minutes), so that ratios of the medians compare
+    like with like.
+    """
+    times = {name: [] for name in functions}
+    for _ in range(repeats):
+        for name, function in functions.items():
+            start = time.perf_counter()
+            jax.block_until_ready(function())
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def numpy_value_iteration(dense, rewards, terminal, gamma, tolerance=1e-6):
     """Value iteration in plain numpy on dense (S*A, S) transitions, vectorised (the reference's kind)."""
     values = rewards.copy()

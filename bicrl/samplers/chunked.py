@@ -28,12 +28,15 @@ Several chains (``chain_method``):
   (benchmarks/chains.py).
 - ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains
   3.5-3.9x one chain on one CPU device).
-- ``"parallel"``: the chain axis sharded over the local devices (``jax.shard_map`` in one
-  ``jit``), each device running its share of the chains (``lax.map`` on CPU, ``vmap`` on
-  accelerators); any number of chains (the devices used are the largest divisor of the
-  chain count that there are devices for). On 2 CPU cores seen as 2 devices, 4 chains cost
-  2.3-2.7x one chain. On CPU, JAX sees one device unless ``numpyro.set_host_device_count(n)``
-  (or ``XLA_FLAGS=--xla_force_host_platform_device_count=n``) ran before JAX started;
+- ``"parallel"``: the chains spread over the local devices, any number of them. On CPU
+  (where the devices are the host's cores) every chain is its own asynchronous call of the
+  one-chain chunk, on device ``chain % n_devices``, so that the devices take their chains in
+  turn side by side: on 2 cores seen as 2 devices, 4 chains cost 2.1-2.2x one chain (2.0x
+  is the floor: two chains a core). On accelerators the chain axis is sharded over the
+  devices (``jax.shard_map`` in one ``jit``; the devices used are the largest divisor of the
+  chain count that there are devices for), each vectorising its share. On CPU, JAX sees one
+  device unless ``numpyro.set_host_device_count(n)`` (or
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=n``) ran before JAX started;
   ``bicrl infer --chains`` does that.
 - a callable such as ``jax.vmap`` maps the one-chain chunk (NumPyro's Gibbs-type kernels
   refuse ``"vectorized"``).
@@ -43,6 +46,7 @@ Several chains (``chain_method``):
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import contextvars
 import math
@@ -227,8 +231,17 @@ class ChunkedMCMC(MCMC):
             return function
         if callable(self.chain_method):
             return self.chain_method(function)
-        # "sequential" ("parallel" maps inside shard_map, see _chunk_function)
+        # "sequential" ("parallel" is handled in _chunk_function)
         return _sequential_map(function)
+
+    def _dispatches_per_chain(self) -> bool:
+        """``"parallel"`` on CPU: every chain its own call, on its own device (see :class:`_ChainDispatch`)."""
+        return self.chain_method == "parallel" and self.num_chains > 1 and jax.default_backend() == "cpu"
+
+    def _chain_devices(self) -> list:
+        """The device of each chain when chains are dispatched one by one: the local devices in turn."""
+        devices = jax.local_devices()
+        return [devices[chain % len(devices)] for chain in range(self.num_chains)]
 
     def _initial_state(self, rng_key, init_params, args, kwargs):
         keys = self._chain_keys(rng_key)
@@ -297,16 +310,18 @@ class ChunkedMCMC(MCMC):
 
             return lax.fori_loop(0, n_steps, body, (state, buffer))
 
-        if self.chain_method == "parallel" and self.num_chains > 1:
-            # The chain axis sharded over a mesh of devices, each mapping its own chains: the
-            # state stays sharded from chunk to chunk (a pmap needed eager reshapes of every
+        if self._dispatches_per_chain():
+            # One call per chain, each on its device (see _ChainDispatch).
+            function = _ChainDispatch(one_chunk, self._chain_devices())
+        elif self.chain_method == "parallel" and self.num_chains > 1:
+            # The chain axis sharded over a mesh of devices, each vectorising its own chains:
+            # the state stays sharded from chunk to chunk (a pmap needed eager reshapes of every
             # state leaf around each call, ~5 ms a chunk).
             groups = _device_groups(self.num_chains)
             mesh = jax.sharding.Mesh(np.asarray(jax.local_devices()[:groups]), ("chains",))
-            per_device = _sequential_map if jax.default_backend() == "cpu" else jax.vmap
             chains = jax.sharding.PartitionSpec("chains")
             mapped = jax.shard_map(
-                lambda states, n_steps: per_device(lambda s: one_chunk(s, n_steps))(states),
+                lambda states, n_steps: jax.vmap(lambda s: one_chunk(s, n_steps))(states),
                 mesh=mesh,
                 in_specs=(chains, jax.sharding.PartitionSpec()),
                 out_specs=chains,
@@ -363,6 +378,9 @@ class ChunkedMCMC(MCMC):
         chunk_size = self.chunk_size or max(1, math.ceil(upper / DEFAULT_PROGRESS_UPDATES))
         chunk_size = max(1, min(chunk_size, upper))
         function = self._chunk_function(args, kwargs, collect_fields, remove_sites, chunk_size)
+        join = lambda state: state  # noqa: E731
+        if isinstance(function, _ChainDispatch):
+            state, join = function.split(state), function.join
         bar = self._progress_bar(upper, steps_done)
         committed = (state, draws, steps_done)
         # The previous run's draws are replaced at the end; released now, they do not add
@@ -387,7 +405,7 @@ class ChunkedMCMC(MCMC):
                 new_draws = draws
                 if kept_from < n_steps:
                     # On the host: eager device ops would cost milliseconds a chunk in dispatches.
-                    block = self._chain_first(jax.device_get(dict(zip(collect_fields, buffer, strict=True))))
+                    block = self._chain_first(jax.device_get(buffer), collect_fields)
                     block = jax.tree.map(lambda leaf, a=kept_from, b=n_steps: leaf[:, a:b], block)
                     new_draws = draws + [block]
                 jax.block_until_ready(new_state)
@@ -400,7 +418,7 @@ class ChunkedMCMC(MCMC):
                         bar.set_postfix_str(self.sampler.get_diagnostics_str(state), refresh=False)
                 if self.chunk_callback is not None:
                     self.chunk_callback(
-                        ChunkProgress(steps_done, upper, lower, state, self._host_draws(draws, collect_fields))
+                        ChunkProgress(steps_done, upper, lower, join(state), self._host_draws(draws, collect_fields))
                     )
         except KeyboardInterrupt:
             self.interrupted = True
@@ -409,7 +427,7 @@ class ChunkedMCMC(MCMC):
         finally:
             if bar is not None:
                 bar.close()
-            self._store(state, draws, collect_fields)
+            self._store(join(state), draws, collect_fields)
             self._position = (steps_done, upper, lower)
             self._set_collection_params()
 
@@ -430,8 +448,13 @@ class ChunkedMCMC(MCMC):
 
         return tqdm(total=total, initial=done, desc="sample", unit="step", leave=False)
 
-    def _chain_first(self, block):
-        """Collected host block -> leading chain axis."""
+    def _chain_first(self, buffer, collect_fields):
+        """A chunk's collected fields fetched to the host -> field -> block with a leading chain axis."""
+        if isinstance(buffer, list):
+            # One buffer per chain (_ChainDispatch): stacked here, on the host.
+            blocks = [dict(zip(collect_fields, chain_buffer, strict=True)) for chain_buffer in buffer]
+            return jax.tree.map(lambda *chains: np.stack(chains), *blocks)
+        block = dict(zip(collect_fields, buffer, strict=True))
         if self.num_chains == 1:
             return jax.tree.map(lambda leaf: leaf[None], block)
         if self.chain_method == "vectorized":
@@ -444,15 +467,81 @@ class ChunkedMCMC(MCMC):
 
     def _store(self, state, draws, collect_fields):
         merged = _concatenate_blocks(draws, collect_fields)
-        # The chunks' host blocks go before the device copy is made, so that a run's draws
+        # The chunks' host blocks go before the device arrays are made, so that a run's draws
         # are held at most twice (100 x 100 grid, 4000 draws: 160 MB of constraints each).
         draws.clear()
-        merged = jax.tree.map(jnp.asarray, merged)
+        # may_alias: the merged host arrays are this run's own, so the device arrays may share
+        # their memory (on CPU: no copy, 0.2 ms instead of 2 ms for 2 x 4000 x 80 int32).
+        merged = jax.device_put(merged, may_alias=True)
         if not merged:
             merged = {name: None for name in collect_fields}
         self._last_state = state
         self._states = merged
         self._states_flat = None
+
+
+class _ChainDispatch:
+    """The one-chain chunk called once per chain, each chain on its own device (CPU ``"parallel"``).
+
+    On CPU the devices are the host's cores. One ``shard_map`` program over them ran 2 chains
+    on 2 devices in 1.18-1.23x the time of one chain (its partitions contend inside XLA's
+    CPU runtime), two separate calls on the two devices in 1.04-1.08x (measured side by
+    side, same process). Calls are asynchronous, so the chains of a chunk run side by side,
+    each device taking its chains in turn. The first chunk compiles one executable per
+    device, in threads (XLA compiles without the interpreter lock); the one trace, which
+    runs NumPyro's global effect handlers, is made before them on the calling thread, and
+    the threads reuse it.
+
+    Parameters
+    ----------
+    one_chunk : callable
+        ``one_chunk(state, n_steps) -> (state, buffer)`` for one chain (not jitted).
+    devices : list
+        The device of each chain.
+    """
+
+    def __init__(self, one_chunk, devices):
+        self.devices = devices
+        self._chunk = jax.jit(one_chunk)
+        self._compiled_on = set()
+        n_chains = len(devices)
+
+        def unstack(state):
+            return [jax.tree.map(lambda leaf, chain=chain: leaf[chain], state) for chain in range(n_chains)]
+
+        # Jitted, so that splitting and joining cost one call each (eager per-leaf slicing or
+        # host copies cost milliseconds a run).
+        self._unstack = jax.jit(unstack)
+        self._stack = jax.jit(lambda states: jax.tree.map(lambda *leaves: jnp.stack(leaves), *states))
+
+    def split(self, state) -> list:
+        """A state with a leading chain axis -> one state per chain, each on its device."""
+        return [jax.device_put(part, device) for part, device in zip(self._unstack(state), self.devices, strict=True)]
+
+    def join(self, states):
+        """The inverse of :meth:`split`: one state with a leading chain axis, on the default device."""
+        home = jax.local_devices()[0]
+        return self._stack([jax.device_put(chain_state, home) for chain_state in states])
+
+    def __call__(self, states, n_steps):
+        """Queue the chunk of every chain; returns ``(new_states, buffers)``, two lists."""
+        results = [None] * len(states)
+        first_chain = {}
+        for chain, device in enumerate(self.devices):
+            if device not in self._compiled_on:
+                first_chain.setdefault(device, chain)
+        if len(first_chain) > 1:
+            chains = list(first_chain.values())
+            self._chunk.trace(states[chains[0]], n_steps)
+            with concurrent.futures.ThreadPoolExecutor(len(chains)) as pool:
+                calls = pool.map(lambda chain: self._chunk(states[chain], n_steps), chains)
+                for chain, result in zip(chains, calls, strict=True):
+                    results[chain] = result
+        self._compiled_on.update(self.devices)
+        for chain, state in enumerate(states):
+            if results[chain] is None:
+                results[chain] = self._chunk(state, n_steps)
+        return [result[0] for result in results], [result[1] for result in results]
 
 
 def _sequential_map(function):

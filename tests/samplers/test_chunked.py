@@ -154,14 +154,27 @@ environment = gridworld(2, 3, goal=[(0, 0)], start=[(1, 2)], true_constraints=[(
 demos = simulate_boltzmann_demonstrations(
     jax.random.key(0), environment.mdp, environment.true_constraints.astype(int), -8.0, 1.0, 5, environment.start_states
 )
-draws = {}
-for method in ("sequential", "parallel"):
-    mcmc = ChunkedMCMC(GridWalk(), num_warmup=0, num_samples=25, num_chains=6, chain_method=method, chunk_size=10)
+
+def run(method, chains):
+    mcmc = ChunkedMCMC(GridWalk(), num_warmup=0, num_samples=25, num_chains=chains, chain_method=method, chunk_size=10)
     mcmc.progress_bar = False
     mcmc.run(jax.random.key(3), environment.mdp, demos)
-    draws[method] = mcmc.get_samples(group_by_chain=True)
-for name in draws["sequential"]:
-    np.testing.assert_array_equal(draws["sequential"][name], draws["parallel"][name])
+    return mcmc.get_samples(group_by_chain=True), mcmc.last_state
+
+for chains in (6, 3):
+    expected, expected_state = run("sequential", chains)
+    # On CPU each chain is its own call on device chain % 2; the accelerators' layout (the
+    # chain axis sharded over the devices, vectorised on each) is forced to test it here too.
+    per_chain = run("parallel", chains)
+    per_chain_on_cpu = ChunkedMCMC._dispatches_per_chain
+    ChunkedMCMC._dispatches_per_chain = lambda self: False
+    sharded = run("parallel", chains)
+    ChunkedMCMC._dispatches_per_chain = per_chain_on_cpu
+    for draws, state in (per_chain, sharded):
+        for name in expected:
+            np.testing.assert_array_equal(draws[name], expected[name])
+        np.testing.assert_array_equal(state.z["penalty"], expected_state.z["penalty"])
+        np.testing.assert_array_equal(jax.random.key_data(state.rng_key), jax.random.key_data(expected_state.rng_key))
 print(fastest_chain_method(6))
 """
 
