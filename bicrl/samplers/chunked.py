@@ -516,7 +516,9 @@ class _ChainDispatch:
 
     def split(self, state) -> list:
         """A state with a leading chain axis -> one state per chain, each on its device."""
-        return [jax.device_put(part, device) for part, device in zip(self._unstack(state), self.devices, strict=True)]
+        # Committed to one device first: a fresh state and a joined one then share one compilation.
+        parts = self._unstack(jax.device_put(state, jax.local_devices()[0]))
+        return [jax.device_put(part, device) for part, device in zip(parts, self.devices, strict=True)]
 
     def join(self, states):
         """The inverse of :meth:`split`: one state with a leading chain axis, on the default device."""
