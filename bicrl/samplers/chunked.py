@@ -27,11 +27,11 @@ Several chains (``chain_method``):
   until its slowest member converges, so that 4 chains cost ~6x one chain there
   (benchmarks/chains.py).
 - ``"sequential"``: ``lax.map`` over chains, each with its own solver loop (4 chains
-  3.5-3.9x one chain on one CPU device).
+  3.4-3.9x one chain on one CPU device).
 - ``"parallel"``: the chains spread over the local devices, any number of them. On CPU
   (where the devices are the host's cores) every chain is its own asynchronous call of the
   one-chain chunk, on device ``chain % n_devices``, so that the devices take their chains in
-  turn side by side: on 2 cores seen as 2 devices, 4 chains cost 2.1-2.2x one chain (2.0x
+  turn side by side: on 2 cores seen as 2 devices, 4 chains cost 2.1-2.3x one chain (2.0x
   is the floor: two chains a core). On accelerators the chain axis is sharded over the
   devices (``jax.shard_map`` in one ``jit``; the devices used are the largest divisor of the
   chain count that there are devices for), each vectorising its share. On CPU, JAX sees one
