@@ -85,16 +85,11 @@ def scaled_workload(rows: int, cols: int, seed: int = 0):
 
 def median_seconds(function, repeats: int) -> float:
     """Median wall time of ``function()`` (its result blocked on) over ``repeats`` calls."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(function())
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return interleaved_median_seconds({"function": function}, repeats)["function"]
 
 
 def interleaved_median_seconds(functions: dict, repeats: int) -> dict:
-    """Median wall time of each ``functions[name]()`` over ``repeats`` rounds, one call of each per round.
+    """Median wall time of each ``functions[name]()`` (blocked on) over ``repeats`` rounds, one call each a round.
 
     Interleaving puts every function under the same host load (on a shared machine the
     load drifts by tens of percent over minutes), so that ratios of the medians compare
