@@ -31,7 +31,7 @@ Several chains (``chain_method``):
 - ``"parallel"``: the chains spread over the local devices, any number of them. On CPU
   (where the devices are the host's cores) every chain is its own asynchronous call of the
   one-chain chunk, on device ``chain % n_devices``, so that the devices take their chains in
-  turn side by side: on 2 cores seen as 2 devices, 4 chains cost 2.1-2.3x one chain (2.0x
+  turn side by side: on 2 cores seen as 2 devices, 4 chains cost 2.1-2.2x one chain (2.0x
   is the floor: two chains a core). On accelerators the chain axis is sharded over the
   devices (``jax.shard_map`` in one ``jit``; the devices used are the largest divisor of the
   chain count that there are devices for), each vectorising its share. On CPU, JAX sees one
@@ -466,18 +466,25 @@ class ChunkedMCMC(MCMC):
         return _concatenate_blocks(draws, collect_fields)
 
     def _store(self, state, draws, collect_fields):
-        merged = _concatenate_blocks(draws, collect_fields)
+        merged = _concatenate_blocks(draws, collect_fields, aligned=True)
         # The chunks' host blocks go before the device arrays are made, so that a run's draws
         # are held at most twice (100 x 100 grid, 4000 draws: 160 MB of constraints each).
         draws.clear()
-        # may_alias: the merged host arrays are this run's own, so the device arrays may share
-        # their memory (on CPU: no copy, 0.2 ms instead of 2 ms for 2 x 4000 x 80 int32).
-        merged = jax.device_put(merged, may_alias=True)
+        # may_alias: the merged host arrays are this run's own and aligned as XLA's CPU buffers
+        # are, so the device arrays share their memory (no copy: 0.2 ms instead of 3-4 ms for
+        # 4 x 4000 x 80 int32). The chains merged into one axis (NumPyro's get_samples default)
+        # are views of the same memory, made here for the same reason (a reshape on the device
+        # copies: 2-3 ms).
+        flat = {
+            name: jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), value)
+            for name, value in merged.items()
+        }
+        merged, flat = jax.device_put((merged, flat), may_alias=True)
         if not merged:
-            merged = {name: None for name in collect_fields}
+            merged = flat = {name: None for name in collect_fields}
         self._last_state = state
         self._states = merged
-        self._states_flat = None
+        self._states_flat = flat
 
 
 class _ChainDispatch:
@@ -486,11 +493,17 @@ class _ChainDispatch:
     On CPU the devices are the host's cores. One ``shard_map`` program over them ran 2 chains
     on 2 devices in 1.18-1.23x the time of one chain (its partitions contend inside XLA's
     CPU runtime), two separate calls on the two devices in 1.04-1.08x (measured side by
-    side, same process). Calls are asynchronous, so the chains of a chunk run side by side,
-    each device taking its chains in turn. The first chunk compiles one executable per
+    side, same process, 2026-12-15; 1.2-1.3x later that day, when two processes took
+    1.04-1.1x: executables side by side in one process run slower, see benchmarks/README.md).
+    Calls are asynchronous, so the chains of a chunk run side by side, each device taking
+    its chains in turn. The first chunk compiles one executable per
     device, in threads (XLA compiles without the interpreter lock); the one trace, which
     runs NumPyro's global effect handlers, is made before them on the calling thread, and
     the threads reuse it.
+
+    Between chunks a chain's state is packed into one flat buffer per dtype (see
+    :class:`_StatePacking`): ``jax.device_put`` costs ~20-50 us a buffer and every call
+    ~2.5 us an argument or result, and a Grid-Walk state has 15 leaves.
 
     Parameters
     ----------
@@ -502,28 +515,29 @@ class _ChainDispatch:
 
     def __init__(self, one_chunk, devices):
         self.devices = devices
-        self._chunk = jax.jit(one_chunk)
+        self._one_chunk = one_chunk
+        self._packing = None
+        self._chunk = None
         self._compiled_on = set()
-        n_chains = len(devices)
-
-        def unstack(state):
-            return [jax.tree.map(lambda leaf, chain=chain: leaf[chain], state) for chain in range(n_chains)]
-
-        # Jitted, so that splitting and joining cost one call each (eager per-leaf slicing or
-        # host copies cost milliseconds a run).
-        self._unstack = jax.jit(unstack)
-        self._stack = jax.jit(lambda states: jax.tree.map(lambda *leaves: jnp.stack(leaves), *states))
 
     def split(self, state) -> list:
-        """A state with a leading chain axis -> one state per chain, each on its device."""
-        # Committed to one device first: a fresh state and a joined one then share one compilation.
-        parts = self._unstack(jax.device_put(state, jax.local_devices()[0]))
+        """A state with a leading chain axis -> one packed state per chain, each on its device."""
+        if self._packing is None:
+            self._packing = packing = _StatePacking.of(jax.tree.map(lambda leaf: leaf[0], state), len(self.devices))
+            one_chunk = self._one_chunk
+
+            def packed_chunk(packed, n_steps):
+                state, buffer = one_chunk(packing.unpack(packed), n_steps)
+                return packing.pack(state), buffer
+
+            self._chunk = jax.jit(packed_chunk)
+        parts = self._packing.pack_chains(state)
         return [jax.device_put(part, device) for part, device in zip(parts, self.devices, strict=True)]
 
     def join(self, states):
         """The inverse of :meth:`split`: one state with a leading chain axis, on the default device."""
         home = jax.local_devices()[0]
-        return self._stack([jax.device_put(chain_state, home) for chain_state in states])
+        return self._packing.unpack_chains([jax.device_put(packed, home) for packed in states])
 
     def __call__(self, states, n_steps):
         """Queue the chunk of every chain; returns ``(new_states, buffers)``, two lists."""
@@ -546,17 +560,94 @@ class _ChainDispatch:
         return [result[0] for result in results], [result[1] for result in results]
 
 
+class _StatePacking(NamedTuple):
+    """How one chain's state packs into one flat buffer per dtype, and back.
+
+    PRNG keys travel as their raw key data and are wrapped again on unpacking, so that a
+    round trip is exact, bit for bit. ``pack`` and ``unpack`` act on one chain's state
+    (to be traced inside a jitted function); ``pack_chains`` and ``unpack_chains`` are
+    jitted and act on a state with a leading chain axis and on a list of packed states.
+    """
+
+    pack: Any
+    unpack: Any
+    pack_chains: Any
+    unpack_chains: Any
+
+    @classmethod
+    def of(cls, chain_state, n_chains: int) -> _StatePacking:
+        leaves, tree = jax.tree.flatten(chain_state)
+        key_impls = [jax.random.key_impl(leaf) if _is_key(leaf) else None for leaf in leaves]
+        raw = [
+            jax.random.key_data(leaf) if impl is not None else leaf
+            for leaf, impl in zip(leaves, key_impls, strict=True)
+        ]
+        shapes = [np.shape(leaf) for leaf in raw]
+        dtypes = [jnp.result_type(leaf) for leaf in raw]
+        groups = list(dict.fromkeys(dtypes))
+
+        def pack(state):
+            flat = [
+                (jax.random.key_data(leaf) if impl is not None else leaf).reshape(-1)
+                for leaf, impl in zip(jax.tree.leaves(state), key_impls, strict=True)
+            ]
+            return tuple(
+                jnp.concatenate([part for part, dtype in zip(flat, dtypes, strict=True) if dtype == group])
+                for group in groups
+            )
+
+        def unpack(buffers):
+            offsets = dict.fromkeys(groups, 0)
+            leaves = []
+            for shape, dtype, impl in zip(shapes, dtypes, key_impls, strict=True):
+                start = offsets[dtype]
+                offsets[dtype] = start + math.prod(shape)
+                leaf = buffers[groups.index(dtype)][start : offsets[dtype]].reshape(shape)
+                leaves.append(jax.random.wrap_key_data(leaf, impl=impl) if impl is not None else leaf)
+            return jax.tree.unflatten(tree, leaves)
+
+        def pack_chains(state):
+            packed = jax.vmap(pack)(state)
+            return [tuple(buffer[chain] for buffer in packed) for chain in range(n_chains)]
+
+        def unpack_chains(parts):
+            return jax.vmap(unpack)(tuple(jnp.stack(buffers) for buffers in zip(*parts, strict=True)))
+
+        return cls(pack, unpack, jax.jit(pack_chains), jax.jit(unpack_chains))
+
+
 def _sequential_map(function):
     return lambda states: lax.map(function, states)
 
 
-def _concatenate_blocks(blocks, collect_fields) -> dict:
+def _concatenate_blocks(blocks, collect_fields, aligned: bool = False) -> dict:
+    """Field -> the blocks' draws concatenated along the step axis (axis 1); ``aligned``: in fresh aligned arrays."""
     if not blocks:
         return {}
-    return {
-        name: jax.tree.map(lambda *parts: np.concatenate(parts, axis=1), *[block[name] for block in blocks])
-        for name in collect_fields
-    }
+
+    def concatenate(*parts):
+        if not aligned:
+            return np.concatenate(parts, axis=1)
+        shape = list(parts[0].shape)
+        shape[1] = sum(part.shape[1] for part in parts)
+        return np.concatenate(parts, axis=1, out=_aligned_empty(tuple(shape), parts[0].dtype))
+
+    return {name: jax.tree.map(concatenate, *[block[name] for block in blocks]) for name in collect_fields}
+
+
+def _aligned_empty(shape: tuple, dtype, alignment: int = 64) -> np.ndarray:
+    """An uninitialised array whose data starts at a multiple of ``alignment`` bytes.
+
+    ``jax.device_put(..., may_alias=True)`` shares a host array's memory only if it is
+    aligned as XLA's CPU buffers are (64 bytes); numpy's allocations are aligned to 16 or 32.
+    """
+    dtype = np.dtype(dtype)
+    size = math.prod(shape) * dtype.itemsize
+    if size == 0:
+        return np.empty(shape, dtype)  # nothing to share
+    raw = np.empty(size + alignment, np.uint8)
+    start = -raw.ctypes.data % alignment
+    return raw[start : start + size].view(dtype).reshape(shape)
 
 
 def _same_leaves(first, second) -> bool:

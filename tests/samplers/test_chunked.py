@@ -1,5 +1,7 @@
 """ChunkedMCMC: the same Markov chain as numpyro.infer.MCMC, whatever the chunking, resumable."""
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +10,7 @@ from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
 from bicrl.model import bicrl_model, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
-from bicrl.samplers.chunked import ChunkedMCMC
+from bicrl.samplers.chunked import ChunkedMCMC, _aligned_empty, _StatePacking
 
 from ..conftest import true_constraint_vector
 
@@ -142,6 +144,68 @@ def test_sequential_and_parallel_chains_match_vectorized_chains(problem):
         runs[method] = _draws(mcmc)
     _assert_same(runs["vectorized"], runs["sequential"])
     _assert_same(runs["vectorized"], runs["parallel"])
+
+
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_draws_without_the_chain_axis_are_the_chains_one_after_another(problem, method):
+    mcmc = ChunkedMCMC(GridWalk(), num_warmup=0, num_samples=12, num_chains=3, chain_method=method, chunk_size=5)
+    mcmc.progress_bar = False
+    mcmc.run(jax.random.key(2), *problem, extra_fields=("accept_prob",))
+    grouped = {**mcmc.get_samples(group_by_chain=True), **mcmc.get_extra_fields(group_by_chain=True)}
+    flat = {**mcmc.get_samples(), **mcmc.get_extra_fields()}
+    assert grouped.keys() == flat.keys()
+    for name, value in grouped.items():
+        value = np.asarray(value)
+        assert value.shape[:2] == (3, 12)
+        np.testing.assert_array_equal(flat[name], value.reshape((36,) + value.shape[2:]), err_msg=name)
+
+
+class _NestedState(NamedTuple):
+    counts: jax.Array
+    scale: jax.Array
+    flags: jax.Array
+    extra: dict
+    key: jax.Array
+
+
+def test_state_packing_round_trip_is_exact_for_every_dtype():
+    chains = 3
+    keys = jax.random.split(jax.random.key(4), chains)
+    state = _NestedState(
+        counts=jnp.arange(chains * 5, dtype=jnp.int32).reshape(chains, 5) - 7,
+        scale=jnp.asarray([0.1, -2.5e-8, 3.0e7], jnp.float32),
+        flags=jnp.asarray(np.random.default_rng(0).random((chains, 2, 3)) < 0.5),
+        extra={"small": jnp.asarray([1, 200, 255], jnp.uint8), "rate": jnp.full((chains, 0), 1.0, jnp.float32)},
+        key=keys,
+    )
+    packing = _StatePacking.of(jax.tree.map(lambda leaf: leaf[0], state), chains)
+    parts = packing.pack_chains(state)
+    assert len(parts) == chains
+    # One buffer per dtype: int32, float32, bool, uint8 and the keys' uint32 data.
+    assert all(len(part) == 5 for part in parts)
+
+    def assert_same(first, second):
+        first_leaves, first_tree = jax.tree.flatten(first)
+        second_leaves, second_tree = jax.tree.flatten(second)
+        assert first_tree == second_tree
+        for a, b in zip(first_leaves, second_leaves, strict=True):
+            if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+                a, b = jax.random.key_data(a), jax.random.key_data(b)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+
+    assert_same(packing.unpack_chains(parts), state)
+    assert_same(jax.jit(packing.unpack)(parts[1]), jax.tree.map(lambda leaf: leaf[1], state))
+    assert_same(jax.jit(lambda part: packing.pack(packing.unpack(part)))(parts[2]), parts[2])
+
+
+@pytest.mark.parametrize("shape", [(3, 4000, 80), (1, 7), (2, 0, 5), (5, 3)])
+@pytest.mark.parametrize("dtype", [np.int32, np.float64, np.bool_, np.uint8])
+def test_aligned_empty(shape, dtype):
+    array = _aligned_empty(shape, dtype)
+    assert array.shape == shape and array.dtype == dtype
+    assert array.size == 0 or array.ctypes.data % 64 == 0
+    assert array.flags.c_contiguous and array.flags.writeable
 
 
 _SPREAD_OVER_DEVICES = """
