@@ -10,34 +10,11 @@ import pytest
 
 from bicrl import active_cli, cli
 from bicrl.io import read_demonstrations, read_environment, read_posterior
+from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
 
-ENV_SPEC = {
-    "type": "gridworld",
-    "rows": 3,
-    "cols": 3,
-    "goal": [[0, 0]],
-    "start": [[2, 2]],
-    "slip": 0.1,
-    "true_constraints": [[1, 1]],
-    "true_penalty": -10.0,
-}
 STEPS = "150"
 QUERIES = 2
 PER_QUERY = 3
-
-
-def run(capsys, *argv):
-    status = cli.main([str(arg) for arg in argv])
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err
-
-
-def assert_one_line_error(status, err, fragment):
-    assert status == 2
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("bicrl: error: ")
-    assert fragment in lines[0], lines[0]
 
 
 def read_csv(path):

@@ -19,17 +19,8 @@ import pytest
 from bicrl import cli
 from bicrl.checkpoint import checkpoint_path
 from bicrl.io import read_posterior
+from tests.cli_helpers import ENV_SPEC
 
-ENV_SPEC = {
-    "type": "gridworld",
-    "rows": 3,
-    "cols": 3,
-    "goal": [[0, 0]],
-    "start": [[2, 2]],
-    "slip": 0.1,
-    "true_constraints": [[1, 1]],
-    "true_penalty": -10.0,
-}
 STEPS = 240
 EVERY = 20
 

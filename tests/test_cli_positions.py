@@ -12,6 +12,7 @@ import pytest
 from bicrl import cli
 from bicrl.io import read_environment, read_posterior
 from bicrl.model.positions import positions_to_demonstrations, read_position_files
+from tests.cli_helpers import assert_one_line_error, run
 
 HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"
 HUMAN_GLOB = str(HUMAN_DATA / "*.csv")
@@ -19,22 +20,6 @@ HUMAN_GLOB = str(HUMAN_DATA / "*.csv")
 POINTMASS_SPEC = {"type": "pointmass", "n_grid": 12, "speeds": [0.05, 0.1, 0.15, 0.2]}
 GRID_SPEC = {"type": "gridworld", "rows": 3, "cols": 3, "goal": [[0, 0]], "start": [[2, 2]]}
 STEPS = 40
-
-
-def run(capsys, *argv):
-    """``main(argv)`` -> (status, stdout, stderr)."""
-    status = cli.main([str(arg) for arg in argv])
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err
-
-
-def assert_one_line_error(status, err, fragment):
-    assert status == 2
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("bicrl: error: ")
-    assert fragment in lines[0], lines[0]
-    assert "Traceback" not in err
 
 
 def write_json(path, spec):

@@ -1,0 +1,34 @@
+"""What the tests of the ``bicrl`` command line share: a small problem and how to run and judge a command."""
+
+from __future__ import annotations
+
+from bicrl import cli
+
+ENV_SPEC = {
+    "type": "gridworld",
+    "rows": 3,
+    "cols": 3,
+    "goal": [[0, 0]],
+    "start": [[2, 2]],
+    "slip": 0.1,
+    "true_constraints": [[1, 1]],
+    "true_penalty": -10.0,
+}
+"""A 3 x 3 gridworld with one constraint in the middle: small enough for short runs."""
+
+
+def run(capsys, *argv):
+    """``main(argv)`` in this process -> (status, stdout, stderr)."""
+    status = cli.main([str(arg) for arg in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def assert_one_line_error(status, err, fragment):
+    """A usage error: status 2 and one ``bicrl: error:`` line containing ``fragment``, no traceback."""
+    assert status == 2
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("bicrl: error: ")
+    assert fragment in lines[0], lines[0]
+    assert "Traceback" not in err
