@@ -466,7 +466,7 @@ class ChunkedMCMC(MCMC):
         return _concatenate_blocks(draws, collect_fields)
 
     def _store(self, state, draws, collect_fields):
-        merged = _concatenate_blocks(draws, collect_fields, aligned=True)
+        merged = _concatenate_blocks(draws, collect_fields)
         # The chunks' host blocks go before the device arrays are made, so that a run's draws
         # are held at most twice (100 x 100 grid, 4000 draws: 160 MB of constraints each).
         draws.clear()
@@ -578,19 +578,20 @@ class _StatePacking(NamedTuple):
     def of(cls, chain_state, n_chains: int) -> _StatePacking:
         leaves, tree = jax.tree.flatten(chain_state)
         key_impls = [jax.random.key_impl(leaf) if _is_key(leaf) else None for leaf in leaves]
-        raw = [
-            jax.random.key_data(leaf) if impl is not None else leaf
-            for leaf, impl in zip(leaves, key_impls, strict=True)
-        ]
+
+        def raw_leaves(state):
+            return [
+                jax.random.key_data(leaf) if impl is not None else leaf
+                for leaf, impl in zip(jax.tree.leaves(state), key_impls, strict=True)
+            ]
+
+        raw = raw_leaves(chain_state)
         shapes = [np.shape(leaf) for leaf in raw]
         dtypes = [jnp.result_type(leaf) for leaf in raw]
         groups = list(dict.fromkeys(dtypes))
 
         def pack(state):
-            flat = [
-                (jax.random.key_data(leaf) if impl is not None else leaf).reshape(-1)
-                for leaf, impl in zip(jax.tree.leaves(state), key_impls, strict=True)
-            ]
+            flat = [leaf.reshape(-1) for leaf in raw_leaves(state)]
             return tuple(
                 jnp.concatenate([part for part, dtype in zip(flat, dtypes, strict=True) if dtype == group])
                 for group in groups
@@ -620,14 +621,12 @@ def _sequential_map(function):
     return lambda states: lax.map(function, states)
 
 
-def _concatenate_blocks(blocks, collect_fields, aligned: bool = False) -> dict:
-    """Field -> the blocks' draws concatenated along the step axis (axis 1); ``aligned``: in fresh aligned arrays."""
+def _concatenate_blocks(blocks, collect_fields) -> dict:
+    """Field -> the blocks' draws concatenated along the step axis (axis 1), in fresh aligned arrays."""
     if not blocks:
         return {}
 
     def concatenate(*parts):
-        if not aligned:
-            return np.concatenate(parts, axis=1)
         shape = list(parts[0].shape)
         shape[1] = sum(part.shape[1] for part in parts)
         return np.concatenate(parts, axis=1, out=_aligned_empty(tuple(shape), parts[0].dtype))
