@@ -27,7 +27,12 @@ __all__ = ["main", "build_parser", "SAMPLERS"]
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
-DEFAULT_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+# Hierarchical: the share p of constrained states is learnt, with prior mean 0.1 (see the README's
+# "Defaults" section: under Bernoulli(0.5) or Beta(1, 1) chains freeze in modes with dozens of bits on).
+DEFAULT_CONSTRAINT_PRIOR = "Beta(1, 9)"
+PAPER_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+DEFAULT_SAMPLER = "gibbs"
+DEFAULT_CHAINS = 4
 # jax.random.key silently truncates seeds outside uint32 (without x64, 2**40 gives key(0)).
 _MAX_SEED = 2**32 - 1
 _FLOAT32_MAX = 3.4028234663852886e38
@@ -35,7 +40,8 @@ _FLOAT32_MAX = 3.4028234663852886e38
 # The paper's Figure 1 run (Section 4.1).
 DEMO_TRAJECTORIES = 40
 DEMO_BETA = 1.0
-DEMO_STEPS = 4000
+# The paper's Grid Walk beside the default gets as many likelihood evaluations per chain, at most this many steps.
+DEMO_PAPER_MAX_STEPS = 40_000
 DEMO_FLIP_RATIO = 20.0
 DEMO_STEP_SIZE = 1.0
 
@@ -161,7 +167,7 @@ class Sampler(NamedTuple):
 
 
 # bicrl.samplers.registry.KERNEL_NAMES, spelt out so that --help need not import JAX (a test checks they match).
-SAMPLER_NAMES = ("gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
+SAMPLER_NAMES = ("gibbs", "gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
 # Kernel options of `infer` and the samplers they apply to (the registry's settings).
 _KERNEL_OPTIONS = {
     "flip_ratio": ("--flip-ratio", ("gridwalk", "informed", "tempered", "multiflip")),
@@ -175,7 +181,7 @@ _KERNEL_OPTIONS = {
 
 def _kernel_settings(name: str, args) -> dict:
     """The registry settings of sampler ``name`` given on the command line (unset ones keep its defaults)."""
-    settings = {"init": args.init}
+    settings = {} if getattr(args, "init", None) is None else {"init": args.init}
     for key, (_, samplers) in _KERNEL_OPTIONS.items():
         value = getattr(args, key, None)
         if name in samplers and value is not None:
@@ -213,7 +219,18 @@ SAMPLERS: dict[str, Sampler] = {name: _registered_sampler(name) for name in SAMP
 """Sampler names accepted by ``bicrl infer --sampler`` (the kernels of :mod:`bicrl.samplers.registry`)."""
 
 # KernelSpec.default_warmup of the registry (a test checks they match): HMC adapts its step size.
-_DEFAULT_WARMUP = {"gridwalk": 0, "dhmcgibbs": 200, "mixedhmc": 200, "informed": 0, "tempered": 0, "multiflip": 0}
+_DEFAULT_WARMUP = {
+    "gibbs": 200,
+    "gridwalk": 0,
+    "dhmcgibbs": 200,
+    "mixedhmc": 200,
+    "informed": 0,
+    "tempered": 0,
+    "multiflip": 0,
+}
+# Kept draws per chain when --steps is not given: a Gibbs sweep visits every bit, a Grid-Walk step one.
+_DEFAULT_STEPS = {"gibbs": 1000}
+_OTHER_DEFAULT_STEPS = 4000
 
 
 def _check_kernel_options(args) -> None:
@@ -224,6 +241,8 @@ def _check_kernel_options(args) -> None:
             raise UsageError(f"{option}: applies to --sampler {' or '.join(samplers)} only, not {args.sampler}")
     if args.warmup is None:
         args.warmup = _DEFAULT_WARMUP[args.sampler]
+    if args.steps is None:
+        args.steps = _DEFAULT_STEPS.get(args.sampler, _OTHER_DEFAULT_STEPS)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -351,6 +370,20 @@ def _posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, 
     return mcmc_to_datatree(mcmc, environment.grid_shape, attrs, environment_state_coords(environment))
 
 
+def _judge_convergence(tree, out_label: str):
+    """Add the convergence verdict to ``tree.attrs``; return its text (and warn on stderr when not converged)."""
+    from bicrl.analysis.convergence import convergence, format_convergence
+
+    verdict = convergence(tree)
+    tree.attrs.update(verdict.as_attributes())
+    if not verdict.converged:
+        print(
+            f"bicrl: warning: {out_label}: the posterior has NOT converged: {verdict.cause}; {verdict.remedy}",
+            file=sys.stderr,
+        )
+    return format_convergence(verdict)
+
+
 def _write_summary_csv(path: Path, tree) -> None:
     from bicrl.analysis.summary import summary_table
     from bicrl.io import atomic_write
@@ -371,12 +404,13 @@ def _command_demo(args) -> int:
     import jax
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
+    from bicrl.analysis.convergence import convergence, format_convergence
     from bicrl.analysis.plots import figure1
     from bicrl.analysis.summary import posterior_mean_constraints
     from bicrl.io import atomic_write, write_posterior
     from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
     from bicrl.model.gridworld import paper_gridworld
-    from bicrl.samplers.run import run_grid_walk
+    from bicrl.samplers.registry import log_likelihood_evaluations, recorded_settings, run_sampler
 
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK | os.X_OK):
@@ -394,50 +428,97 @@ def _command_demo(args) -> int:
         DEMO_TRAJECTORIES,
         environment.start_states,
     )
+    penalty_prior, constraint_prior = _parse_priors(DEFAULT_PENALTY_PRIOR, DEFAULT_CONSTRAINT_PRIOR)
+    print(
+        f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
+        f"({demonstrations.n_pairs} pairs), seed {args.seed}"
+    )
+    print(
+        f"Sampling: {DEFAULT_SAMPLER}, {DEFAULT_CHAINS} chains x ({_DEFAULT_WARMUP[DEFAULT_SAMPLER]} warm-up + "
+        f"{_DEFAULT_STEPS[DEFAULT_SAMPLER]}) sweeps, constraint prior {DEFAULT_CONSTRAINT_PRIOR} (compiling first)...",
+        flush=True,
+    )
     sampling_started = time.perf_counter()
-    mcmc = run_grid_walk(
+    mcmc = run_sampler(
+        DEFAULT_SAMPLER,
         environment.mdp,
         demonstrations,
         seed=args.seed,
-        num_samples=DEMO_STEPS,
+        num_samples=_DEFAULT_STEPS[DEFAULT_SAMPLER],
+        num_chains=DEFAULT_CHAINS,
         beta=DEMO_BETA,
-        flip_ratio=DEMO_FLIP_RATIO,
-        step_size=DEMO_STEP_SIZE,
+        penalty_prior=penalty_prior,
+        constraint_prior=constraint_prior,
     )
     mcmc.get_samples()["penalty"].block_until_ready()
     sampling_time = time.perf_counter() - sampling_started
 
     settings = {
-        "flip_ratio": DEMO_FLIP_RATIO,
-        "step_size": DEMO_STEP_SIZE,
-        "steps": DEMO_STEPS,
-        "warmup": 0,
-        "chains": 1,
+        **recorded_settings(DEFAULT_SAMPLER, {}),
+        "steps": _DEFAULT_STEPS[DEFAULT_SAMPLER],
+        "warmup": _DEFAULT_WARMUP[DEFAULT_SAMPLER],
+        "chains": DEFAULT_CHAINS,
         "beta": DEMO_BETA,
         "penalty_prior": DEFAULT_PENALTY_PRIOR,
         "constraint_prior": DEFAULT_CONSTRAINT_PRIOR,
-        "init": "all_off",
     }
     extra = {
         "command": "bicrl demo",
         "environment": "paper_gridworld()",
         "demonstrations": f"{DEMO_TRAJECTORIES} simulated Boltzmann trajectories, beta {DEMO_BETA}",
     }
-    tree = _posterior_tree(mcmc, environment, "gridwalk", settings, args.seed, extra)
+    tree = _posterior_tree(mcmc, environment, DEFAULT_SAMPLER, settings, args.seed, extra)
+    verdict_text = _judge_convergence(tree, str(out / "posterior.nc"))
+    print()
+    print(_report(tree, environment.grid_shape, environment.true_constraints))
+    print()
+    print(verdict_text)
+    print(f"({sampling_time:.2f} s sampling, compilation included)")
+
+    # The paper's sampler and prior, given as many likelihood evaluations per chain (capped).
+    evaluations = log_likelihood_evaluations(DEFAULT_SAMPLER, environment.mdp.n_states, {}, beta_prior=True) * (
+        _DEFAULT_STEPS[DEFAULT_SAMPLER] + _DEFAULT_WARMUP[DEFAULT_SAMPLER]
+    )
+    paper_steps = int(min(evaluations, DEMO_PAPER_MAX_STEPS))
+    print()
+    print(
+        f"For comparison, the paper's Grid Walk (flip ratio {DEMO_FLIP_RATIO:g}, step {DEMO_STEP_SIZE:g}, "
+        f"prior {PAPER_CONSTRAINT_PRIOR}, all bits off at the start), {DEFAULT_CHAINS} chains x {paper_steps} steps:",
+        flush=True,
+    )
+    paper_started = time.perf_counter()
+    paper_mcmc = run_sampler(
+        "gridwalk",
+        environment.mdp,
+        demonstrations,
+        seed=args.seed,
+        num_samples=paper_steps,
+        num_chains=DEFAULT_CHAINS,
+        beta=DEMO_BETA,
+        penalty_prior=penalty_prior,
+        constraint_prior=_parse_priors(DEFAULT_PENALTY_PRIOR, PAPER_CONSTRAINT_PRIOR)[1],
+        flip_ratio=DEMO_FLIP_RATIO,
+        step_size=DEMO_STEP_SIZE,
+    )
+    paper_mcmc.get_samples()["penalty"].block_until_ready()
+    paper_time = time.perf_counter() - paper_started
+    paper_tree = _posterior_tree(paper_mcmc, environment, "gridwalk", {}, args.seed, {})
+    paper_verdict = convergence(paper_tree)
+    paper_penalty = float(paper_tree["posterior"]["penalty"].mean())
+    print(
+        f"  E[penalty] {paper_penalty:.2f} (default sampler: {float(tree['posterior']['penalty'].mean()):.2f}); "
+        f"{format_convergence(paper_verdict).splitlines()[0]}"
+    )
+    print(f"  verdict: {'converged' if paper_verdict.converged else 'NOT converged: ' + paper_verdict.cause}")
+    print(f"  ({paper_time:.2f} s sampling, compilation included)")
+
     write_posterior(out / "posterior.nc", tree)
     _write_summary_csv(out / "summary.csv", tree)
     figure = figure1(posterior_mean_constraints(tree), environment, demonstrations)
     atomic_write(out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=150))
-
-    print(
-        f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
-        f"({demonstrations.n_pairs} pairs), Grid Walk {DEMO_STEPS} steps, seed {args.seed}"
-    )
-    print()
-    print(_report(tree, environment.grid_shape, environment.true_constraints))
     print()
     total_time = time.perf_counter() - started
-    print(f"Wall time: {total_time:.2f} s total, {sampling_time:.2f} s sampling (compilation included)")
+    print(f"Wall time: {total_time:.2f} s total")
     print(f"Wrote {out / 'posterior.nc'}, {out / 'summary.csv'}, {out / 'figure1.png'}")
     return 0
 
@@ -583,6 +664,7 @@ def _command_infer(args) -> int:
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
     tree = _posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra)
+    verdict_text = _judge_convergence(tree, str(out))
     write_posterior(out, tree)
     if outcome.interrupted:
         kept = mcmc.get_samples(group_by_chain=True)["penalty"].shape[1]
@@ -594,6 +676,7 @@ def _command_infer(args) -> int:
         f"Wrote {out}: {args.sampler}, {args.chains} {chains} x {args.steps} draws "
         f"from {demonstrations.n_pairs} pairs in {elapsed:.2f} s"
     )
+    print(verdict_text)
     return 0
 
 
@@ -642,6 +725,9 @@ def _command_summarize(args) -> int:
     )
     print()
     print(_report(tree, grid_shape, truth))
+    if posterior.sizes["draw"] > 0:
+        print()
+        print(_judge_convergence(tree, str(args.posterior)))
     if environment is not None and truth is None:
         print()
         print(f"({args.env} has no true_constraints: no metrics)")
@@ -694,20 +780,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
     infer.add_argument(
-        "--sampler", choices=SAMPLER_NAMES, default="gridwalk", help="MCMC kernel (compare them with bicrl compare)"
+        "--sampler",
+        choices=SAMPLER_NAMES,
+        default=DEFAULT_SAMPLER,
+        help="MCMC kernel (compare them with bicrl compare; gridwalk is the paper's)",
     )
-    infer.add_argument("--steps", type=_integer_at_least(1), default=4000, help="kept draws per chain")
+    infer.add_argument(
+        "--steps",
+        type=_integer_at_least(1),
+        default=None,
+        help="kept draws per chain (default 1000 sweeps for gibbs, 4000 steps otherwise)",
+    )
     infer.add_argument(
         "--warmup",
         type=_integer_at_least(0),
         default=None,
-        help="discarded draws per chain (default 0; 200 for dhmcgibbs and mixedhmc, whose HMC adapts its step size)",
+        help="discarded draws per chain (default 200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise)",
     )
     infer.add_argument(
         "--chains",
         type=_integer_at_least(1),
-        default=1,
-        help="chains: batched by the kernel (gridwalk, informed, tempered) or under jax.vmap (dhmcgibbs, mixedhmc)",
+        default=DEFAULT_CHAINS,
+        help="chains, started apart so that R-hat can tell whether they agree: batched by the kernel "
+        "(gibbs, gridwalk, informed, tempered, multiflip) or under jax.vmap (dhmcgibbs, mixedhmc)",
     )
     infer.add_argument("--seed", type=_seed, default=0, help="seed of jax.random.key")
     infer.add_argument("--beta", type=_finite_float(positive=False), default=1.0, help="demonstrator rationality")
@@ -753,7 +848,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="tempered only: likelihood temperatures 1 = t0 > t1 > ... >= 0 (default 1,0.3,0.1,0)",
     )
     # bicrl.samplers.INIT_STRATEGIES, spelt out so that --help need not import JAX.
-    infer.add_argument("--init", choices=("all_off", "prior"), default="all_off", help="start of each chain")
+    infer.add_argument(
+        "--init",
+        choices=("all_off", "prior"),
+        default=None,
+        help="start of each chain (default: prior draws for gibbs, all bits off otherwise)",
+    )
     infer.add_argument(
         "--checkpoint-every",
         type=_integer_at_least(1),

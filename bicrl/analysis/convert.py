@@ -7,7 +7,9 @@ Layout of the DataTree
     ``(chain, draw, state)`` otherwise; ``penalty`` ``(chain, draw)``; and
     ``constraint_probability`` under a Beta prior.
 ``sample_stats``
-    ``lp`` (the log joint, NumPyro's ``-potential_energy``) and ``acceptance_rate``.
+    ``lp`` (the log joint, NumPyro's ``-potential_energy``) and ``acceptance_rate``; with
+    :class:`~bicrl.samplers.gibbs.GibbsSweep`, ``conditional_probability`` (dims of
+    ``constraints``): each bit's ``P(C_k = 1 | rest)`` at its visit.
 ``map_estimate``
     Per chain, the highest log-joint state the chain visited (``lp`` and the sites).
 
@@ -26,6 +28,8 @@ import numpy as np
 import xarray as xr
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
+
+CONDITIONAL_FIELD = "conditional_probability"
 
 __all__ = [
     "constraint_dims",
@@ -130,7 +134,11 @@ def samples_to_datatree(
     groups = {"posterior": posterior}
     if sample_stats:
         groups["sample_stats"] = {name: np.asarray(value) for name, value in sample_stats.items()}
-    tree = az.from_dict(groups, dims={CONSTRAINTS_SITE: dims}, coords=coords)
+        if CONDITIONAL_FIELD in groups["sample_stats"]:
+            groups["sample_stats"][CONDITIONAL_FIELD] = _shape_constraints(
+                groups["sample_stats"][CONDITIONAL_FIELD], grid_shape
+            )
+    tree = az.from_dict(groups, dims={CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims}, coords=coords)
     if coordinates:
         tree["posterior"] = tree["posterior"].to_dataset().assign_coords(coordinates)
     if map_estimate:
@@ -164,6 +172,9 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
         sample_stats["lp"] = -np.asarray(extra["potential_energy"])
     if "accept_prob" in extra:
         sample_stats["acceptance_rate"] = np.asarray(extra["accept_prob"])
+    if CONDITIONAL_FIELD in extra:
+        # GibbsSweep's P(C_k = 1 | rest) per draw: the Rao-Blackwellised marginals.
+        sample_stats[CONDITIONAL_FIELD] = np.asarray(extra[CONDITIONAL_FIELD])
     map_estimate = None
     last_state = mcmc.last_state
     if hasattr(last_state, "map_z"):

@@ -142,7 +142,7 @@ class GibbsSweep(ChainBatchedKernel):
         The BICRL model (default :func:`bicrl.model.bicrl_model`), or one with the same
         sites and a ``warm_start`` keyword.
     grid_size : int
-        Cells of the penalty's conditional proposal (>= 2). Default 32.
+        Cells of the penalty's conditional proposal (>= 2). Default 16.
     penalty_moves : int
         Independence Metropolis-Hastings penalty draws per sweep from one grid (>= 1). Default 4.
     init : {"all_off", "prior"}
@@ -161,7 +161,7 @@ class GibbsSweep(ChainBatchedKernel):
     def __init__(
         self,
         model=bicrl_model,
-        grid_size: int = 32,
+        grid_size: int = 16,
         penalty_moves: int = 4,
         init: str = "prior",
         step_size: float = 1.0,

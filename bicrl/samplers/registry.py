@@ -117,10 +117,24 @@ def _build_tempered(model, temperatures, flip_ratio, step_size, penalty_jump, in
     )
 
 
+def _build_gibbs(model, grid_size, penalty_moves, anneal, init):
+    from bicrl.samplers.gibbs import GibbsSweep
+
+    return GibbsSweep(model, grid_size=grid_size, penalty_moves=penalty_moves, anneal=anneal, init=init)
+
+
 # bicrl.samplers.tempered.DEFAULT_TEMPERATURES (a test checks they match).
 _DEFAULT_TEMPERATURES = (1.0, 0.3, 0.1, 0.0)
 
 KERNELS: dict[str, KernelSpec] = {
+    "gibbs": KernelSpec(
+        summary="Metropolised Gibbs sweeps over every bit, griddy conditional draws of the penalty (the default)",
+        defaults={"grid_size": 16, "penalty_moves": 4, "anneal": 0.5, "init": "prior"},
+        build=_build_gibbs,
+        vectorized=True,
+        default_warmup=200,
+        hmc=False,
+    ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
         defaults={"flip_ratio": 20.0, "step_size": 1.0, "init": "all_off"},
@@ -229,7 +243,10 @@ def chain_method(name: str):
 
 
 def extra_fields(name: str) -> tuple[str, ...]:
-    """State fields to collect: ``potential_energy``, ``accept_prob`` (and ``num_steps`` for HMC kernels)."""
+    """State fields to collect: ``potential_energy``, ``accept_prob`` (``num_steps`` for HMC kernels,
+    ``conditional_probability`` for ``gibbs``)."""
+    if name == "gibbs":
+        return BASE_FIELDS + ("conditional_probability",)
     return BASE_FIELDS + (("num_steps",) if _spec(name).hmc else ())
 
 
@@ -251,7 +268,8 @@ def log_likelihood_evaluations(
     """Value-iteration solves (log-likelihood evaluations) per iteration of the kernel.
 
     ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its ``n`` neighbours);
-    ``tempered`` one per replica; ``dhmcgibbs`` ``n`` (the Gibbs sweep) plus the NUTS
+    ``tempered`` one per replica; ``gibbs`` ``n`` bit visits, ``grid_size`` grid points and
+    ``penalty_moves`` penalty draws per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n`` (the Gibbs sweep) plus the NUTS
     leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default) plus
     its leapfrog steps (a lower bound: a refracted bit update costs one more). With a Beta
     constraint prior, the Grid-Walk-type kernels re-evaluate each state after the Gibbs
@@ -264,6 +282,8 @@ def log_likelihood_evaluations(
         Mean ``num_steps`` of the run (HMC kernels).
     """
     settings = kernel_settings(name, **settings)
+    if name == "gibbs":
+        return n_states + settings["grid_size"] + settings["penalty_moves"] + beta_prior
     if name == "gridwalk":
         return 1.0 + beta_prior
     if name in ("informed", "multiflip"):

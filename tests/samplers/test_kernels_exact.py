@@ -103,6 +103,7 @@ PROBLEMS = {"strong": _strong, "weak": _weak, "hierarchical": _hierarchical}
 # slow direction: they get flip ratio 1 and wider steps, as in test_grid_walk_exact.py.
 RANDOM_WALK = {"flip_ratio": 1.0, "step_size": 3.0}
 KERNEL_RUNS = {
+    "gibbs": ("gibbs", {}, 1500),
     "gridwalk": ("gridwalk", RANDOM_WALK, 8000),
     "informed": ("informed", RANDOM_WALK, 3000),
     "multiflip": ("multiflip", RANDOM_WALK, 3000),
@@ -143,6 +144,6 @@ def test_kernel_reproduces_the_exact_posterior(float64, problem, run):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["informed", "multiflip", "tempered", "dhmcgibbs", "mixedhmc"])
+@pytest.mark.parametrize("run", ["gibbs", "informed", "multiflip", "tempered", "dhmcgibbs", "mixedhmc"])
 def test_kernel_with_a_hierarchical_prior(float64, run):
     _check("hierarchical", run)

@@ -1,0 +1,238 @@
+"""Has a posterior converged? One verdict from ArviZ's split R-hat and bulk/tail ESS.
+
+The verdict covers the penalty, the shared constraint probability (when it is a latent
+site) and every constraint bit; none is left out.
+
+- A bit's trace is its Rao-Blackwellised conditional ``P(C_k = 1 | rest)`` where the kernel
+  recorded one (``sample_stats.conditional_probability``, :class:`~bicrl.samplers.gibbs.GibbsSweep`),
+  otherwise its 0/1 draws. The conditional is what a Gibbs-type kernel samples: it is
+  evaluated at every draw of everything else, so its R-hat and ESS are defined even for a
+  bit the data pin to one value, and they are smoother than those of the 0/1 draws.
+- A bit whose 0/1 draws never change in any chain, with no conditional recorded, has not
+  been sampled: it counts as unconverged.
+- A conditional that is exactly constant over every draw of every chain is known exactly
+  (its Monte Carlo error is 0): it counts as converged.
+- Every quantity needs split R-hat <= ``max_rhat``; the penalty and every bit whose
+  posterior mean lies in ``[0.05, 0.95]`` also need bulk and tail ESS >= ``min_ess``
+  (a bit at 0.001 needs no 400 effective draws to be known to be rare).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import NamedTuple
+
+import arviz as az
+import numpy as np
+import xarray as xr
+
+from bicrl.analysis.convert import CONDITIONAL_FIELD
+from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE
+
+__all__ = ["Convergence", "convergence", "format_convergence", "MAX_RHAT", "MIN_ESS", "CONDITIONAL_FIELD"]
+
+MAX_RHAT = 1.01
+MIN_ESS = 400.0
+_UNCERTAIN = (0.05, 0.95)
+
+
+class Convergence(NamedTuple):
+    """The convergence verdict of one posterior.
+
+    Attributes
+    ----------
+    converged : bool
+    max_rhat : float
+        Worst split R-hat over every quantity (inf where a bit never moved).
+    min_ess_bulk, min_ess_tail : float
+        Smallest bulk and tail ESS over the penalty and the uncertain bits.
+    n_chains, n_draws : int
+    never_moved : int
+        Bits whose 0/1 draws never changed and that have no recorded conditional.
+    worst : str
+        The quantity with the worst R-hat (``penalty`` or ``constraints[row, col]``).
+    cause : str
+        Why it has not converged ('' when it has).
+    remedy : str
+        What to try ('' when converged).
+    chain_penalty_means : tuple of float
+        E[penalty] per chain (chains in different modes show here).
+    """
+
+    converged: bool
+    max_rhat: float
+    min_ess_bulk: float
+    min_ess_tail: float
+    n_chains: int
+    n_draws: int
+    never_moved: int
+    worst: str
+    cause: str
+    remedy: str
+    chain_penalty_means: tuple
+
+    def as_attributes(self) -> dict:
+        """The verdict as netCDF attributes of a posterior file."""
+        return {
+            "convergence": "converged" if self.converged else "not converged",
+            "convergence_max_rhat": float(self.max_rhat),
+            "convergence_min_ess_bulk": float(self.min_ess_bulk),
+            "convergence_min_ess_tail": float(self.min_ess_tail),
+            "convergence_never_moved": int(self.never_moved),
+            "convergence_cause": self.cause,
+            "convergence_remedy": self.remedy,
+        }
+
+
+def _diagnostics(values):
+    """Split R-hat, bulk and tail ESS of an array (chain, draw, k); NaN where a trace is constant."""
+    dataset = xr.Dataset({"x": (("chain", "draw", "quantity"), values)})
+    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        rhat = np.asarray(az.rhat(dataset, method="rank")["x"], dtype=float)
+        bulk = np.asarray(az.ess(dataset, method="bulk")["x"], dtype=float)
+        tail = np.asarray(az.ess(dataset, method="tail")["x"], dtype=float)
+    return rhat, bulk, tail
+
+
+def _bit_name(index: int, shape) -> str:
+    if len(shape) <= 1:
+        return f"{CONSTRAINTS_SITE}[{index}]"
+    return f"{CONSTRAINTS_SITE}[{', '.join(str(int(i)) for i in np.unravel_index(index, shape))}]"
+
+
+def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> Convergence:
+    """The convergence verdict of a posterior DataTree (see the module docstring).
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        With ``posterior.constraints`` (chain, draw, ...) and ``posterior.penalty`` (chain, draw).
+    max_rhat, min_ess : float
+        The thresholds.
+
+    Returns
+    -------
+    Convergence
+    """
+    posterior = tree["posterior"]
+    bits = np.asarray(posterior[CONSTRAINTS_SITE].values, dtype=float)
+    n_chains, n_draws = bits.shape[:2]
+    bit_shape = bits.shape[2:]
+    bits = bits.reshape(n_chains, n_draws, -1)
+    penalty = np.asarray(posterior[PENALTY_SITE].values, dtype=float)
+    scalars = {PENALTY_SITE: penalty}
+    if CONSTRAINT_PROBABILITY_SITE in posterior:
+        scalars[CONSTRAINT_PROBABILITY_SITE] = np.asarray(posterior[CONSTRAINT_PROBABILITY_SITE].values, dtype=float)
+
+    conditional = None
+    if "sample_stats" in tree.children and CONDITIONAL_FIELD in tree["sample_stats"]:
+        conditional = np.asarray(tree["sample_stats"][CONDITIONAL_FIELD].values, dtype=float)
+        conditional = conditional.reshape(n_chains, n_draws, -1)
+    traces = conditional if conditional is not None else bits
+    constant = np.all(traces == traces[:1, :1], axis=(0, 1))
+    never_moved = 0 if conditional is not None else int(constant.sum())
+
+    bit_rhat, bit_bulk, bit_tail = _diagnostics(traces)
+    if n_chains * n_draws < 8:
+        bit_rhat[:] = np.inf
+    # Constant conditionals are exact (converged); constant 0/1 draws were never sampled.
+    bit_rhat = np.where(constant, 1.0 if conditional is not None else np.inf, bit_rhat)
+    bit_bulk = np.where(constant, np.inf if conditional is not None else 0.0, bit_bulk)
+    bit_tail = np.where(constant, np.inf if conditional is not None else 0.0, bit_tail)
+    bit_mean = traces.mean(axis=(0, 1))
+    uncertain = (bit_mean >= _UNCERTAIN[0]) & (bit_mean <= _UNCERTAIN[1])
+
+    names, rhats, bulks, tails = [], [], [], []
+    for name, values in scalars.items():
+        rhat, bulk, tail = _diagnostics(values[..., None])
+        names.append(name)
+        rhats.append(rhat[0])
+        bulks.append(bulk[0])
+        tails.append(tail[0])
+    for index in range(bits.shape[-1]):
+        names.append(_bit_name(index, bit_shape))
+        rhats.append(bit_rhat[index])
+        if uncertain[index]:
+            bulks.append(bit_bulk[index])
+            tails.append(bit_tail[index])
+    # A NaN diagnostic (a constant trace not caught above, too few draws) counts as the worst.
+    rhats = np.asarray(rhats, dtype=float)
+    bulks = np.asarray(bulks, dtype=float)
+    tails = np.asarray(tails, dtype=float)
+    rhats = np.where(np.isnan(rhats), np.inf, rhats)
+    bulks = np.where(np.isnan(bulks), 0.0, bulks)
+    tails = np.where(np.isnan(tails), 0.0, tails)
+    worst_index = int(np.argmax(rhats))
+    worst_rhat, min_bulk, min_tail = float(rhats[worst_index]), float(bulks.min()), float(tails.min())
+    converged = bool(worst_rhat <= max_rhat and min_bulk >= min_ess and min_tail >= min_ess and n_chains >= 2)
+
+    chain_means = tuple(float(m) for m in penalty.mean(axis=1))
+    cause, remedy = "", ""
+    if not converged:
+        cause, remedy = _explain(
+            n_chains,
+            n_draws,
+            never_moved,
+            worst_rhat,
+            min_bulk,
+            min_tail,
+            names[worst_index],
+            penalty,
+            max_rhat,
+            min_ess,
+        )
+    return Convergence(
+        converged=converged,
+        max_rhat=worst_rhat,
+        min_ess_bulk=min_bulk,
+        min_ess_tail=min_tail,
+        n_chains=n_chains,
+        n_draws=n_draws,
+        never_moved=never_moved,
+        worst=names[worst_index],
+        cause=cause,
+        remedy=remedy,
+        chain_penalty_means=chain_means,
+    )
+
+
+def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, worst, penalty, max_rhat, min_ess):
+    """The likely cause of non-convergence and a remedy, as two sentences."""
+    if n_chains < 2:
+        return (
+            "one chain cannot show whether chains started apart agree (split R-hat needs several)",
+            "run 4 chains (--chains 4)",
+        )
+    chain_means = penalty.mean(axis=1)
+    pooled_sd = float(np.sqrt(penalty.var(axis=1).mean()))
+    spread = float(chain_means.max() - chain_means.min())
+    if never_moved:
+        return (
+            f"{never_moved} constraint bit(s) never changed in any chain: they were not sampled",
+            "use a kernel that visits every bit each step (--sampler gibbs) or run longer",
+        )
+    if worst_rhat > max_rhat and spread > 2.0 * pooled_sd:
+        per_chain = ", ".join(f"{m:.1f}" for m in chain_means)
+        return (
+            f"the chains sit in different modes (E[penalty] per chain: {per_chain}; worst R-hat {worst_rhat:.2f} "
+            f"at {worst})",
+            "run longer with more warm-up (--steps, --warmup), or a sparser constraint prior (--constraint-prior)",
+        )
+    return (
+        f"too few effective draws (worst R-hat {worst_rhat:.3f} at {worst}; smallest bulk/tail ESS "
+        f"{min_bulk:.0f}/{min_tail:.0f}, {n_chains} x {n_draws} draws, {min_ess:.0f} needed)",
+        f"run longer (--steps {int(n_draws * max(2, np.ceil(min_ess / max(min(min_bulk, min_tail), 1.0))))})",
+    )
+
+
+def format_convergence(verdict: Convergence) -> str:
+    """The verdict as two or three lines of text for the terminal."""
+    head = (
+        f"Convergence: worst split R-hat {verdict.max_rhat:.3f}, smallest bulk ESS {verdict.min_ess_bulk:.0f}, "
+        f"tail ESS {verdict.min_ess_tail:.0f} (penalty and every bit; {verdict.n_chains} chain(s) x "
+        f"{verdict.n_draws} draws)"
+    )
+    if verdict.converged:
+        return f"{head}\nVerdict: converged (R-hat <= {MAX_RHAT}, ESS >= {MIN_ESS:.0f})"
+    return f"{head}\nVerdict: NOT converged: {verdict.cause}.\nRemedy: {verdict.remedy}."

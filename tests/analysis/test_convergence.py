@@ -1,0 +1,97 @@
+"""The convergence verdict on synthetic posteriors whose answer is known."""
+
+import numpy as np
+import pytest
+
+from bicrl.analysis.convergence import MAX_RHAT, convergence, format_convergence
+from bicrl.analysis.convert import samples_to_datatree
+
+N_CHAINS, N_DRAWS, N_STATES = 4, 1000, 6
+
+
+def _tree(penalty, constraints, conditional=None):
+    stats = {"lp": np.zeros(penalty.shape)}
+    if conditional is not None:
+        stats["conditional_probability"] = conditional
+    return samples_to_datatree({"penalty": penalty, "constraints": constraints}, stats, grid_shape=(2, 3))
+
+
+def _independent_draws(seed=0, p=0.3):
+    rng = np.random.default_rng(seed)
+    penalty = rng.normal(-10.0, 2.0, (N_CHAINS, N_DRAWS))
+    constraints = (rng.random((N_CHAINS, N_DRAWS, N_STATES)) < p).astype(np.int32)
+    return penalty, constraints
+
+
+def test_independent_chains_converge():
+    verdict = convergence(_tree(*_independent_draws()))
+    assert verdict.converged, verdict
+    assert verdict.max_rhat <= MAX_RHAT and verdict.min_ess_bulk >= 400 and verdict.never_moved == 0
+    assert "Verdict: converged" in format_convergence(verdict)
+
+
+def test_a_bit_that_never_moved_is_unconverged():
+    penalty, constraints = _independent_draws()
+    constraints[..., 4] = 0
+    verdict = convergence(_tree(penalty, constraints))
+    assert not verdict.converged
+    assert verdict.never_moved == 1
+    assert verdict.max_rhat == np.inf
+    assert verdict.worst == "constraints[1, 1]"
+    assert "never changed" in verdict.cause
+    assert "NOT converged" in format_convergence(verdict)
+
+
+def test_a_pinned_bit_with_its_conditional_recorded_is_judged_by_the_conditional():
+    penalty, constraints = _independent_draws()
+    constraints[..., 4] = 0
+    rng = np.random.default_rng(1)
+    conditional = np.full((N_CHAINS, N_DRAWS, N_STATES), 0.3) + rng.normal(0.0, 0.01, (N_CHAINS, N_DRAWS, N_STATES))
+    conditional[..., 4] = 1e-6 * rng.random((N_CHAINS, N_DRAWS))
+    verdict = convergence(_tree(penalty, constraints, conditional))
+    assert verdict.converged, verdict
+    assert verdict.never_moved == 0
+
+
+def test_an_exactly_constant_conditional_is_known_exactly():
+    penalty, constraints = _independent_draws()
+    rng = np.random.default_rng(2)
+    conditional = np.full((N_CHAINS, N_DRAWS, N_STATES), 0.3) + rng.normal(0.0, 0.01, (N_CHAINS, N_DRAWS, N_STATES))
+    conditional[..., 0] = 0.0
+    assert convergence(_tree(penalty, constraints, conditional)).converged
+
+
+def test_chains_in_different_modes_are_named_as_the_cause():
+    penalty, constraints = _independent_draws()
+    penalty[0] += 12.0
+    verdict = convergence(_tree(penalty, constraints))
+    assert not verdict.converged
+    assert verdict.worst == "penalty"
+    assert "different modes" in verdict.cause
+    assert verdict.chain_penalty_means[0] == pytest.approx(-(10.0 - 12.0), abs=0.3)
+
+
+def test_too_few_effective_draws_asks_for_a_longer_run():
+    rng = np.random.default_rng(3)
+    # A slow AR(1) penalty: every chain explores the same law, but with few effective draws.
+    penalty = np.zeros((N_CHAINS, N_DRAWS))
+    for t in range(1, N_DRAWS):
+        penalty[:, t] = 0.995 * penalty[:, t - 1] + rng.normal(0.0, 0.1, N_CHAINS)
+    _, constraints = _independent_draws()
+    verdict = convergence(_tree(penalty, constraints))
+    assert not verdict.converged
+    assert verdict.min_ess_bulk < 400
+    assert "--steps" in verdict.remedy
+
+
+def test_one_chain_never_converges():
+    penalty, constraints = _independent_draws()
+    verdict = convergence(_tree(penalty[:1], constraints[:1]))
+    assert not verdict.converged
+    assert "--chains 4" in verdict.remedy
+
+
+def test_attributes_are_netcdf_scalars():
+    attributes = convergence(_tree(*_independent_draws())).as_attributes()
+    assert attributes["convergence"] == "converged"
+    assert all(isinstance(value, (str, int, float)) for value in attributes.values())

@@ -1,0 +1,97 @@
+"""GibbsSweep: settings, the penalty grid, the recorded conditionals, and the exact posterior (slow)."""
+
+import jax
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from bicrl.analysis.exact import exact_posterior
+from bicrl.model import gridworld, simulate_boltzmann_demonstrations
+from bicrl.samplers.gibbs import GibbsSweep, penalty_cells
+from bicrl.samplers.registry import run_sampler
+
+
+@pytest.mark.parametrize(
+    ("settings", "fragment"),
+    [
+        ({"grid_size": 1}, "grid_size must be an integer >= 2"),
+        ({"grid_size": 2.5}, "grid_size must be an integer >= 2"),
+        ({"penalty_moves": 0}, "penalty_moves must be an integer >= 1"),
+        ({"anneal": 1.5}, "anneal must lie in [0, 1]"),
+        ({"anneal": float("nan")}, "anneal must lie in [0, 1]"),
+        ({"init": "random"}, "init must be one of"),
+        ({"step_size": 0.0}, "step_size must be finite and > 0"),
+    ],
+)
+def test_bad_settings_are_refused(settings, fragment):
+    with pytest.raises(ValueError, match=fragment.replace("[", r"\[").replace("]", r"\]")):
+        GibbsSweep(**settings)
+
+
+def test_penalty_cells_are_prior_quantile_midpoints():
+    cells = penalty_cells(dist.Uniform(-30.0, 0.0), 3, np.float32)
+    np.testing.assert_allclose(np.asarray(cells), [-25.0, -15.0, -5.0], rtol=1e-6)
+
+
+def _problem():
+    environment = gridworld(
+        2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.2, gamma=0.9, true_constraints=[(0, 1)], true_penalty=-4.0
+    )
+    demonstrations = simulate_boltzmann_demonstrations(
+        jax.random.key(1),
+        environment.mdp,
+        environment.true_constraints.astype(np.int32),
+        environment.true_penalty,
+        1.0,
+        4,
+        environment.start_states,
+    )
+    return environment, demonstrations
+
+
+def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
+    environment, demonstrations = _problem()
+    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=20, num_warmup=5, num_chains=2)
+    conditional = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["conditional_probability"])
+    assert conditional.shape == (2, 20, environment.mdp.n_states)
+    assert np.all((conditional >= 0.0) & (conditional <= 1.0))
+    # Visited every sweep: a bit's conditional changes as the rest of the state moves.
+    assert np.all(np.ptp(conditional, axis=1) > 0.0)
+    penalty = np.asarray(mcmc.get_samples()["penalty"])
+    assert np.all((penalty > -30.0) & (penalty < 0.0))
+
+
+@pytest.mark.slow
+def test_a_prior_without_quantiles_falls_back_to_random_walk_moves(monkeypatch):
+    environment, demonstrations = _problem()
+    # Every penalty prior NumPyro offers with support <= 0 has an icdf; pretend this one has none.
+    monkeypatch.setattr("bicrl.samplers.gibbs._has_quantiles", lambda prior: False)
+    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=30, num_warmup=5, num_chains=2)
+    state = mcmc.last_state
+    assert state.grid_values.shape[-2] == 0
+    penalty = np.asarray(mcmc.get_samples()["penalty"])
+    assert np.all((penalty > -30.0) & (penalty < 0.0))
+    assert len(np.unique(penalty)) > 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("constraint_prior", [dist.Bernoulli(0.5), dist.Beta(1.0, 3.0)])
+def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, constraint_prior):
+    environment, demonstrations = _problem()
+    priors = {"penalty_prior": dist.Uniform(-20.0, 0.0), "constraint_prior": constraint_prior}
+    exact = exact_posterior(environment.mdp, demonstrations, beta=1.0, **priors)
+    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=2, num_samples=1500, num_chains=4, **priors)
+    conditional = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["conditional_probability"])
+    import arviz as az
+    import xarray as xr
+
+    dataset = xr.Dataset({"p": (("chain", "draw", "state"), conditional)})
+    mcse = np.asarray(az.mcse(dataset)["p"])
+    estimate = conditional.mean(axis=(0, 1))
+    # MCSE floor: a conditional that barely varies has an MCSE near 0; quadrature is good to ~1e-6.
+    tolerance = 4.0 * np.maximum(mcse, 1e-4)
+    assert np.all(np.abs(estimate - exact.constraint_marginals) <= tolerance), (
+        estimate,
+        exact.constraint_marginals,
+        mcse,
+    )
