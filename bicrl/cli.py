@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl import __version__
+from bicrl.compilation_cache import enable_compilation_cache
 
 __all__ = ["main", "build_parser", "SAMPLERS"]
 
@@ -948,6 +949,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        enable_compilation_cache()
         if args.command is None:
             commands = ("demo", "simulate", "infer", "summarize", "active", "compare")
             raise UsageError(f"a command is required: {', '.join(commands)}")

@@ -6,12 +6,19 @@ fixture (``jax.enable_x64(True)`` scoped to the test, the context-manager form o
 exercising the float32 default.
 """
 
+from pathlib import Path
+
 import jax
 import numpy as np
 
 # numpyro must be imported before arviz (see ../shared/notes/api-notes.md).
 import numpyro  # noqa: F401
 import pytest
+
+from bicrl.compilation_cache import enable_compilation_cache
+
+# Programs compiled by one test are reused by the next (and by the next run) from pytest's own cache folder.
+enable_compilation_cache(Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compilation")
 
 
 @pytest.fixture

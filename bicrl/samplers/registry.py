@@ -269,7 +269,8 @@ def log_likelihood_evaluations(
 
     ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its ``n`` neighbours);
     ``tempered`` one per replica; ``gibbs`` ``n`` bit visits, ``grid_size`` grid points and
-    ``penalty_moves`` penalty draws per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n`` (the Gibbs sweep) plus the NUTS
+    ``penalty_moves`` penalty draws per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n``
+    (the Gibbs sweep) plus the NUTS
     leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default) plus
     its leapfrog steps (a lower bound: a refracted bit update costs one more). With a Beta
     constraint prior, the Grid-Walk-type kernels re-evaluate each state after the Gibbs
