@@ -446,6 +446,7 @@ def _command_demo(args) -> int:
         demonstrations,
         seed=args.seed,
         num_samples=_DEFAULT_STEPS[DEFAULT_SAMPLER],
+        num_warmup=_DEFAULT_WARMUP[DEFAULT_SAMPLER],
         num_chains=DEFAULT_CHAINS,
         beta=DEMO_BETA,
         penalty_prior=penalty_prior,

@@ -8,10 +8,12 @@ points (prior draws of one seed) with the same number of chains:
   steps from the run's last state and timed once more; the time per iteration is scaled
   to all warm-up and kept iterations of the run;
 - **ESS** (ArviZ): bulk and tail ESS of the penalty, the minimum bulk ESS over the
-  constraint marginals (bits that never changed are counted as ``stuck`` instead: their
-  ESS is undefined); **ESS per second** and **per 1000 log-likelihood evaluations**
+  constraint marginals, where a bit that never changed counts with ESS 0 (it was not
+  sampled; shown as ``stuck``), unless the kernel recorded its Rao-Blackwellised
+  conditional (``gibbs``), whose ESS is then used; **ESS per second** and **per 1000 log-likelihood evaluations**
   (value-iteration solves, counted by :func:`~bicrl.samplers.registry.log_likelihood_evaluations`);
-- **R-hat**: the largest over the penalty and the marginals;
+- **R-hat**: the largest over the penalty and the marginals (inf where a bit never moved),
+  from :func:`bicrl.analysis.convergence.convergence`;
 - **accuracy**: with an exact posterior, the largest error of a marginal and of E[penalty];
   with the true constraints, TPR and FPR of the top-m states by posterior mean (m = the
   number of true constraints).
@@ -102,28 +104,22 @@ def _settings_text(name: str, settings: dict) -> str:
 
 
 def _diagnostics(tree, grid_shape):
-    """Penalty bulk/tail ESS, min bulk ESS over moving bits, stuck bits, max R-hat."""
-    import arviz as az
+    """Penalty bulk/tail ESS, min bulk ESS over every bit, bits never sampled, max R-hat (the verdict's).
 
-    from bicrl.analysis.convert import flat_constraints
+    A bit that never changed (and has no recorded conditional) counts with ESS 0 and R-hat
+    inf, as in :func:`bicrl.analysis.convergence.convergence`: it has not been sampled.
+    """
+    from bicrl.analysis.convergence import bit_diagnostics, convergence
 
-    draws = flat_constraints(tree["posterior"]["constraints"].values, grid_shape)
-    moved = np.any(draws != draws[:1, :1], axis=(0, 1))
+    verdict = convergence(tree)
+    bits = bit_diagnostics(tree)
     with warnings.catch_warnings():
-        # A bit that never changes has no ESS or R-hat (ArviZ warns): counted as stuck instead.
         warnings.simplefilter("ignore", RuntimeWarning)
-        bulk = az.ess(tree, var_names=["constraints", "penalty"], method="bulk")
-        tail = az.ess(tree, var_names=["penalty"], method="tail")
-        rhat = az.rhat(tree, var_names=["constraints", "penalty"])
-    bit_ess = flat_constraints(bulk["constraints"].values, grid_shape)[moved]
-    rhats = np.concatenate([flat_constraints(rhat["constraints"].values, grid_shape)[moved], [float(rhat["penalty"])]])
-    return (
-        float(bulk["penalty"]),
-        float(tail["penalty"]),
-        float(np.min(bit_ess)) if bit_ess.size else float("nan"),
-        int(np.sum(~moved)),
-        float(np.nanmax(rhats)) if np.any(np.isfinite(rhats)) else float("nan"),
-    )
+        import arviz as az
+
+        bulk = float(az.ess(tree, var_names=["penalty"], method="bulk")["penalty"])
+        tail = float(az.ess(tree, var_names=["penalty"], method="tail")["penalty"])
+    return bulk, tail, float(np.min(bits.ess_bulk)), int(bits.never_moved.sum()), verdict.max_rhat
 
 
 def _seconds_per_iteration(mcmc, mdp, demonstrations, vectorized, iterations, beta, penalty_prior, constraint_prior):

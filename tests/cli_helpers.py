@@ -32,3 +32,8 @@ def assert_one_line_error(status, err, fragment):
     assert lines[0].startswith("bicrl: error: ")
     assert fragment in lines[0], lines[0]
     assert "Traceback" not in err
+
+
+PAPER_RUN = ("--sampler", "gridwalk", "--chains", "1", "--constraint-prior", "Bernoulli(0.5)")
+"""``bicrl infer`` options of the paper's run (one Grid-Walk chain, Bernoulli(0.5) bits): the quick run most
+command-line tests need. The defaults (4 chains of ``gibbs``) are tested in test_cli_defaults.py."""

@@ -10,7 +10,7 @@ import pytest
 
 from bicrl import cli
 from bicrl.io import read_posterior
-from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
+from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
 
 STEPS = "300"
 SEED = "7"
@@ -29,7 +29,20 @@ def pipeline(tmp_path_factory):
         ["simulate", "--env", str(env), "--trajectories", "10", "--beta", "1", "--seed", "0", "--out", str(demos)]
     )
     results["infer"] = cli.main(
-        ["infer", "--env", str(env), "--demos", str(demos), "--out", str(posterior), "--steps", STEPS, "--seed", SEED]
+        [
+            "infer",
+            *PAPER_RUN,
+            "--env",
+            str(env),
+            "--demos",
+            str(demos),
+            "--out",
+            str(posterior),
+            "--steps",
+            STEPS,
+            "--seed",
+            SEED,
+        ]
     )
     return {"folder": folder, "env": env, "demos": demos, "posterior": posterior, **results}
 
@@ -71,6 +84,7 @@ def test_same_seed_gives_identical_draws(pipeline, capsys, tmp_path):
     status, _, err = run(
         capsys,
         "infer",
+        *PAPER_RUN,
         "--env",
         pipeline["env"],
         "--demos",
@@ -123,7 +137,7 @@ BAD_INFER = [
 def test_bad_infer_option_fails_cleanly(pipeline, capsys, tmp_path, no_sampling, options, fragment):
     out = tmp_path / "posterior.nc"
     out.write_bytes(b"precious")
-    argv = ["infer", "--env", pipeline["env"], "--demos", pipeline["demos"], "--out", out, *options]
+    argv = ["infer", *PAPER_RUN, "--env", pipeline["env"], "--demos", pipeline["demos"], "--out", out, *options]
     status, _, err = run(capsys, *argv)
     assert_one_line_error(status, err, fragment)
     assert out.read_bytes() == b"precious"
@@ -150,7 +164,9 @@ def test_bad_input_file_fails_cleanly(pipeline, capsys, tmp_path, no_sampling, n
     files[name].write_bytes(content)
     out = tmp_path / "posterior.nc"
     out.write_bytes(b"precious")
-    status, _, err = run(capsys, "infer", "--env", files["env.json"], "--demos", files["demos.csv"], "--out", out)
+    status, _, err = run(
+        capsys, "infer", *PAPER_RUN, "--env", files["env.json"], "--demos", files["demos.csv"], "--out", out
+    )
     assert_one_line_error(status, err, fragment)
     assert out.read_bytes() == b"precious"
     assert sorted(os.listdir(tmp_path)) == sorted([name, "posterior.nc"])
@@ -158,15 +174,39 @@ def test_bad_input_file_fails_cleanly(pipeline, capsys, tmp_path, no_sampling, n
 
 def test_missing_input_files_and_output_folder(pipeline, capsys, tmp_path, no_sampling):
     status, _, err = run(
-        capsys, "infer", "--env", pipeline["env"], "--demos", tmp_path / "absent.csv", "--out", tmp_path / "p.nc"
+        capsys,
+        "infer",
+        *PAPER_RUN,
+        "--env",
+        pipeline["env"],
+        "--demos",
+        tmp_path / "absent.csv",
+        "--out",
+        tmp_path / "p.nc",
     )
     assert_one_line_error(status, err, "absent.csv: cannot read")
     status, _, err = run(
-        capsys, "infer", "--env", tmp_path / "absent.json", "--demos", pipeline["demos"], "--out", tmp_path / "p.nc"
+        capsys,
+        "infer",
+        *PAPER_RUN,
+        "--env",
+        tmp_path / "absent.json",
+        "--demos",
+        pipeline["demos"],
+        "--out",
+        tmp_path / "p.nc",
     )
     assert_one_line_error(status, err, "absent.json: cannot read")
     status, _, err = run(
-        capsys, "infer", "--env", pipeline["env"], "--demos", pipeline["demos"], "--out", tmp_path / "no" / "p.nc"
+        capsys,
+        "infer",
+        *PAPER_RUN,
+        "--env",
+        pipeline["env"],
+        "--demos",
+        pipeline["demos"],
+        "--out",
+        tmp_path / "no" / "p.nc",
     )
     assert_one_line_error(status, err, "--out: folder")
     assert os.listdir(tmp_path) == []
@@ -198,27 +238,49 @@ def test_usage_errors_and_help(capsys):
     assert_one_line_error(status, err, "a command is required")
     status, _, err = run(capsys, "fly")
     assert_one_line_error(status, err, "invalid choice")
-    status, out, _ = run(capsys, "infer", "--help")
+    status, out, _ = run(capsys, "infer", *PAPER_RUN, "--help")
     assert status == 0
     assert "--penalty-prior" in out
 
 
-def test_demo_reproduces_figure1(capsys, tmp_path):
-    out = tmp_path / "demo"
-    status, text, err = run(capsys, "demo", "--out", out)
-    assert status == 0, err
+def _check_demo_output(out, text, steps):
     assert sorted(os.listdir(out)) == ["figure1.png", "posterior.nc", "summary.csv"]
     assert (out / "figure1.png").read_bytes().startswith(b"\x89PNG")
-    assert (out / "summary.csv").read_text().splitlines()[1].startswith("penalty,")
+    assert any(line.startswith("penalty,") for line in (out / "summary.csv").read_text().splitlines())
     tree = read_posterior(out / "posterior.nc")
-    assert tree["posterior"]["constraints"].shape == (1, 4000, 8, 10)
-    assert tree.attrs["steps"] == 4000
+    assert tree["posterior"]["constraints"].shape == (4, steps, 8, 10)
+    assert tree.attrs["steps"] == steps and tree.attrs["sampler"] == "gibbs"
     for fragment in ("ArviZ summary", "penalty", "(8 x 10):", "Metrics against 6 true constraints", "TPR", "FPR"):
         assert fragment in text
     assert "MAP (penalty" in text and "top-6 by posterior mean" in text
+    assert "Convergence: worst split R-hat" in text and "the paper's Grid Walk" in text
     assert "Wall time:" in text and "sampling" in text
     map_lines = text.split("(8 x 10):\n")[1].splitlines()[:8]
     assert all(len(line.split()) == 10 for line in map_lines)
+    return tree
+
+
+def test_demo_writes_the_figure1_outputs(capsys, tmp_path, monkeypatch):
+    # The output's form, on a short run (the full demo is test_demo_converges, slow).
+    monkeypatch.setitem(cli._DEFAULT_STEPS, cli.DEFAULT_SAMPLER, 30)
+    monkeypatch.setitem(cli._DEFAULT_WARMUP, cli.DEFAULT_SAMPLER, 10)
+    monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 100)
+    out = tmp_path / "demo"
+    status, text, err = run(capsys, "demo", "--out", out)
+    assert status == 0, err
+    _check_demo_output(out, text, 30)
+    assert "4 chains x 100 steps" in text
+
+
+@pytest.mark.slow
+def test_demo_converges(capsys, tmp_path):
+    out = tmp_path / "demo"
+    status, text, err = run(capsys, "demo", "--out", out)
+    assert status == 0, err
+    tree = _check_demo_output(out, text, cli._DEFAULT_STEPS[cli.DEFAULT_SAMPLER])
+    assert "Verdict: converged" in text
+    assert tree.attrs["convergence"] == "converged"
+    assert tree.attrs["convergence_max_rhat"] <= 1.01 and tree.attrs["convergence_min_ess_bulk"] >= 400
 
 
 def test_init_choices_match_the_samplers():

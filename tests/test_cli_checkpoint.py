@@ -19,7 +19,7 @@ import pytest
 from bicrl import cli
 from bicrl.checkpoint import checkpoint_path
 from bicrl.io import read_posterior
-from tests.cli_helpers import ENV_SPEC
+from tests.cli_helpers import ENV_SPEC, PAPER_RUN
 
 STEPS = 240
 EVERY = 20
@@ -45,6 +45,7 @@ def inputs(tmp_path_factory):
 def _infer_argv(env, demos, out, *extra):
     return [
         "infer",
+        *PAPER_RUN,
         "--env",
         str(env),
         "--demos",

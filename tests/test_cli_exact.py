@@ -14,6 +14,7 @@ import pytest
 from bicrl.analysis.exact import exact_posterior
 from bicrl.cli import main
 from bicrl.io import read_demonstrations, read_environment, read_posterior
+from tests.cli_helpers import PAPER_RUN
 from tests.samplers.posterior_checks import assert_matches_exact
 
 # A 2 x 3 gridworld, goal top-left, start bottom-right; pairs in (row, col, action) form.
@@ -66,7 +67,7 @@ def test_infer_reproduces_the_exact_posterior(tmp_path, environment, demonstrati
     env_path, demos_path, out_path = tmp_path / "env.json", tmp_path / "demos.csv", tmp_path / "posterior.nc"
     env_path.write_text(json.dumps(environment))
     demos_path.write_text(demonstrations)
-    arguments = ["infer", "--env", str(env_path), "--demos", str(demos_path), "--out", str(out_path)]
+    arguments = ["infer", *PAPER_RUN, "--env", str(env_path), "--demos", str(demos_path), "--out", str(out_path)]
     arguments += ["--steps", "6000", "--warmup", "500", "--chains", "4", "--seed", "3", "--init", "prior"]
     arguments += ["--flip-ratio", "1", "--step-size", "3", "--penalty-prior", penalty_prior]
     assert main(arguments) == 0

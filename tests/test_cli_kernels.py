@@ -17,6 +17,7 @@ from bicrl import cli
 from bicrl.analysis.exact import exact_posterior
 from bicrl.io import read_demonstrations, read_environment, read_posterior
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
+from tests.cli_helpers import PAPER_RUN
 from tests.samplers.test_kernels_exact import assert_close_to_exact
 
 # A 2 x 3 gridworld, goal top-right, start bottom-left; pairs in (row, col, action) form.
@@ -102,7 +103,7 @@ BAD_KERNEL_OPTIONS = [
 def test_bad_kernel_options_are_usage_errors(capsys, problem, tmp_path, no_sampling, options, message):
     env_path, demos_path = problem
     out = tmp_path / "posterior.nc"
-    status, _, err = _run(capsys, "infer", "--env", env_path, "--demos", demos_path, "--out", out, *options)
+    status, _, err = _run(capsys, "infer", *PAPER_RUN, "--env", env_path, "--demos", demos_path, "--out", out, *options)
     assert status == 2
     assert err.startswith(f"bicrl: error: {message}") and err.count("\n") == 1, err
     assert not out.exists()
@@ -151,8 +152,8 @@ def test_infer_records_the_kernel_and_its_settings(capsys, problem, tmp_path, op
     env_path, demos_path = problem
     out = tmp_path / "posterior.nc"
     status, stdout, err = _run(
-        capsys, "infer", "--env", env_path, "--demos", demos_path, "--out", out, "--steps", "30", "--chains", "2",
-        *options,
+        capsys, "infer", *PAPER_RUN, "--env", env_path, "--demos", demos_path, "--out", out,
+        "--steps", "30", "--chains", "2", *options,
     )  # fmt: skip
     assert status == 0, err
     tree = read_posterior(out)
@@ -205,8 +206,8 @@ def test_infer_with_every_sampler_reproduces_the_exact_posterior(capsys, problem
     options, steps = CLI_RUNS[run]
     out = tmp_path / "posterior.nc"
     status, _, err = _run(
-        capsys, "infer", "--env", env_path, "--demos", demos_path, "--out", out, "--steps", steps, "--chains", "4",
-        "--seed", "5", "--init", "prior", "--penalty-prior", PENALTY_PRIOR, *options,
+        capsys, "infer", *PAPER_RUN, "--env", env_path, "--demos", demos_path, "--out", out,
+        "--steps", steps, "--chains", "4", "--seed", "5", "--init", "prior", "--penalty-prior", PENALTY_PRIOR, *options,
     )  # fmt: skip
     assert status == 0, err
     tree = read_posterior(out)

@@ -12,7 +12,7 @@ import pytest
 from bicrl import cli
 from bicrl.io import read_environment, read_posterior
 from bicrl.model.positions import positions_to_demonstrations, read_position_files
-from tests.cli_helpers import assert_one_line_error, run
+from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run
 
 HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"
 HUMAN_GLOB = str(HUMAN_DATA / "*.csv")
@@ -33,7 +33,20 @@ def human_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("human")
     env = write_json(folder / "pointmass.json", POINTMASS_SPEC)
     out = folder / "posterior.nc"
-    argv = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", out, "--steps", STEPS, "--beta", "10"]
+    argv = [
+        "infer",
+        *PAPER_RUN,
+        "--env",
+        env,
+        "--positions",
+        HUMAN_GLOB,
+        "--out",
+        out,
+        "--steps",
+        STEPS,
+        "--beta",
+        "10",
+    ]
     status = cli.main([str(arg) for arg in [*argv, "--seed", "3"]])
     return {"status": status, "env": env, "out": out}
 
@@ -82,7 +95,18 @@ def test_positions_are_the_library_ingestion_of_every_file(tmp_path, recorded, f
     assert len(files) == 19
     positions = [HUMAN_GLOB] if form == "glob" else files  # an unquoted glob reaches us expanded
     with pytest.raises(StopBeforeSamplingError):
-        cli.main(["infer", "--env", str(env), "--positions", *map(str, positions), "--out", str(tmp_path / "p.nc")])
+        cli.main(
+            [
+                "infer",
+                *PAPER_RUN,
+                "--env",
+                str(env),
+                "--positions",
+                *map(str, positions),
+                "--out",
+                str(tmp_path / "p.nc"),
+            ]
+        )
     (demonstrations,) = recorded
     expected = positions_to_demonstrations(read_position_files(files), read_environment(env))
     for name in ("state", "action", "trajectory"):
@@ -118,7 +142,7 @@ def test_a_bad_position_file_fails_naming_file_and_line(capsys, tmp_path, no_sam
     bad.write_text(content)
     env = write_json(tmp_path / "pointmass.json", POINTMASS_SPEC)
     out = tmp_path / "posterior.nc"
-    status, _, err = run(capsys, "infer", "--env", env, "--positions", data / "*.csv", "--out", out)
+    status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", env, "--positions", data / "*.csv", "--out", out)
     assert_one_line_error(status, err, f"{bad}: {fragment}")
     assert sorted(os.listdir(tmp_path)) == ["data", "pointmass.json"]  # nothing written
 
@@ -129,7 +153,7 @@ def test_an_existing_output_survives_a_bad_position_file(capsys, tmp_path, no_sa
     env = write_json(tmp_path / "pointmass.json", POINTMASS_SPEC)
     out = tmp_path / "posterior.nc"
     out.write_bytes(b"precious")
-    status, _, err = run(capsys, "infer", "--env", env, "--positions", bad, "--out", out)
+    status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", env, "--positions", bad, "--out", out)
     assert_one_line_error(status, err, f"{bad}: line 1: position (0.5, -0.1) lies outside")
     assert out.read_bytes() == b"precious"
     assert sorted(os.listdir(tmp_path)) == ["bad.csv", "pointmass.json", "posterior.nc"]
@@ -142,30 +166,34 @@ def test_positions_usage_errors(capsys, tmp_path, no_sampling):
     demos = tmp_path / "demos.csv"
     demos.write_text("state,action\n8,0\n")
 
-    status, _, err = run(capsys, "infer", "--env", grid, "--positions", HUMAN_GLOB, "--out", out)
+    status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", grid, "--positions", HUMAN_GLOB, "--out", out)
     assert_one_line_error(status, err, "--positions: needs a pointmass environment, ")
     assert "grid.json" in err
-    status, _, err = run(capsys, "infer", "--env", point_mass, "--out", out)
+    status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", point_mass, "--out", out)
     assert_one_line_error(status, err, "one of the arguments --demos --positions is required")
     status, _, err = run(
-        capsys, "infer", "--env", point_mass, "--demos", demos, "--positions", HUMAN_GLOB, "--out", out
+        capsys, "infer", *PAPER_RUN, "--env", point_mass, "--demos", demos, "--positions", HUMAN_GLOB, "--out", out
     )
     assert_one_line_error(status, err, "not allowed with argument")
-    status, _, err = run(capsys, "infer", "--env", point_mass, "--positions", tmp_path / "none" / "*.csv", "--out", out)
+    status, _, err = run(
+        capsys, "infer", *PAPER_RUN, "--env", point_mass, "--positions", tmp_path / "none" / "*.csv", "--out", out
+    )
     assert_one_line_error(status, err, "--positions: position file pattern")
     assert "matches no file" in err
-    status, _, err = run(capsys, "infer", "--env", point_mass, "--positions", tmp_path / "absent.csv", "--out", out)
+    status, _, err = run(
+        capsys, "infer", *PAPER_RUN, "--env", point_mass, "--positions", tmp_path / "absent.csv", "--out", out
+    )
     assert_one_line_error(status, err, "--positions: position file")
     # A trajectory that never leaves its first cell gives no pair: nothing to infer from.
     still = tmp_path / "still.csv"
     still.write_text("0.5,0.0\n0.51,0.01\n")
-    status, _, err = run(capsys, "infer", "--env", point_mass, "--positions", still, "--out", out)
+    status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", point_mass, "--positions", still, "--out", out)
     assert_one_line_error(status, err, "--positions: trajectories give no state-action pairs")
     assert not out.exists()
 
 
 def test_help_documents_the_positions_rule(capsys):
-    status, out, _ = run(capsys, "infer", "--help")
+    status, out, _ = run(capsys, "infer", *PAPER_RUN, "--help")
     assert status == 0
     text = " ".join(out.split())
     assert "--positions" in text and "--demos" in text

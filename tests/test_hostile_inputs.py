@@ -54,6 +54,7 @@ from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE
 from bicrl.model.positions import read_position_files
 from bicrl.model.priors import parse_distribution, validate_constraint_prior, validate_penalty_prior
 from bicrl.samplers.run import run_kernel
+from tests.cli_helpers import PAPER_RUN
 
 # Derandomized: the same examples on every run (reproducible CI); no deadline (the first
 # example of a test pays for imports and JAX's array set-up).
@@ -849,7 +850,7 @@ def test_cli_infer_with_hostile_files(files):
         env.write_bytes(env_bytes)
         demos.write_bytes(demos_bytes)
         out.write_bytes(b"precious")
-        status, err = run_cli(["infer", "--env", env, "--demos", demos, "--out", out])
+        status, err = run_cli(["infer", *PAPER_RUN, "--env", env, "--demos", demos, "--out", out])
         if status is not None:
             line = assert_one_line_error(status, err)
             assert str(env if which == "env" else demos) in line or str(env) in line, line
@@ -909,7 +910,7 @@ def test_cli_infer_with_hostile_options(option, value):
         env.write_text(json.dumps(GRID_SPEC))
         demos.write_bytes(GOOD_DEMOS)
         out.write_bytes(b"precious")
-        status, err = run_cli(["infer", "--env", env, "--demos", demos, "--out", out, option, value])
+        status, err = run_cli(["infer", *PAPER_RUN, "--env", env, "--demos", demos, "--out", out, option, value])
         if status is not None:
             line = assert_one_line_error(status, err)
             assert option in line or "argument" in line or "--out" in line, line
@@ -939,8 +940,8 @@ def test_cli_simulate_with_hostile_options(option, value):
 @pytest.mark.parametrize(
     ("argv", "fragment"),
     [
-        (["infer", "--steps", str(10**11)], "--steps: "),
-        (["infer", "--chains", str(10**9)], "--steps: "),
+        (["infer", *PAPER_RUN, "--steps", str(10**11)], "--steps: "),
+        (["infer", *PAPER_RUN, "--chains", str(10**9)], "--steps: "),
         (["simulate", "--trajectories", str(10**10)], "--trajectories: "),
         (["simulate", "--max-length", str(10**10)], "--trajectories: "),
     ],
@@ -965,7 +966,7 @@ def test_cli_numbers_beyond_float32_or_int_limits(tmp_path, option, value):
     env.write_text(json.dumps(GRID_SPEC))
     demos.write_bytes(GOOD_DEMOS)
     with no_work():
-        status, err = run_cli(["infer", "--env", env, "--demos", demos, "--out", out, option, value])
+        status, err = run_cli(["infer", *PAPER_RUN, "--env", env, "--demos", demos, "--out", out, option, value])
     line = assert_one_line_error(status, err)
     assert line.startswith(f"bicrl: error: {option}: ") and len(line) < 200, line
     assert not out.exists()
@@ -997,7 +998,7 @@ def test_cli_subprocess_errors_are_one_line_and_leave_the_output(tmp_path, name,
         (tmp_path / file_name).write_bytes(file_content)
     out = tmp_path / "posterior.nc"
     out.write_bytes(b"precious")
-    argv = ["infer", "--env", "env.json", "--demos", "demos.csv", "--out", "posterior.nc", "--steps", "5"]
+    argv = ["infer", *PAPER_RUN, "--env", "env.json", "--demos", "demos.csv", "--out", "posterior.nc", "--steps", "5"]
     result = subprocess.run(
         [sys.executable, "-m", "bicrl.cli", *argv], cwd=tmp_path, capture_output=True, text=True, timeout=120
     )

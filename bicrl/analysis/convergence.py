@@ -29,7 +29,16 @@ import xarray as xr
 from bicrl.analysis.convert import CONDITIONAL_FIELD
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE
 
-__all__ = ["Convergence", "convergence", "format_convergence", "MAX_RHAT", "MIN_ESS", "CONDITIONAL_FIELD"]
+__all__ = [
+    "BitDiagnostics",
+    "Convergence",
+    "bit_diagnostics",
+    "convergence",
+    "format_convergence",
+    "MAX_RHAT",
+    "MIN_ESS",
+    "CONDITIONAL_FIELD",
+]
 
 MAX_RHAT = 1.01
 MIN_ESS = 400.0
@@ -101,6 +110,53 @@ def _bit_name(index: int, shape) -> str:
     return f"{CONSTRAINTS_SITE}[{', '.join(str(int(i)) for i in np.unravel_index(index, shape))}]"
 
 
+class BitDiagnostics(NamedTuple):
+    """Per-bit diagnostics of the trace the verdict judges (see the module docstring).
+
+    Attributes
+    ----------
+    rhat, ess_bulk, ess_tail : ndarray, shape (S,)
+        inf / 0 / 0 for a bit never sampled; 1 / inf / inf for an exactly constant conditional.
+    mean : ndarray, shape (S,)
+        Posterior mean of the trace (the Rao-Blackwellised marginal where recorded).
+    never_moved : ndarray, shape (S,), bool
+        0/1 draws constant in every chain, with no conditional recorded.
+    rao_blackwellised : bool
+        Whether the traces are the recorded conditionals.
+    """
+
+    rhat: np.ndarray
+    ess_bulk: np.ndarray
+    ess_tail: np.ndarray
+    mean: np.ndarray
+    never_moved: np.ndarray
+    rao_blackwellised: bool
+
+
+def bit_diagnostics(tree) -> BitDiagnostics:
+    """Split R-hat, bulk and tail ESS of every constraint bit, a bit never sampled counted as the worst."""
+    bits = np.asarray(tree["posterior"][CONSTRAINTS_SITE].values, dtype=float)
+    n_chains, n_draws = bits.shape[:2]
+    bits = bits.reshape(n_chains, n_draws, -1)
+    conditional = None
+    if "sample_stats" in tree.children and CONDITIONAL_FIELD in tree["sample_stats"]:
+        conditional = np.asarray(tree["sample_stats"][CONDITIONAL_FIELD].values, dtype=float)
+        conditional = conditional.reshape(n_chains, n_draws, -1)
+    traces = conditional if conditional is not None else bits
+    constant = np.all(traces == traces[:1, :1], axis=(0, 1))
+
+    bit_rhat, bit_bulk, bit_tail = _diagnostics(traces)
+    if n_chains * n_draws < 8:
+        bit_rhat[:] = np.inf
+    # Constant conditionals are exact (converged); constant 0/1 draws were never sampled.
+    bit_rhat = np.where(constant, 1.0 if conditional is not None else np.inf, bit_rhat)
+    bit_bulk = np.where(constant, np.inf if conditional is not None else 0.0, bit_bulk)
+    bit_tail = np.where(constant, np.inf if conditional is not None else 0.0, bit_tail)
+    bit_mean = traces.mean(axis=(0, 1))
+    never_moved = constant if conditional is None else np.zeros_like(constant)
+    return BitDiagnostics(bit_rhat, bit_bulk, bit_tail, bit_mean, never_moved, conditional is not None)
+
+
 def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> Convergence:
     """The convergence verdict of a posterior DataTree (see the module docstring).
 
@@ -116,32 +172,16 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     Convergence
     """
     posterior = tree["posterior"]
-    bits = np.asarray(posterior[CONSTRAINTS_SITE].values, dtype=float)
-    n_chains, n_draws = bits.shape[:2]
-    bit_shape = bits.shape[2:]
-    bits = bits.reshape(n_chains, n_draws, -1)
+    n_chains, n_draws, *bit_shape = posterior[CONSTRAINTS_SITE].shape
     penalty = np.asarray(posterior[PENALTY_SITE].values, dtype=float)
     scalars = {PENALTY_SITE: penalty}
     if CONSTRAINT_PROBABILITY_SITE in posterior:
         scalars[CONSTRAINT_PROBABILITY_SITE] = np.asarray(posterior[CONSTRAINT_PROBABILITY_SITE].values, dtype=float)
 
-    conditional = None
-    if "sample_stats" in tree.children and CONDITIONAL_FIELD in tree["sample_stats"]:
-        conditional = np.asarray(tree["sample_stats"][CONDITIONAL_FIELD].values, dtype=float)
-        conditional = conditional.reshape(n_chains, n_draws, -1)
-    traces = conditional if conditional is not None else bits
-    constant = np.all(traces == traces[:1, :1], axis=(0, 1))
-    never_moved = 0 if conditional is not None else int(constant.sum())
-
-    bit_rhat, bit_bulk, bit_tail = _diagnostics(traces)
-    if n_chains * n_draws < 8:
-        bit_rhat[:] = np.inf
-    # Constant conditionals are exact (converged); constant 0/1 draws were never sampled.
-    bit_rhat = np.where(constant, 1.0 if conditional is not None else np.inf, bit_rhat)
-    bit_bulk = np.where(constant, np.inf if conditional is not None else 0.0, bit_bulk)
-    bit_tail = np.where(constant, np.inf if conditional is not None else 0.0, bit_tail)
-    bit_mean = traces.mean(axis=(0, 1))
-    uncertain = (bit_mean >= _UNCERTAIN[0]) & (bit_mean <= _UNCERTAIN[1])
+    bit = bit_diagnostics(tree)
+    never_moved = int(bit.never_moved.sum())
+    bit_rhat, bit_bulk, bit_tail = bit.rhat, bit.ess_bulk, bit.ess_tail
+    uncertain = (bit.mean >= _UNCERTAIN[0]) & (bit.mean <= _UNCERTAIN[1])
 
     names, rhats, bulks, tails = [], [], [], []
     for name, values in scalars.items():
@@ -150,7 +190,7 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
         rhats.append(rhat[0])
         bulks.append(bulk[0])
         tails.append(tail[0])
-    for index in range(bits.shape[-1]):
+    for index in range(bit_rhat.shape[0]):
         names.append(_bit_name(index, bit_shape))
         rhats.append(bit_rhat[index])
         if uncertain[index]:

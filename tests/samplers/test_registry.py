@@ -27,7 +27,7 @@ from bicrl.samplers.tempered import ReplicaExchange
 
 
 def test_the_kernels_are_registered():
-    assert KERNEL_NAMES == ("gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
+    assert KERNEL_NAMES == ("gibbs", "gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
     assert all(spec.defaults["init"] == "all_off" for spec in KERNELS.values())
 
 
@@ -53,7 +53,7 @@ def test_chain_methods_are_the_fastest_that_work():
 @pytest.mark.parametrize(
     ("call", "match"),
     [
-        (lambda: kernel_settings("nuts"), "sampler must be one of gridwalk"),
+        (lambda: kernel_settings("nuts"), "sampler must be one of gibbs, gridwalk"),
         (lambda: kernel_settings("gridwalk", modified=True), "gridwalk has no setting 'modified'"),
         (lambda: kernel_settings("dhmcgibbs", temperatures=(1, 0)), "dhmcgibbs has no setting 'temperatures'"),
         (lambda: build_kernel("dhmcgibbs", modified="yes"), "modified must be True or False"),
