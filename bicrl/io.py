@@ -31,8 +31,10 @@ POSTERIOR.nc
     The ArviZ DataTree of :func:`bicrl.analysis.convert.mcmc_to_datatree`, its root
     attributes recording how it was made (see :func:`posterior_attributes`).
 
-Every writer here goes through :func:`atomic_write`: a failed write leaves any existing
-file untouched.
+Every writer here goes through :func:`atomic_write` (:mod:`bicrl.output_safety`): a
+failed write leaves any existing file untouched. ``demonstrations_text`` and
+``posterior_writer`` give the content for a set of files written all-or-nothing with
+:func:`bicrl.output_safety.atomic_write_all`.
 """
 
 from __future__ import annotations
@@ -42,9 +44,7 @@ import inspect
 import io
 import json
 import math
-import os
 import re
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -57,15 +57,19 @@ from bicrl.model.gridworld import gridworld
 from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE, mdp_from_dense, validate_value_scale
 from bicrl.model.pointmass import pointmass
 from bicrl.model.text_files import read_utf8_text
+from bicrl.output_safety import atomic_write, text_writer
 
 __all__ = [
     "ENVIRONMENT_FORMATS",
     "EnvironmentFormat",
     "atomic_write",
+    "demonstrations_text",
+    "environment_files",
     "environment_from_spec",
     "grid_shape_of_posterior",
     "load_environment_spec",
     "posterior_attributes",
+    "posterior_writer",
     "read_demonstrations",
     "read_environment",
     "read_posterior",
@@ -82,70 +86,8 @@ _INTEGER_CELL = re.compile(r"[+-]?[0-9]+")
 # --------------------------------------------------------------------------- atomic writes
 
 
-def _default_file_mode() -> int:
-    # There is no os.getumask before Python 3.13: set and restore it to read it.
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def atomic_write(path, write_fn: Callable[[Path], Any]) -> Path:
-    """Write ``path`` atomically: ``write_fn`` writes a temporary file that then replaces it.
-
-    The temporary file lies in the same directory as ``path`` (so that :func:`os.replace`
-    is atomic) and ends with the same suffix (so that writers that infer the format from
-    the name, such as netCDF engines and ``Figure.savefig``, do the right thing). If
-    ``write_fn`` raises (or is interrupted), the temporary file is removed, the exception
-    propagates and a pre-existing ``path`` is untouched.
-
-    Parameters
-    ----------
-    path : str or Path
-        The output file. Its directory must exist.
-    write_fn : callable
-        ``write_fn(temporary_path)`` writes the complete file at ``temporary_path`` (a
-        :class:`~pathlib.Path`, which exists, empty, when it is called).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    OSError
-        If the directory does not exist or cannot be written, or the replace fails.
-    """
-    path = Path(path)
-    directory = path.parent
-    if path.is_dir():
-        raise IsADirectoryError(f"{path}: is a directory")
-    descriptor, temporary_name = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=directory if str(directory) else "."
-    )
-    os.close(descriptor)
-    temporary = Path(temporary_name)
-    try:
-        write_fn(temporary)
-        if not temporary.is_file():
-            raise OSError(f"{path}: the writer left no file behind")
-        with open(temporary, "rb+") as handle:
-            os.fsync(handle.fileno())
-        # mkstemp makes the file private (0600): give it the mode a plain open() would.
-        mode = path.stat().st_mode & 0o777 if path.exists() else _default_file_mode()
-        os.chmod(temporary, mode)
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    return path
-
-
 def _write_text(path, text: str) -> Path:
-    def write(temporary: Path):
-        temporary.write_text(text, encoding="utf-8", newline="")
-
-    return atomic_write(path, write)
+    return atomic_write(path, text_writer(text))
 
 
 # --------------------------------------------------------------------------- environments
@@ -284,10 +226,15 @@ def _build_gridworld(spec: dict, source: str, folder: Path) -> Environment:
     return gridworld(rows, cols, **arguments)
 
 
+def _transitions_path(value: str, folder: Path) -> Path:
+    """Where a ``transitions`` path points: relative paths are resolved against the JSON file's folder."""
+    return Path(value) if Path(value).is_absolute() else folder / value
+
+
 def _transitions(spec: dict, folder: Path) -> np.ndarray:
     value = spec["transitions"]
     if isinstance(value, str):
-        array_path = Path(value) if Path(value).is_absolute() else folder / value
+        array_path = _transitions_path(value, folder)
         if array_path.suffix != ".npy":
             raise _SpecError("transitions", f"a path must name a .npy file, got {value!r:.200}")
         if array_path.exists() and not array_path.is_file():  # a folder, or a FIFO that would block
@@ -515,6 +462,23 @@ def read_environment(path) -> Environment:
     return environment_from_spec(load_environment_spec(path), source=str(path), folder=path.parent)
 
 
+def environment_files(path) -> list[Path]:
+    """The files ENV.json ``path`` reads: itself and, for a tabular one, its ``transitions`` ``.npy`` file.
+
+    Used to refuse outputs that would overwrite an input; an unreadable or invalid file
+    gives just ``[path]`` (reading it reports the error).
+    """
+    path = Path(path)
+    try:
+        spec = load_environment_spec(path)
+    except ValueError:
+        return [path]
+    transitions = spec.get("transitions") if spec.get("type") == "tabular" else None
+    if isinstance(transitions, str):
+        return [path, _transitions_path(transitions, path.parent)]
+    return [path]
+
+
 def write_environment_spec(path, spec: dict) -> Path:
     """Validate ``spec`` (by building it) and write it as ENV.json, atomically.
 
@@ -641,13 +605,13 @@ def read_demonstrations(path, environment: Environment) -> Demonstrations:
         raise ValueError(f"{source}: {error}") from error
 
 
-def write_demonstrations(path, demonstrations: Demonstrations, environment: Environment) -> Path:
-    """Write DEMOS.csv atomically: ``row,col,action,trajectory`` for gridworlds, else ``state,action,trajectory``.
+def demonstrations_text(demonstrations: Demonstrations, environment: Environment) -> str:
+    """DEMOS.csv as text: ``row,col,action,trajectory`` for gridworlds, else ``state,action,trajectory``.
 
     Raises
     ------
     ValueError
-        If the demonstrations do not fit ``environment`` (checked before writing).
+        If the demonstrations do not fit ``environment``.
     """
     demonstrations = validate_demonstrations(demonstrations, environment.mdp)
     state = np.asarray(demonstrations.state)
@@ -662,7 +626,18 @@ def write_demonstrations(path, demonstrations: Demonstrations, environment: Envi
     else:
         writer.writerow(("state", "action", "trajectory"))
         writer.writerows(zip(state.tolist(), action.tolist(), trajectory.tolist(), strict=True))
-    return _write_text(path, buffer.getvalue())
+    return buffer.getvalue()
+
+
+def write_demonstrations(path, demonstrations: Demonstrations, environment: Environment) -> Path:
+    """Write DEMOS.csv (:func:`demonstrations_text`) atomically.
+
+    Raises
+    ------
+    ValueError
+        If the demonstrations do not fit ``environment`` (checked before writing).
+    """
+    return _write_text(path, demonstrations_text(demonstrations, environment))
 
 
 # --------------------------------------------------------------------------- posteriors
@@ -713,9 +688,18 @@ def posterior_attributes(
     return attrs
 
 
+def posterior_writer(tree) -> Callable[[Path], None]:
+    """The write function of POSTERIOR.nc for ``tree``, for :func:`atomic_write` or ``atomic_write_all``."""
+
+    def write(temporary: Path) -> None:
+        tree.to_netcdf(temporary)
+
+    return write
+
+
 def write_posterior(path, tree) -> Path:
     """Write an ArviZ DataTree to ``path`` (netCDF), atomically."""
-    return atomic_write(path, lambda temporary: tree.to_netcdf(temporary))
+    return atomic_write(path, posterior_writer(tree))
 
 
 def read_posterior(path):

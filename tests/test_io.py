@@ -26,6 +26,7 @@ from bicrl.io import (
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
 from bicrl.model.gridworld import gridworld
 from bicrl.model.mdp import mdp_from_dense
+from bicrl.output_safety import WriteError
 
 GRID_SPEC = {
     "type": "gridworld",
@@ -382,8 +383,11 @@ def test_atomic_write_gives_a_new_file_the_usual_mode(tmp_path):
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
 
 
-@pytest.mark.parametrize("error", [RuntimeError("disk full"), KeyboardInterrupt()])
-def test_atomic_write_failure_leaves_the_existing_file_untouched(tmp_path, error):
+# A writer's own error comes back as a WriteError (an OSError) naming the output; Ctrl-C as itself.
+@pytest.mark.parametrize(
+    ("error", "raised"), [(RuntimeError("disk full"), WriteError), (KeyboardInterrupt(), KeyboardInterrupt)]
+)
+def test_atomic_write_failure_leaves_the_existing_file_untouched(tmp_path, error, raised):
     path = tmp_path / "out.txt"
     path.write_bytes(b"precious")
 
@@ -391,7 +395,7 @@ def test_atomic_write_failure_leaves_the_existing_file_untouched(tmp_path, error
         temporary.write_text("half-written")
         raise error
 
-    with pytest.raises(type(error)):
+    with pytest.raises(raised):
         atomic_write(path, write)
     assert path.read_bytes() == b"precious"
     assert os.listdir(tmp_path) == ["out.txt"]
