@@ -1,8 +1,9 @@
 """``bicrl active``: active constraint learning (Algorithm 2) from the command line.
 
 :mod:`bicrl.cli` parses the options and the priors and hands over here. Files written
-into ``--out DIR`` (each atomically, and only once every round has run, so a failed or
-interrupted run leaves earlier outputs as they were):
+into ``--out DIR``, all-or-nothing (:func:`bicrl.output_safety.atomic_write_all`) and only
+once every round has run, so a failed or interrupted run leaves earlier outputs as they
+were:
 
 ``rounds.csv``
     One row per round (0 = the initial data): the queried state, the number of pairs, TPR,
@@ -28,7 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["OUTPUT_FILES", "read_queries", "run_active_command", "write_queries", "write_rounds"]
+__all__ = [
+    "OUTPUT_FILES",
+    "queries_text",
+    "read_queries",
+    "rounds_text",
+    "run_active_command",
+    "write_queries",
+    "write_rounds",
+]
 
 OUTPUT_FILES = ("rounds.csv", "queries.csv", "demonstrations.csv", "posterior.nc")
 
@@ -55,8 +64,9 @@ def _csv_text(rows) -> str:
 
 def _write_text(path: Path, text: str) -> Path:
     from bicrl.io import atomic_write
+    from bicrl.output_safety import text_writer
 
-    return atomic_write(path, lambda temporary: temporary.write_text(text, encoding="utf-8", newline=""))
+    return atomic_write(path, text_writer(text))
 
 
 def _state_columns(states, environment) -> tuple[list[str], list[list[int]]]:
@@ -70,7 +80,12 @@ def _state_columns(states, environment) -> tuple[list[str], list[list[int]]]:
 
 
 def write_rounds(path, metrics, environment) -> Path:
-    """Write ``rounds.csv`` (one row per round of :class:`~bicrl.analysis.active_learning.RoundMetrics`)."""
+    """Write ``rounds.csv`` (:func:`rounds_text`) atomically."""
+    return _write_text(Path(path), rounds_text(metrics, environment))
+
+
+def rounds_text(metrics, environment) -> str:
+    """``rounds.csv``: one row per round of :class:`~bicrl.analysis.active_learning.RoundMetrics`."""
     names, cells = _state_columns(metrics.queried_state, environment)
     header = ["round", *(f"queried_{name}" for name in names), *_ROUND_COLUMNS]
     values = [
@@ -90,16 +105,21 @@ def write_rounds(path, metrics, environment) -> Path:
     for index, round_ in enumerate(metrics.round):
         numbers = [int(values[0][index]), *(repr(float(column[index])) for column in values[1:])]
         rows.append([int(round_), *cells[index], *numbers])
-    return _write_text(Path(path), _csv_text(rows))
+    return _csv_text(rows)
 
 
 def write_queries(path, queries, environment) -> Path:
-    """Write ``queries.csv``: ``round,row,col,action`` (gridworlds) or ``round,state,action``."""
+    """Write ``queries.csv`` (:func:`queries_text`) atomically."""
+    return _write_text(Path(path), queries_text(queries, environment))
+
+
+def queries_text(queries, environment) -> str:
+    """``queries.csv``: ``round,row,col,action`` (gridworlds) or ``round,state,action``."""
     names, cells = _state_columns(queries.state, environment)
     rows = [["round", *names, "action"]]
     for round_, cell, action in zip(queries.round, cells, queries.action, strict=True):
         rows.append([int(round_), *cell, int(action)])
-    return _write_text(Path(path), _csv_text(rows))
+    return _csv_text(rows)
 
 
 def read_queries(path, environment):
@@ -153,9 +173,6 @@ def read_queries(path, environment):
 def _prepare_out(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a directory")
-    for name in OUTPUT_FILES:
-        if (out / name).is_dir():
-            raise ValueError(f"--out: {out / name} is a directory, not a file")
     if not out.exists() and not out.parent.is_dir():
         raise ValueError(f"--out: folder {out.parent} does not exist")
     return out
@@ -208,7 +225,8 @@ def run_active_command(args, penalty_prior, constraint_prior) -> int:
         final_posterior_datatree,
         replay_expert,
     )
-    from bicrl.io import posterior_attributes, write_demonstrations, write_posterior
+    from bicrl.io import demonstrations_text, posterior_attributes, posterior_writer
+    from bicrl.output_safety import atomic_write_all, text_writer
 
     expert_beta = args.beta if args.expert_beta is None else args.expert_beta
     if args.replay is not None:
@@ -267,10 +285,13 @@ def run_active_command(args, penalty_prior, constraint_prior) -> int:
         extra=extra,
     )
     tree = final_posterior_datatree(result, environment.grid_shape, attrs)
-    write_posterior(out / "posterior.nc", tree)
-    write_demonstrations(out / "demonstrations.csv", result.demonstrations, environment)
-    write_queries(out / "queries.csv", result.queries, environment)
-    write_rounds(out / "rounds.csv", result.metrics, environment)
+    writers = {
+        "rounds.csv": text_writer(rounds_text(result.metrics, environment)),
+        "queries.csv": text_writer(queries_text(result.queries, environment)),
+        "demonstrations.csv": text_writer(demonstrations_text(result.demonstrations, environment)),
+        "posterior.nc": posterior_writer(tree),
+    }
+    atomic_write_all([(out / name, writers[name]) for name in OUTPUT_FILES])
 
     n_true = "?" if truth is None else int(np.sum(truth))
     print(

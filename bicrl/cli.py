@@ -2,8 +2,10 @@
 
 Every command validates all of its input (options, ENV.json, DEMOS.csv, output paths)
 before JAX compiles anything; bad input exits with status 2 and one line on stderr,
-``bicrl: error: <file or option>: <what is wrong>``. Outputs are written atomically
-(:func:`bicrl.io.atomic_write`), so a failed run never replaces an existing file.
+``bicrl: error: <file or option>: <what is wrong>``. An output that is an input (through
+symlinks and hard links too), a directory or a special file is refused first
+(``_FILES_OF_COMMAND``). Outputs are written atomically, and a command's several outputs
+all-or-nothing (:mod:`bicrl.output_safety`), so a failed run never replaces an existing file.
 JAX, NumPyro and ArviZ are imported only once a command runs, so that ``--help`` and
 usage errors are instant.
 """
@@ -351,14 +353,6 @@ def _posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, 
     return mcmc_to_datatree(mcmc, environment.grid_shape, attrs, environment_state_coords(environment))
 
 
-def _write_summary_csv(path: Path, tree) -> None:
-    from bicrl.analysis.summary import summary_table
-    from bicrl.io import atomic_write
-
-    table = summary_table(tree)
-    atomic_write(path, lambda temporary: table.to_csv(temporary))
-
-
 # --------------------------------------------------------------------------- commands
 
 
@@ -372,18 +366,16 @@ def _command_demo(args) -> int:
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
     from bicrl.analysis.plots import figure1
-    from bicrl.analysis.summary import posterior_mean_constraints
-    from bicrl.io import atomic_write, write_posterior
+    from bicrl.analysis.summary import posterior_mean_constraints, summary_table
+    from bicrl.io import posterior_writer
     from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
     from bicrl.model.gridworld import paper_gridworld
+    from bicrl.output_safety import atomic_write_all
     from bicrl.samplers.run import run_grid_walk
 
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK | os.X_OK):
         raise UsageError(f"--out: folder {out} is not writable")
-    for name in ("posterior.nc", "summary.csv", "figure1.png"):
-        if (out / name).is_dir():
-            raise UsageError(f"--out: {out / name} is a directory, not a file")
     environment = paper_gridworld()
     demonstrations = simulate_boltzmann_demonstrations(
         jax.random.key(args.seed),
@@ -424,10 +416,10 @@ def _command_demo(args) -> int:
         "demonstrations": f"{DEMO_TRAJECTORIES} simulated Boltzmann trajectories, beta {DEMO_BETA}",
     }
     tree = _posterior_tree(mcmc, environment, "gridwalk", settings, args.seed, extra)
-    write_posterior(out / "posterior.nc", tree)
-    _write_summary_csv(out / "summary.csv", tree)
     figure = figure1(posterior_mean_constraints(tree), environment, demonstrations)
-    atomic_write(out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=150))
+    table = summary_table(tree)
+    writers = (posterior_writer(tree), table.to_csv, lambda temporary: figure.savefig(temporary, dpi=150))
+    atomic_write_all([(out / name, write) for name, write in zip(DEMO_OUTPUT_FILES, writers, strict=True)])
 
     print(
         f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
@@ -648,6 +640,96 @@ def _command_summarize(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- files read and written
+
+DEMO_OUTPUT_FILES = ("posterior.nc", "summary.csv", "figure1.png")
+"""What ``bicrl demo`` writes into ``--out DIR``, all-or-nothing."""
+
+
+def _environment_inputs(env) -> list:
+    from bicrl.io import environment_files
+    from bicrl.output_safety import NamedPath
+
+    env_path, *arrays = environment_files(env)
+    return [
+        NamedPath("--env", env_path),
+        *(NamedPath("--env", path, f"the transitions of {env_path}") for path in arrays),
+    ]
+
+
+def _demo_files(args):
+    from bicrl.output_safety import NamedPath
+
+    return [NamedPath("--out", Path(args.out) / name) for name in DEMO_OUTPUT_FILES], []
+
+
+def _simulate_files(args):
+    from bicrl.output_safety import NamedPath
+
+    return [NamedPath("--out", Path(args.out))], _environment_inputs(args.env)
+
+
+def _infer_files(args):
+    from bicrl.checkpoint import checkpoint_path
+    from bicrl.model.positions import position_file_paths
+    from bicrl.output_safety import NamedPath
+
+    out = Path(args.out)
+    # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
+    outputs = [NamedPath("--out", out), NamedPath("--out", checkpoint_path(out), f"the checkpoint of {out}")]
+    inputs = _environment_inputs(args.env)
+    if args.positions is None:
+        inputs.append(NamedPath("--demos", Path(args.demos)))
+    else:
+        try:
+            inputs += [NamedPath("--positions", path) for path in position_file_paths(args.positions)]
+        except ValueError:
+            pass  # reading the positions reports it, naming --positions
+    return outputs, inputs
+
+
+def _compare_files(args):
+    from bicrl.output_safety import NamedPath
+
+    inputs = [*_environment_inputs(args.env), NamedPath("--demos", Path(args.demos))]
+    if args.out is None:
+        return [], inputs
+    out = Path(args.out)
+    return [
+        NamedPath("--out", out),
+        NamedPath("--out", out.with_suffix(".csv"), f"the CSV written beside {out}"),
+    ], inputs
+
+
+def _active_files(args):
+    from bicrl.active_cli import OUTPUT_FILES
+    from bicrl.output_safety import NamedPath
+
+    inputs = [*_environment_inputs(args.env), NamedPath("--demos", Path(args.demos))]
+    if args.replay is not None:
+        inputs.append(NamedPath("--replay", Path(args.replay)))
+    return [NamedPath("--out", Path(args.out) / name) for name in OUTPUT_FILES], inputs
+
+
+_FILES_OF_COMMAND = {
+    "demo": _demo_files,
+    "simulate": _simulate_files,
+    "infer": _infer_files,
+    "compare": _compare_files,
+    "active": _active_files,
+    "summarize": lambda args: ([], []),  # it only prints
+}
+"""``files(args) -> (outputs, inputs)`` of every command, as :class:`bicrl.output_safety.NamedPath` lists:
+every file it writes (derived ones included) and every file it reads. :func:`main` refuses, before the
+command runs, an output that is an input, a directory or a special file."""
+
+
+def _check_files(args) -> None:
+    from bicrl.output_safety import check_outputs
+
+    check_outputs(*_FILES_OF_COMMAND[args.command](args))
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -851,6 +933,7 @@ def main(argv=None) -> int:
         if args.command is None:
             commands = ("demo", "simulate", "infer", "summarize", "active", "compare")
             raise UsageError(f"a command is required: {', '.join(commands)}")
+        _check_files(args)
         return args.handler(args)
     except SystemExit as exit_request:  # --help and --version
         return exit_request.code if isinstance(exit_request.code, int) else 0

@@ -370,7 +370,8 @@ def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prio
 
 def run_compare_command(args, penalty_prior, constraint_prior) -> int:
     """``bicrl compare``: validated options in ``args`` (see :mod:`bicrl.cli`); prints and writes the table."""
-    from bicrl.io import atomic_write, read_demonstrations, read_environment
+    from bicrl.io import read_demonstrations, read_environment
+    from bicrl.output_safety import atomic_write_all, text_writer
 
     environment = read_environment(args.env)
     demonstrations = read_demonstrations(args.demos, environment)
@@ -417,7 +418,7 @@ def run_compare_command(args, penalty_prior, constraint_prior) -> int:
     if args.out is not None:
         out = Path(args.out)
         csv_path = out.with_suffix(".csv")
-        atomic_write(out, lambda temporary: temporary.write_text(table, encoding="utf-8"))
-        atomic_write(csv_path, lambda temporary: temporary.write_text(csv_text(rows), encoding="utf-8"))
+        # Both or neither: a failed CSV must not leave a new table beside an old CSV.
+        atomic_write_all([(out, text_writer(table)), (csv_path, text_writer(csv_text(rows)))])
         print(f"Wrote {out} and {csv_path}")
     return 0
