@@ -466,9 +466,12 @@ def environment_files(path) -> list[Path]:
     """The files ENV.json ``path`` reads: itself and, for a tabular one, its ``transitions`` ``.npy`` file.
 
     Used to refuse outputs that would overwrite an input; an unreadable or invalid file
-    gives just ``[path]`` (reading it reports the error).
+    gives just ``[path]`` (reading it reports the error), and so does one that is not a
+    regular file: a pipe (``--env <(...)``) can be read only once, by the command.
     """
     path = Path(path)
+    if not path.is_file():
+        return [path]
     try:
         spec = load_environment_spec(path)
     except ValueError:

@@ -126,6 +126,13 @@ def test_a_tabular_environments_transitions_file_is_an_input(tmp_path, capsys):
     assert snapshot(tmp_path) == before
 
 
+def test_the_check_leaves_a_piped_environment_for_the_command_to_read(fifo):
+    from bicrl.io import environment_files
+
+    # --env <(...) is a pipe that can be read once: the check must not open it (it would block here).
+    assert environment_files(fifo) == [fifo]
+
+
 def test_compare_checks_the_csv_it_writes_beside_the_table(files, capsys):
     # --out demos.md writes demos.csv beside it: the demonstrations.
     before = snapshot(files["folder"])
