@@ -218,12 +218,12 @@ def _sync_directory(directory: Path) -> None:
 def _commit(staged: list[tuple[Path, Path]]) -> None:
     """Rename every staged temporary onto its path; on any failure put every old file back."""
     backups: list[Path | None] = []
+    stranded: list[Path] = []  # backups that could not be put back: the only copies of old files, kept
     done = 0
     try:
-        if len(staged) > 1:  # one rename is atomic by itself: backups only for sets
-            backups = [_backup(path) for _, path in staged]
-        else:
-            backups = [None]
+        for _, path in staged:
+            # One rename is atomic by itself: backups only for sets.
+            backups.append(_backup(path) if len(staged) > 1 else None)
         for temporary, path in staged:
             _refuse_to_replace(path)  # it may have become a folder or a FIFO since the check
             try:
@@ -233,14 +233,18 @@ def _commit(staged: list[tuple[Path, Path]]) -> None:
             done += 1
     except BaseException:
         for (_, path), backup in zip(staged[:done], backups[:done], strict=True):
-            if backup is not None:
-                os.replace(backup, path)
-            else:
-                path.unlink(missing_ok=True)  # it did not exist before: all or nothing
+            try:
+                if backup is not None:
+                    os.replace(backup, path)
+                else:
+                    path.unlink(missing_ok=True)  # it did not exist before: all or nothing
+            except OSError:
+                if backup is not None:
+                    stranded.append(backup)
         raise
     finally:
         for backup in backups:
-            if backup is not None:
+            if backup is not None and backup not in stranded:
                 backup.unlink(missing_ok=True)
     for directory in dict.fromkeys(path.parent for _, path in staged):
         _sync_directory(directory if str(directory) else Path("."))

@@ -268,6 +268,23 @@ def test_a_failing_rename_puts_back_the_files_already_renamed(old_outputs, monke
     assert snapshot(old_outputs) == before  # a.txt old again, b.txt gone again, no backup or temporary left
 
 
+def test_a_failing_backup_leaves_no_backup_behind(old_outputs, monkeypatch):
+    from bicrl import output_safety
+
+    before = snapshot(old_outputs)
+    backup = output_safety._backup
+
+    def backup_failing_on_c(path):
+        if path.name == "c.txt":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return backup(path)
+
+    monkeypatch.setattr(output_safety, "_backup", backup_failing_on_c)
+    with pytest.raises(OSError):
+        atomic_write_all([(old_outputs / name, text_writer("new")) for name in ("a.txt", "b.txt", "c.txt")])
+    assert snapshot(old_outputs) == before
+
+
 def test_atomic_write_all_refuses_one_file_named_twice(old_outputs):
     with pytest.raises(ValueError, match="same output twice"):
         atomic_write_all([(old_outputs / "a.txt", text_writer("1")), (old_outputs / "." / "a.txt", text_writer("2"))])
