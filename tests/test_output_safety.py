@@ -327,7 +327,9 @@ def test_demo_writes_its_three_files_all_or_nothing(tmp_path, capsys, monkeypatc
     def broken(self, *args, **kwargs):
         raise RuntimeError("no PNG today")
 
-    monkeypatch.setattr(cli, "DEMO_STEPS", 20)  # the paper's 4000 draws are not needed to test the writes
+    # Few draws are enough to test the writes (the verdict on them warns, which is not what is tested here).
+    monkeypatch.setattr(cli, "_DEFAULT_STEPS", {cli.DEFAULT_SAMPLER: 20})
+    monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 20)
     monkeypatch.setattr(Figure, "savefig", broken)
     out = tmp_path / "demo"
     out.mkdir()
@@ -335,6 +337,7 @@ def test_demo_writes_its_three_files_all_or_nothing(tmp_path, capsys, monkeypatc
         (out / name).write_text(f"old {name}")
     before = snapshot(tmp_path)
     status, _, err = run(capsys, "demo", "--out", out)
+    err = "\n".join(line for line in err.splitlines() if not line.startswith("bicrl: warning:"))
     assert_one_line_error(status, err, f"{out / 'figure1.png'}: cannot write it: RuntimeError: no PNG today")
     assert snapshot(tmp_path) == before
 
