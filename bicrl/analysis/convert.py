@@ -166,14 +166,14 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
         sample_stats["acceptance_rate"] = np.asarray(extra["accept_prob"])
     map_estimate = None
     last_state = mcmc.last_state
-    if hasattr(last_state, "map_z"):
+    if hasattr(last_state, "map_estimate"):
         n_chains = samples[CONSTRAINTS_SITE].shape[0]
         map_estimate = {
             # A single chain's state has no chain dim; vectorised chains have one.
             name: np.asarray(value).reshape(n_chains, *samples[name].shape[2:])
-            for name, value in last_state.map_z.items()
+            for name, value in last_state.map_estimate.z.items()
         }
-        map_estimate["lp"] = -np.asarray(last_state.map_potential_energy).reshape(n_chains)
+        map_estimate["lp"] = -np.asarray(last_state.map_estimate.potential_energy).reshape(n_chains)
     return samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs, state_coords)
 
 

@@ -322,7 +322,7 @@ def grid_walk_batch_sampler(
         def step(state, _):
             state = kernel.sample(state, model_args, model_kwargs)
             record = (state.z, state.potential_energy, state.accept_prob)
-            return state, record + ((state.map_z,) if track_map else ())
+            return state, record + ((state.map_estimate.z,) if track_map else ())
 
         return lax.scan(step, state, None, length=num_samples)
 
@@ -354,8 +354,8 @@ def grid_walk_batch_sampler(
             log_joint=shift[:, None] - potential_energy,
             accept_prob=accept_prob,
             map_trace=records[3] if track_map else None,
-            map_estimate=last_state.map_z,
-            map_log_joint=shift - last_state.map_potential_energy,
+            map_estimate=last_state.map_estimate.z,
+            map_log_joint=shift - last_state.map_estimate.potential_energy,
             last_state=last_state,
             n_pairs=padded.n_pairs,
             n_padding=padded.n_padding,

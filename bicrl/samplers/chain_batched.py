@@ -12,30 +12,24 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from numpyro.infer.mcmc import MCMCKernel
 from numpyro.util import is_prng_key
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 from bicrl.samplers.density import check_finite_start, evaluate_batch, find_beta_prior, penalty_prior_of
 from bicrl.samplers.initialization import initial_latent_values
+from bicrl.samplers.metropolis import MetropolisKernel
 
 __all__ = ["ChainBatchedKernel"]
 
 
-class ChainBatchedKernel(MCMCKernel):
+class ChainBatchedKernel(MetropolisKernel):
     """Base class: ``init``/``sample`` for one chain or a batch, and the flat batch of solves.
 
-    Subclasses set ``_model``, ``init_strategy``, ``_beta_prior`` and ``_penalty_prior``
-    (the last two are found by :meth:`init`) and implement ``_init_chains(keys,
+    Subclasses call ``_configure`` (see :class:`~bicrl.samplers.metropolis.MetropolisKernel`;
+    ``_beta_prior`` and ``_penalty_prior`` are found by :meth:`init`) and implement ``_init_chains(keys,
     init_params, model_args, model_kwargs)`` and ``_sample_chains(states, model_args,
     model_kwargs)``, both over a leading chain axis.
     """
-
-    sample_field = "z"
-
-    @property
-    def model(self):
-        return self._model
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, type(self).__name__)

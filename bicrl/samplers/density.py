@@ -153,7 +153,16 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str):
         If the model lacks ``constraints`` or ``penalty``, has other latent sites, or puts
         a prior other than Beta on ``constraint_probability``.
     """
-    trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
+    traces = []
+
+    def record_trace(rng_key):
+        traces.append(handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs))
+        return 0
+
+    # Abstractly: the sites' kinds and priors are all that is needed, and an eager run of
+    # the model would compile value iteration op by op (seconds).
+    jax.eval_shape(record_trace, jax.random.key(0))
+    trace = traces[0]
     latent = {name for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"]}
     unknown = latent - {CONSTRAINTS_SITE, PENALTY_SITE, CONSTRAINT_PROBABILITY_SITE}
     if unknown or not {CONSTRAINTS_SITE, PENALTY_SITE} <= latent:

@@ -12,8 +12,8 @@ the bicrl kernels:
   constrained point (the HMC block's own potential lives in unconstrained space and
   includes ``log |det J|``, which is added back), ``accept_prob`` the HMC acceptance
   probability, ``num_steps`` the leapfrog steps of the last iteration;
-- **MAP tracking**: ``map_z`` and ``map_potential_energy``, the highest log-joint state
-  visited, as in Grid Walk's state.
+- **MAP tracking**: ``map_estimate`` (a :class:`~bicrl.samplers.metropolis.MapEstimate`),
+  the highest log-joint state visited, as in Grid Walk's state.
 
 The gradient of the log joint with respect to the penalty goes through value iteration
 by the implicit (``custom_vjp``) derivative of :mod:`bicrl.model.implicit_planning`;
@@ -36,6 +36,7 @@ from numpyro.infer.mcmc import MCMCKernel
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, bicrl_model
 from bicrl.samplers.initialization import initial_latent_values, validate_init_strategy
+from bicrl.samplers.metropolis import MapEstimate, update_map
 
 __all__ = ["HMCAdapter", "HMCAdapterState", "discrete_hmc_gibbs", "mixed_hmc", "continuous_transforms"]
 
@@ -46,8 +47,7 @@ class HMCAdapterState(NamedTuple):
     potential_energy: jnp.ndarray
     accept_prob: jnp.ndarray
     num_steps: jnp.ndarray
-    map_z: dict
-    map_potential_energy: jnp.ndarray
+    map_estimate: MapEstimate
 
 
 HMCAdapterState.__doc__ = """State of :class:`HMCAdapter`.
@@ -58,7 +58,8 @@ HMCAdapterState.__doc__ = """State of :class:`HMCAdapter`.
  - **potential_energy** - minus the model's log joint at the constrained point.
  - **accept_prob** - the HMC (or NUTS) acceptance probability of the last iteration.
  - **num_steps** - leapfrog steps of the last iteration (each one gradient of the log joint).
- - **map_z**, **map_potential_energy** - the highest log-joint (constrained) state visited.
+ - **map_estimate** - :class:`~bicrl.samplers.metropolis.MapEstimate`, the highest
+   log-joint (constrained) state visited.
 """
 
 
@@ -92,7 +93,6 @@ class HMCAdapter(MCMCKernel):
         self.init_strategy = validate_init_strategy(init)
         self._transforms = None
         self._constrain = None
-        self._sample_fn = None
 
     @property
     def model(self):
@@ -112,7 +112,6 @@ class HMCAdapter(MCMCKernel):
         unconstrained[CONSTRAINTS_SITE] = unconstrained[CONSTRAINTS_SITE].astype(jnp.int32)
         inner = self.inner.init(key_inner, num_warmup, unconstrained, model_args, model_kwargs)
         self._constrain = self.inner.postprocess_fn(model_args, model_kwargs)
-        self._sample_fn = self.sample
         potential_energy = self._potential_energy(inner)
         return HMCAdapterState(
             inner=inner,
@@ -120,8 +119,7 @@ class HMCAdapter(MCMCKernel):
             potential_energy=potential_energy,
             accept_prob=jnp.zeros_like(potential_energy),
             num_steps=jnp.zeros((), jnp.int32),
-            map_z=self._constrain(inner.z),
-            map_potential_energy=potential_energy,
+            map_estimate=MapEstimate(self._constrain(inner.z), potential_energy),
         )
 
     def _potential_energy(self, inner):
@@ -139,16 +137,13 @@ class HMCAdapter(MCMCKernel):
     def sample(self, state, model_args, model_kwargs):
         inner = self.inner.sample(state.inner, model_args, model_kwargs)
         potential_energy = self._potential_energy(inner)
-        z = self._constrain(inner.z)
-        is_new_map = potential_energy < state.map_potential_energy
         return HMCAdapterState(
             inner=inner,
             z=inner.z,
             potential_energy=potential_energy,
             accept_prob=inner.hmc_state.accept_prob,
             num_steps=jnp.asarray(inner.hmc_state.num_steps, jnp.int32),
-            map_z=jax.tree.map(lambda new, old: jnp.where(is_new_map, new, old), z, state.map_z),
-            map_potential_energy=jnp.where(is_new_map, potential_energy, state.map_potential_energy),
+            map_estimate=update_map(state.map_estimate, self._constrain(inner.z), potential_energy),
         )
 
     def postprocess_fn(self, model_args, model_kwargs):
@@ -165,8 +160,15 @@ def discrete_hmc_gibbs(model=bicrl_model, modified: bool = False, init: str = "a
     two-point conditional, or with ``modified=True`` the Metropolised Gibbs proposal that
     always proposes the other value; one log-joint evaluation per bit), then takes one NUTS
     step on the continuous sites given the bits.
+
+    Raises
+    ------
+    ValueError
+        Unless ``modified`` is True or False.
     """
-    return HMCAdapter(DiscreteHMCGibbs(NUTS(model), modified=bool(modified)), init=init)
+    if not isinstance(modified, bool):
+        raise ValueError(f"modified must be True or False, got {modified!r}")
+    return HMCAdapter(DiscreteHMCGibbs(NUTS(model), modified=modified), init=init)
 
 
 def mixed_hmc(model=bicrl_model, num_discrete_updates: int | None = None, init: str = "all_off") -> HMCAdapter:

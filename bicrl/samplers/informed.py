@@ -42,6 +42,7 @@ so a change of the shared probability does not invalidate the cache.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -51,14 +52,19 @@ from jax.scipy.special import logsumexp
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.samplers.chain_batched import ChainBatchedKernel
-from bicrl.samplers.density import (
-    bit_log_priors,
-    conjugate_probability,
-    propose_penalty,
-    validate_move_settings,
-    validate_penalty_jump,
+from bicrl.samplers.density import bit_log_priors, conjugate_probability, propose_penalty, validate_penalty_jump
+from bicrl.samplers.metropolis import (
+    MapEstimate,
+    MoveStats,
+    draw_is_flip,
+    flip_or_penalty,
+    mean_accept_prob_of_stats,
+    metropolis_accept,
+    select,
+    start_move_stats,
+    update_map,
+    update_move_stats,
 )
-from bicrl.samplers.initialization import validate_init_strategy
 
 __all__ = [
     "InformedFlip",
@@ -71,6 +77,8 @@ __all__ = [
 
 
 class InformedState(NamedTuple):
+    # The fields' order gives the order of the leaves a checkpoint stores (bicrl.checkpoint):
+    # the nested counters and MAP take the places their flat fields had.
     i: jnp.ndarray
     z: dict
     potential_energy: jnp.ndarray
@@ -81,17 +89,14 @@ class InformedState(NamedTuple):
     neighbour_log_likelihood: jnp.ndarray
     neighbour_values: jnp.ndarray
     accept_prob: jnp.ndarray
-    mean_accept_prob: jnp.ndarray
-    flip_proposals: jnp.ndarray
-    flip_accepts: jnp.ndarray
-    penalty_proposals: jnp.ndarray
-    penalty_accepts: jnp.ndarray
-    map_z: dict
-    map_potential_energy: jnp.ndarray
+    stats: MoveStats
+    map_estimate: MapEstimate
     rng_key: jnp.ndarray
 
+    mean_accept_prob = mean_accept_prob_of_stats
 
-InformedState.__doc__ = """State of :class:`InformedFlip`.
+
+InformedState.__doc__ = """State of :class:`InformedFlip` and :class:`InformedMultiFlip`.
 
  - **i** - iteration (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
@@ -103,10 +108,11 @@ InformedState.__doc__ = """State of :class:`InformedFlip`.
  - **neighbour_log_likelihood** - (S,) log-likelihood of ``z`` with bit ``k`` flipped.
  - **neighbour_values** - (S, S) value function of each neighbour (row ``k``).
  - **accept_prob** - Metropolis-Hastings acceptance probability of the last move.
- - **mean_accept_prob** - running mean of ``accept_prob``.
- - **flip_proposals**, **flip_accepts** - counts of informed flip moves and acceptances.
- - **penalty_proposals**, **penalty_accepts** - the same for penalty moves.
- - **map_z**, **map_potential_energy** - the highest log-joint state visited so far.
+ - **stats** - :class:`~bicrl.samplers.metropolis.MoveStats` (running mean of
+   ``accept_prob``, also readable as ``mean_accept_prob``; counts of flip and penalty
+   moves and their acceptances).
+ - **map_estimate** - :class:`~bicrl.samplers.metropolis.MapEstimate`, the highest
+   log-joint state visited so far.
  - **rng_key** - the key of the next step.
 """
 
@@ -149,22 +155,134 @@ def informed_log_acceptance(log_weights_current, log_weights_proposal):
     return jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
 
 
-class _MovePlan(NamedTuple):
-    """One chain's drawn move, before its batch of solves.
+class _FlipProposal(NamedTuple):
+    """A chain's constraint move, drawn before the move kind is known.
 
-    ``site``: the flipped bit (:class:`InformedFlip`) or the flip mask (:class:`InformedMultiFlip`);
-    ``log_weights``: the proposal's log weights, resp. log ratios, at the current state.
+    ``site``: the flipped bit (single flips) or the flip mask (product flips);
+    ``log_weights``: the proposal's log weights, resp. log ratios, at the current state;
+    ``centre_warm``, ``neighbour_warm``: warm starts of the proposal and its neighbours.
     """
 
-    is_flip: jnp.ndarray
     site: jnp.ndarray
     log_weights: jnp.ndarray
+    flipped: jnp.ndarray
+    centre_warm: jnp.ndarray
+    neighbour_warm: jnp.ndarray
+
+
+class _FlipOutcome(NamedTuple):
+    """A constraint move evaluated on its batch: its log MH ratio and the proposal's cache."""
+
+    log_ratio: jnp.ndarray
+    log_likelihood: jnp.ndarray
+    value_function: jnp.ndarray
+    neighbour_log_likelihood: jnp.ndarray
+    neighbour_values: jnp.ndarray
+
+
+class _MovePlan(NamedTuple):
+    """One chain's drawn move, before its batch of solves."""
+
+    is_flip: jnp.ndarray
+    flip: _FlipProposal
     centre: dict
     centre_warm: jnp.ndarray
     neighbour_warm: jnp.ndarray
     penalty_correction: jnp.ndarray
     key_accept: jnp.ndarray
     key_next: jnp.ndarray
+
+
+def _neighbour_log_weights(state):
+    """:func:`informed_log_weights` of the current state's cached neighbourhood."""
+    constraints = state.z[CONSTRAINTS_SITE]
+    return informed_log_weights(
+        bit_log_priors(state.bit_log_prior, constraints), state.neighbour_log_likelihood, state.log_likelihood
+    )
+
+
+def single_flip_proposal(state, rng_key) -> _FlipProposal:
+    """One bit, drawn with probability ``softmax`` of the locally balanced weights."""
+    constraints = state.z[CONSTRAINTS_SITE]
+    log_weights = _neighbour_log_weights(state)
+    site = jax.random.categorical(rng_key, log_weights)
+    # A flip's neighbour flip_k(y) starts from V(flip_k x) + V(y) - V(x), exact when the
+    # two flips do not interact (most pairs): fewer sweeps for the slowest member of the
+    # batch, which sets the batch's cost. A penalty move's neighbours start from the
+    # cached neighbours' (same bits, nearby penalty).
+    proposal_values = state.neighbour_values[site]
+    additive_warm = state.neighbour_values + (proposal_values - state.value_function)
+    additive_warm = additive_warm.at[site].set(state.value_function)
+    return _FlipProposal(
+        site=site,
+        log_weights=log_weights,
+        flipped=constraints.at[site].set(1 - constraints[site]),
+        centre_warm=proposal_values,
+        neighbour_warm=additive_warm,
+    )
+
+
+def single_flip_outcome(state, plan, parts) -> _FlipOutcome:
+    """The exact MH ratio ``Z(x) / Z(y)`` of a single flip, from one value per state.
+
+    ``y``'s likelihood is its cached neighbour entry, and ``y``'s neighbour ``site`` is ``x`` itself.
+    """
+    site = plan.flip.site
+    flip_log_likelihood = state.neighbour_log_likelihood[site]
+    neighbour_log_likelihood = parts.log_likelihood[1:].at[site].set(state.log_likelihood)
+    flip_log_weights = informed_log_weights(
+        bit_log_priors(state.bit_log_prior, plan.centre[CONSTRAINTS_SITE]),
+        neighbour_log_likelihood,
+        flip_log_likelihood,
+    )
+    return _FlipOutcome(
+        log_ratio=informed_log_acceptance(plan.flip.log_weights, flip_log_weights),
+        log_likelihood=flip_log_likelihood,
+        value_function=state.neighbour_values[site],
+        neighbour_log_likelihood=neighbour_log_likelihood,
+        neighbour_values=parts.value_function[1:].at[site].set(state.value_function),
+    )
+
+
+def product_flip_proposal(state, rng_key, flip_scale: float) -> _FlipProposal:
+    """Every bit flipped independently with probability ``flip_scale * sigmoid(log ratio)``."""
+    constraints = state.z[CONSTRAINTS_SITE]
+    # informed_log_weights are half the log ratios.
+    log_ratios = 2.0 * _neighbour_log_weights(state)
+    flip_probability = flip_scale * jax.nn.sigmoid(log_ratios)
+    flips = jax.random.uniform(rng_key, constraints.shape, state.value_function.dtype) < flip_probability
+    return _FlipProposal(
+        site=flips,
+        log_weights=log_ratios,
+        flipped=jnp.where(flips, 1 - constraints, constraints),
+        centre_warm=state.value_function,
+        # flip_k(y) starts from V(flip_k x): one bit closer than V(x) whenever few bits flip.
+        neighbour_warm=state.neighbour_values,
+    )
+
+
+def product_flip_outcome(state, plan, parts, flip_scale: float) -> _FlipOutcome:
+    """The MH ratio ``pi(y) q(y -> x) / (pi(x) q(x -> y))`` of a product flip, from ``y``'s batch."""
+    centre_log_likelihood = parts.log_likelihood[0]
+    neighbour_log_likelihood = parts.log_likelihood[1:]
+    proposal_log_ratios = 2.0 * informed_log_weights(
+        bit_log_priors(state.bit_log_prior, plan.centre[CONSTRAINTS_SITE]),
+        neighbour_log_likelihood,
+        centre_log_likelihood,
+    )
+    flips = plan.flip.site
+    log_ratio = parts.log_prior[0] + centre_log_likelihood - (state.log_prior + state.log_likelihood)
+    log_ratio = log_ratio + (
+        product_log_proposal(proposal_log_ratios, flips, flip_scale)
+        - product_log_proposal(plan.flip.log_weights, flips, flip_scale)
+    )
+    return _FlipOutcome(
+        log_ratio=log_ratio,
+        log_likelihood=centre_log_likelihood,
+        value_function=parts.value_function[0],
+        neighbour_log_likelihood=neighbour_log_likelihood,
+        neighbour_values=parts.value_function[1:],
+    )
 
 
 class InformedFlip(ChainBatchedKernel):
@@ -202,16 +320,13 @@ class InformedFlip(ChainBatchedKernel):
         init: str = "all_off",
         penalty_jump: float = 0.0,
     ):
-        flip_ratio, step_size = validate_move_settings(flip_ratio, step_size)
-        init = validate_init_strategy(init)
-        self._model = model
-        self.flip_ratio = flip_ratio
-        self.step_size = step_size
-        self.init_strategy = init
+        self._configure(model, flip_ratio, step_size, init)
         self.penalty_jump = validate_penalty_jump(penalty_jump)
-        self._sample_fn = None
-        self._beta_prior = None
         self._penalty_prior = None
+        # The constraint move, as NumPyro's HMCGibbs picks its Gibbs proposal: one function
+        # draws it, one evaluates its MH ratio on the batch (InformedMultiFlip swaps both).
+        self._propose_flip = single_flip_proposal
+        self._flip_outcome = single_flip_outcome
 
     def _neighbourhoods(self, z, centre_warm, neighbour_warm, model_args, model_kwargs):
         """Every chain's ``z`` and its n one-bit neighbours, in one batch of ``C (n + 1)`` solves.
@@ -248,9 +363,8 @@ class InformedFlip(ChainBatchedKernel):
         )
         log_prior, log_likelihood = parts.log_prior[:, 0], parts.log_likelihood[:, 0]
         log_joint = log_prior + log_likelihood
-        zero = jnp.zeros(n_chains, jnp.int32)
         return InformedState(
-            i=zero,
+            i=jnp.zeros(n_chains, jnp.int32),
             z=z,
             potential_energy=-log_joint,
             log_prior=log_prior,
@@ -260,13 +374,8 @@ class InformedFlip(ChainBatchedKernel):
             neighbour_log_likelihood=parts.log_likelihood[:, 1:],
             neighbour_values=parts.value_function[:, 1:],
             accept_prob=jnp.zeros_like(log_joint),
-            mean_accept_prob=jnp.zeros_like(log_joint),
-            flip_proposals=zero,
-            flip_accepts=zero,
-            penalty_proposals=zero,
-            penalty_accepts=zero,
-            map_z=z,
-            map_potential_energy=-log_joint,
+            stats=start_move_stats(log_joint),
+            map_estimate=MapEstimate(z, -log_joint),
             rng_key=key_state,
         )
 
@@ -301,37 +410,19 @@ class InformedFlip(ChainBatchedKernel):
 
     def _propose(self, state):
         """Draw the move of one chain: the batch centre and the warm starts of its neighbourhood."""
-        key_move, key_site, key_noise, key_accept, key_next = jax.random.split(state.rng_key, 5)
+        key_move, key_flip, key_noise, key_accept, key_next = jax.random.split(state.rng_key, 5)
         z = state.z
-        constraints = z[CONSTRAINTS_SITE]
-        log_weights = informed_log_weights(
-            bit_log_priors(state.bit_log_prior, constraints), state.neighbour_log_likelihood, state.log_likelihood
-        )
-        site = jax.random.categorical(key_site, log_weights)
-        flipped = constraints.at[site].set(1 - constraints[site])
+        flip = self._propose_flip(state, key_flip)
         moved_penalty, penalty_correction = propose_penalty(
             key_noise, z[PENALTY_SITE], self.step_size, self.penalty_jump, self._penalty_prior
         )
-        is_flip = jax.random.uniform(key_move) < self.flip_ratio / (self.flip_ratio + 1.0)
-        centre = {
-            **z,
-            CONSTRAINTS_SITE: jnp.where(is_flip, flipped, constraints),
-            PENALTY_SITE: jnp.where(is_flip, z[PENALTY_SITE], moved_penalty),
-        }
-        # A flip's neighbour flip_k(y) starts from V(flip_k x) + V(y) - V(x), exact when the
-        # two flips do not interact (most pairs): fewer sweeps for the slowest member of the
-        # batch, which sets the batch's cost. A penalty move's neighbours start from the
-        # cached neighbours' (same bits, nearby penalty).
-        proposal_values = state.neighbour_values[site]
-        additive_warm = state.neighbour_values + (proposal_values - state.value_function)
-        additive_warm = additive_warm.at[site].set(state.value_function)
+        is_flip = draw_is_flip(key_move, self.flip_ratio)
         return _MovePlan(
             is_flip=is_flip,
-            site=site,
-            log_weights=log_weights,
-            centre=centre,
-            centre_warm=jnp.where(is_flip, proposal_values, state.value_function),
-            neighbour_warm=jnp.where(is_flip, additive_warm, state.neighbour_values),
+            flip=flip,
+            centre=flip_or_penalty(z, is_flip, flip.flipped, moved_penalty),
+            centre_warm=jnp.where(is_flip, flip.centre_warm, state.value_function),
+            neighbour_warm=jnp.where(is_flip, flip.neighbour_warm, state.neighbour_values),
             penalty_correction=penalty_correction,
             key_accept=key_accept,
             key_next=key_next,
@@ -339,46 +430,28 @@ class InformedFlip(ChainBatchedKernel):
 
     def _finish(self, state, plan, parts):
         """Accept or reject one chain's move, given its batch (``parts`` with leading dim n + 1)."""
-        z = state.z
-        site, is_flip = plan.site, plan.is_flip
-        dtype = state.value_function.dtype
+        is_flip = plan.is_flip
         centre_log_prior, centre_log_likelihood = parts.log_prior[0], parts.log_likelihood[0]
-        neighbour_log_likelihood, neighbour_values = parts.log_likelihood[1:], parts.value_function[1:]
-
-        # Flip: the MH ratio Z(x) / Z(y) uses one value per state: y's likelihood is its
-        # cached neighbour entry, and y's neighbour ``site`` is x itself.
-        flip_log_likelihood = state.neighbour_log_likelihood[site]
-        flip_neighbour_log_likelihood = neighbour_log_likelihood.at[site].set(state.log_likelihood)
-        flip_neighbour_values = neighbour_values.at[site].set(state.value_function)
-        flip_log_weights = informed_log_weights(
-            bit_log_priors(state.bit_log_prior, plan.centre[CONSTRAINTS_SITE]),
-            flip_neighbour_log_likelihood,
-            flip_log_likelihood,
-        )
-        flip_log_ratio = informed_log_acceptance(plan.log_weights, flip_log_weights)
-        # Penalty: a symmetric random walk, so the ratio of the log joints.
+        flip = self._flip_outcome(state, plan, parts)
+        # Penalty: a random walk (symmetric) or a prior draw (penalty_correction).
         penalty_log_ratio = (
             centre_log_prior
             + centre_log_likelihood
             - (state.log_prior + state.log_likelihood)
             + plan.penalty_correction
         )
-        penalty_log_ratio = jnp.where(jnp.isnan(penalty_log_ratio), -jnp.inf, penalty_log_ratio)
+        test = metropolis_accept(
+            plan.key_accept, jnp.where(is_flip, flip.log_ratio, penalty_log_ratio), state.value_function.dtype
+        )
+        accept = test.accept
 
-        log_ratio = jnp.where(is_flip, flip_log_ratio, penalty_log_ratio)
-        accept_prob = jnp.exp(jnp.minimum(log_ratio, 0.0))
-        accept = jnp.log(jax.random.uniform(plan.key_accept, dtype=dtype)) < log_ratio
+        def proposed(flip_value, penalty_value, current):
+            return jnp.where(accept, jnp.where(is_flip, flip_value, penalty_value), current)
 
-        def pick(new, old):
-            return jnp.where(accept, new, old)
-
-        proposed_log_likelihood = jnp.where(is_flip, flip_log_likelihood, centre_log_likelihood)
-        proposed_values = jnp.where(is_flip, state.neighbour_values[site], parts.value_function[0])
-        new_z = jax.tree.map(pick, plan.centre, z)
-        new_log_prior = pick(centre_log_prior, state.log_prior)
-        new_log_likelihood = pick(proposed_log_likelihood, state.log_likelihood)
+        new_z = select(accept, plan.centre, state.z)
+        new_log_prior = jnp.where(accept, centre_log_prior, state.log_prior)
+        new_log_likelihood = proposed(flip.log_likelihood, centre_log_likelihood, state.log_likelihood)
         new_potential = -(new_log_prior + new_log_likelihood)
-        is_new_map = new_potential < state.map_potential_energy
         i = state.i + 1
         return InformedState(
             i=i,
@@ -386,31 +459,17 @@ class InformedFlip(ChainBatchedKernel):
             potential_energy=new_potential,
             log_prior=new_log_prior,
             log_likelihood=new_log_likelihood,
-            value_function=pick(proposed_values, state.value_function),
+            value_function=proposed(flip.value_function, parts.value_function[0], state.value_function),
             bit_log_prior=state.bit_log_prior,
-            neighbour_log_likelihood=pick(
-                jnp.where(is_flip, flip_neighbour_log_likelihood, neighbour_log_likelihood),
-                state.neighbour_log_likelihood,
+            neighbour_log_likelihood=proposed(
+                flip.neighbour_log_likelihood, parts.log_likelihood[1:], state.neighbour_log_likelihood
             ),
-            neighbour_values=pick(jnp.where(is_flip, flip_neighbour_values, neighbour_values), state.neighbour_values),
-            accept_prob=accept_prob,
-            mean_accept_prob=state.mean_accept_prob + (accept_prob - state.mean_accept_prob) / i,
-            flip_proposals=state.flip_proposals + is_flip,
-            flip_accepts=state.flip_accepts + (is_flip & accept),
-            penalty_proposals=state.penalty_proposals + ~is_flip,
-            penalty_accepts=state.penalty_accepts + (~is_flip & accept),
-            map_z=jax.tree.map(lambda new, old: jnp.where(is_new_map, new, old), new_z, state.map_z),
-            map_potential_energy=jnp.where(is_new_map, new_potential, state.map_potential_energy),
+            neighbour_values=proposed(flip.neighbour_values, parts.value_function[1:], state.neighbour_values),
+            accept_prob=test.accept_prob,
+            stats=update_move_stats(state.stats, i, test.accept_prob, is_flip, accept),
+            map_estimate=update_map(state.map_estimate, new_z, new_potential),
             rng_key=plan.key_next,
         )
-
-    def postprocess_fn(self, model_args, model_kwargs):
-        return lambda z: z
-
-    def get_diagnostics_str(self, state):
-        flip_rate = int(state.flip_accepts) / max(int(state.flip_proposals), 1)
-        penalty_rate = int(state.penalty_accepts) / max(int(state.penalty_proposals), 1)
-        return f"flip acc. {flip_rate:.2f}, penalty acc. {penalty_rate:.2f}"
 
 
 def product_log_proposal(log_ratios, flips, scale: float):
@@ -471,10 +530,10 @@ class InformedMultiFlip(InformedFlip):
     def __init__(
         self,
         model=bicrl_model,
+        flip_scale: float = 0.5,
         flip_ratio: float = 4.0,
         step_size: float = 1.0,
         init: str = "all_off",
-        flip_scale: float = 0.5,
         penalty_jump: float = 0.5,
     ):
         super().__init__(model, flip_ratio=flip_ratio, step_size=step_size, init=init, penalty_jump=penalty_jump)
@@ -482,92 +541,5 @@ class InformedMultiFlip(InformedFlip):
         if not (np.isfinite(flip_scale) and 0.0 < flip_scale <= 1.0):
             raise ValueError(f"flip_scale must lie in (0, 1], got {flip_scale}")
         self.flip_scale = flip_scale
-
-    def _propose(self, state):
-        key_move, key_flips, key_noise, key_accept, key_next = jax.random.split(state.rng_key, 5)
-        z = state.z
-        constraints = z[CONSTRAINTS_SITE]
-        dtype = state.value_function.dtype
-        # informed_log_weights are half the log ratios.
-        log_ratios = 2.0 * informed_log_weights(
-            bit_log_priors(state.bit_log_prior, constraints), state.neighbour_log_likelihood, state.log_likelihood
-        )
-        flip_probability = self.flip_scale * jax.nn.sigmoid(log_ratios)
-        flips = jax.random.uniform(key_flips, constraints.shape, dtype) < flip_probability
-        moved_penalty, penalty_correction = propose_penalty(
-            key_noise, z[PENALTY_SITE], self.step_size, self.penalty_jump, self._penalty_prior
-        )
-        is_flip = jax.random.uniform(key_move) < self.flip_ratio / (self.flip_ratio + 1.0)
-        centre = {
-            **z,
-            CONSTRAINTS_SITE: jnp.where(is_flip & flips, 1 - constraints, constraints),
-            PENALTY_SITE: jnp.where(is_flip, z[PENALTY_SITE], moved_penalty),
-        }
-        return _MovePlan(
-            is_flip=is_flip,
-            site=flips,
-            log_weights=log_ratios,
-            centre=centre,
-            centre_warm=state.value_function,
-            # flip_k(y) starts from V(flip_k x): one bit closer than V(x) whenever few bits flip.
-            neighbour_warm=state.neighbour_values,
-            penalty_correction=penalty_correction,
-            key_accept=key_accept,
-            key_next=key_next,
-        )
-
-    def _finish(self, state, plan, parts):
-        z = state.z
-        is_flip, flips = plan.is_flip, plan.site
-        dtype = state.value_function.dtype
-        centre_log_prior, centre_log_likelihood = parts.log_prior[0], parts.log_likelihood[0]
-        neighbour_log_likelihood, neighbour_values = parts.log_likelihood[1:], parts.value_function[1:]
-        proposal_log_ratios = 2.0 * informed_log_weights(
-            bit_log_priors(state.bit_log_prior, plan.centre[CONSTRAINTS_SITE]),
-            neighbour_log_likelihood,
-            centre_log_likelihood,
-        )
-        log_ratio = (
-            centre_log_prior
-            + centre_log_likelihood
-            - (state.log_prior + state.log_likelihood)
-            + jnp.where(
-                is_flip,
-                product_log_proposal(proposal_log_ratios, flips, self.flip_scale)
-                - product_log_proposal(plan.log_weights, flips, self.flip_scale),
-                plan.penalty_correction,
-            )
-        )
-        log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
-        accept_prob = jnp.exp(jnp.minimum(log_ratio, 0.0))
-        accept = jnp.log(jax.random.uniform(plan.key_accept, dtype=dtype)) < log_ratio
-
-        def pick(new, old):
-            return jnp.where(accept, new, old)
-
-        new_z = jax.tree.map(pick, plan.centre, z)
-        new_log_prior = pick(centre_log_prior, state.log_prior)
-        new_log_likelihood = pick(centre_log_likelihood, state.log_likelihood)
-        new_potential = -(new_log_prior + new_log_likelihood)
-        is_new_map = new_potential < state.map_potential_energy
-        i = state.i + 1
-        return InformedState(
-            i=i,
-            z=new_z,
-            potential_energy=new_potential,
-            log_prior=new_log_prior,
-            log_likelihood=new_log_likelihood,
-            value_function=pick(parts.value_function[0], state.value_function),
-            bit_log_prior=state.bit_log_prior,
-            neighbour_log_likelihood=pick(neighbour_log_likelihood, state.neighbour_log_likelihood),
-            neighbour_values=pick(neighbour_values, state.neighbour_values),
-            accept_prob=accept_prob,
-            mean_accept_prob=state.mean_accept_prob + (accept_prob - state.mean_accept_prob) / i,
-            flip_proposals=state.flip_proposals + is_flip,
-            flip_accepts=state.flip_accepts + (is_flip & accept),
-            penalty_proposals=state.penalty_proposals + ~is_flip,
-            penalty_accepts=state.penalty_accepts + (~is_flip & accept),
-            map_z=jax.tree.map(lambda new, old: jnp.where(is_new_map, new, old), new_z, state.map_z),
-            map_potential_energy=jnp.where(is_new_map, new_potential, state.map_potential_energy),
-            rng_key=plan.key_next,
-        )
+        self._propose_flip = partial(product_flip_proposal, flip_scale=flip_scale)
+        self._flip_outcome = partial(product_flip_outcome, flip_scale=flip_scale)

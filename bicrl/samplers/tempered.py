@@ -39,16 +39,20 @@ import numpy as np
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.samplers.chain_batched import ChainBatchedKernel
-from bicrl.samplers.density import (
-    conjugate_probability,
-    propose_penalty,
-    validate_move_settings,
-    validate_penalty_jump,
+from bicrl.samplers.density import conjugate_probability, propose_penalty, validate_penalty_jump
+from bicrl.samplers.metropolis import (
+    MapEstimate,
+    draw_is_flip,
+    flip_or_penalty,
+    metropolis_accept,
+    running_mean,
+    select,
+    update_map,
 )
-from bicrl.samplers.initialization import validate_init_strategy
 
 __all__ = [
     "ReplicaExchange",
+    "SwapStats",
     "TemperedState",
     "DEFAULT_TEMPERATURES",
     "swap_log_acceptance",
@@ -59,7 +63,22 @@ __all__ = [
 DEFAULT_TEMPERATURES = (1.0, 0.3, 0.1, 0.0)
 
 
+class SwapStats(NamedTuple):
+    """Swap counters of :class:`ReplicaExchange`, per adjacent pair ``(k, k + 1)``.
+
+    Attributes
+    ----------
+    proposals, accepts : Array, shape (K,), int32
+    """
+
+    proposals: jnp.ndarray
+    accepts: jnp.ndarray
+
+
 class TemperedState(NamedTuple):
+    # The fields' order gives the order of the leaves a checkpoint stores (bicrl.checkpoint):
+    # the nested counters and MAP take the places their flat fields had, which is also why
+    # mean_accept_prob stays flat here (its place is before the replicas, the swap counts' after).
     i: jnp.ndarray
     z: dict
     potential_energy: jnp.ndarray
@@ -69,10 +88,8 @@ class TemperedState(NamedTuple):
     replica_log_prior: jnp.ndarray
     replica_log_likelihood: jnp.ndarray
     replica_values: jnp.ndarray
-    swap_proposals: jnp.ndarray
-    swap_accepts: jnp.ndarray
-    map_z: dict
-    map_potential_energy: jnp.ndarray
+    swaps: SwapStats
+    map_estimate: MapEstimate
     rng_key: jnp.ndarray
 
 
@@ -86,8 +103,9 @@ TemperedState.__doc__ = """State of :class:`ReplicaExchange` (K + 1 replicas).
  - **replica_z** - every replica's latent values, leading dimension K + 1 (replica 0 is ``z``).
  - **replica_log_prior**, **replica_log_likelihood** - (K + 1,) parts of their log joints.
  - **replica_values** - (K + 1, S) their value functions (the warm starts).
- - **swap_proposals**, **swap_accepts** - (K,) counts per adjacent pair ``(k, k + 1)``.
- - **map_z**, **map_potential_energy** - the highest log-joint state the ``t = 1`` replica visited.
+ - **swaps** - :class:`SwapStats`: (K,) proposed and accepted swaps per adjacent pair ``(k, k + 1)``.
+ - **map_estimate** - :class:`~bicrl.samplers.metropolis.MapEstimate`: the highest
+   log-joint state the ``t = 1`` replica visited.
  - **rng_key** - the key of the next step.
 """
 
@@ -200,16 +218,9 @@ class ReplicaExchange(ChainBatchedKernel):
         init: str = "all_off",
         penalty_jump: float = 0.0,
     ):
-        flip_ratio, step_size = validate_move_settings(flip_ratio, step_size)
-        init = validate_init_strategy(init)
-        self._model = model
+        self._configure(model, flip_ratio, step_size, init)
         self.temperatures = validate_temperatures(temperatures)
-        self.flip_ratio = flip_ratio
-        self.step_size = step_size
-        self.init_strategy = init
         self.penalty_jump = validate_penalty_jump(penalty_jump)
-        self._sample_fn = None
-        self._beta_prior = None
         self._penalty_prior = None
 
     @property
@@ -226,10 +237,9 @@ class ReplicaExchange(ChainBatchedKernel):
             replica_z, jnp.zeros((n_chains, n_replicas, n_states), mdp.rewards.dtype), model_args, model_kwargs
         )
         log_joint = parts.log_prior[:, 0] + parts.log_likelihood[:, 0]
-        zero = jnp.zeros(n_chains, jnp.int32)
         pair_zero = jnp.zeros((n_chains, n_replicas - 1), jnp.int32)
         return TemperedState(
-            i=zero,
+            i=jnp.zeros(n_chains, jnp.int32),
             z=z,
             potential_energy=-log_joint,
             accept_prob=jnp.zeros_like(log_joint),
@@ -238,10 +248,8 @@ class ReplicaExchange(ChainBatchedKernel):
             replica_log_prior=parts.log_prior,
             replica_log_likelihood=parts.log_likelihood,
             replica_values=parts.value_function,
-            swap_proposals=pair_zero,
-            swap_accepts=pair_zero,
-            map_z=z,
-            map_potential_energy=-log_joint,
+            swaps=SwapStats(pair_zero, pair_zero),
+            map_estimate=MapEstimate(z, -log_joint),
             rng_key=key_state,
         )
 
@@ -282,18 +290,14 @@ class ReplicaExchange(ChainBatchedKernel):
         replica_z = state.replica_z
         constraints = replica_z[CONSTRAINTS_SITE]
         n_replicas, n_states = constraints.shape
-        is_flip = jax.random.uniform(key_move, (n_replicas,)) < self.flip_ratio / (self.flip_ratio + 1.0)
+        is_flip = draw_is_flip(key_move, self.flip_ratio, (n_replicas,))
         site = jax.random.randint(key_site, (n_replicas,), 0, n_states)
         flip_mask = jnp.arange(n_states)[None, :] == site[:, None]
         flipped = jnp.where(flip_mask, 1 - constraints, constraints)
         moved_penalty, penalty_correction = propose_penalty(
             key_noise, replica_z[PENALTY_SITE], self.step_size, self.penalty_jump, self._penalty_prior
         )
-        proposal = {
-            **replica_z,
-            CONSTRAINTS_SITE: jnp.where(is_flip[:, None], flipped, constraints),
-            PENALTY_SITE: jnp.where(is_flip, replica_z[PENALTY_SITE], moved_penalty),
-        }
+        proposal = flip_or_penalty(replica_z, is_flip, flipped, moved_penalty)
         correction = jnp.where(is_flip, 0.0, penalty_correction)
         return _ReplicaMove(proposal, is_flip, correction, key_accept, key_swap, key_next)
 
@@ -307,24 +311,18 @@ class ReplicaExchange(ChainBatchedKernel):
             + move.penalty_correction
         )
         # A NaN likelihood is rejected at every temperature (0 * NaN is NaN too).
-        log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
-        accept_prob = jnp.exp(jnp.minimum(log_ratio, 0.0))
-        key_accept, key_swap = move.key_accept, move.key_swap
-        accept = jnp.log(jax.random.uniform(key_accept, log_ratio.shape, dtype)) < log_ratio
-
-        def pick(new, old):
-            return jnp.where(accept.reshape(-1, *([1] * (new.ndim - 1))), new, old)
-
-        replica_z = jax.tree.map(pick, move.proposal, state.replica_z)
-        log_prior = pick(parts.log_prior, state.replica_log_prior)
-        log_likelihood = pick(parts.log_likelihood, state.replica_log_likelihood)
-        values = pick(parts.value_function, state.replica_values)
+        test = metropolis_accept(move.key_accept, log_ratio, dtype)
+        replica_z, log_prior, log_likelihood, values = select(
+            test.accept,
+            (move.proposal, parts.log_prior, parts.log_likelihood, parts.value_function),
+            (state.replica_z, state.replica_log_prior, state.replica_log_likelihood, state.replica_values),
+        )
 
         # Swaps: the pairs (k, k + 1) with k of the step's parity, all at once (they are disjoint).
         n_pairs = self.n_replicas - 1
         offered = jnp.arange(n_pairs) % 2 == state.i % 2
         log_swap = swap_log_acceptance(temperatures, log_likelihood)
-        swapped = offered & (jnp.log(jax.random.uniform(key_swap, (n_pairs,), dtype)) < log_swap)
+        swapped = offered & (jnp.log(jax.random.uniform(move.key_swap, (n_pairs,), dtype)) < log_swap)
         permutation = swap_permutation(swapped)
         replica_z, log_prior, log_likelihood, values = jax.tree.map(
             lambda x: x[permutation], (replica_z, log_prior, log_likelihood, values)
@@ -332,28 +330,22 @@ class ReplicaExchange(ChainBatchedKernel):
 
         z = jax.tree.map(lambda x: x[0], replica_z)
         potential_energy = -(log_prior[0] + log_likelihood[0])
-        is_new_map = potential_energy < state.map_potential_energy
         i = state.i + 1
         return TemperedState(
             i=i,
             z=z,
             potential_energy=potential_energy,
-            accept_prob=accept_prob[0],
-            mean_accept_prob=state.mean_accept_prob + (accept_prob[0] - state.mean_accept_prob) / i,
+            accept_prob=test.accept_prob[0],
+            mean_accept_prob=running_mean(state.mean_accept_prob, test.accept_prob[0], i),
             replica_z=replica_z,
             replica_log_prior=log_prior,
             replica_log_likelihood=log_likelihood,
             replica_values=values,
-            swap_proposals=state.swap_proposals + offered,
-            swap_accepts=state.swap_accepts + swapped,
-            map_z=jax.tree.map(lambda new, old: jnp.where(is_new_map, new, old), z, state.map_z),
-            map_potential_energy=jnp.where(is_new_map, potential_energy, state.map_potential_energy),
+            swaps=SwapStats(state.swaps.proposals + offered, state.swaps.accepts + swapped),
+            map_estimate=update_map(state.map_estimate, z, potential_energy),
             rng_key=move.key_next,
         )
 
-    def postprocess_fn(self, model_args, model_kwargs):
-        return lambda z: z
-
     def get_diagnostics_str(self, state):
-        rates = np.asarray(state.swap_accepts) / np.maximum(np.asarray(state.swap_proposals), 1)
+        rates = np.asarray(state.swaps.accepts) / np.maximum(np.asarray(state.swaps.proposals), 1)
         return "swap acc. " + " ".join(f"{rate:.2f}" for rate in np.ravel(rates))

@@ -365,4 +365,4 @@ def test_gridwalk_chain_at_extreme_settings_has_finite_draws(float32):
     samples = mcmc.get_samples()
     assert np.all(np.isfinite(np.asarray(samples["penalty"])))
     assert np.all(np.isfinite(np.asarray(mcmc.get_extra_fields()["potential_energy"])))
-    assert int(mcmc.last_state.flip_accepts) + int(mcmc.last_state.penalty_accepts) > 0
+    assert int(mcmc.last_state.stats.flip_accepts) + int(mcmc.last_state.stats.penalty_accepts) > 0

@@ -52,7 +52,7 @@ def _assert_same_chain(batch, index, mcmc):
     log_joint = -np.asarray(mcmc.get_extra_fields()["potential_energy"])
     np.testing.assert_allclose(np.asarray(batch.log_joint[index]), log_joint, rtol=1e-5)
     np.testing.assert_array_equal(np.asarray(batch.accept_prob[index] > 0), mcmc.get_extra_fields()["accept_prob"] > 0)
-    map_state = mcmc.last_state.map_z
+    map_state = mcmc.last_state.map_estimate.z
     for name in ("constraints", "penalty"):
         np.testing.assert_array_equal(np.asarray(batch.map_estimate[name][index]), np.asarray(map_state[name]))
 

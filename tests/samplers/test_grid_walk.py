@@ -87,7 +87,7 @@ def test_nan_and_out_of_support_proposals_are_rejected(data):
     )
     penalty = np.asarray(mcmc.get_samples()["penalty"])
     assert penalty.min() >= -5.0 and penalty.max() <= 0.0
-    assert 0 < int(mcmc.last_state.penalty_accepts) < int(mcmc.last_state.penalty_proposals)
+    assert 0 < int(mcmc.last_state.stats.penalty_accepts) < int(mcmc.last_state.stats.penalty_proposals)
 
 
 def test_same_seed_same_draws(data):
@@ -115,7 +115,7 @@ def test_initialisation_strategies(data):
     np.testing.assert_array_equal(penalties, np.asarray(prior.z["penalty"]))
     explicit = GridWalk().init(jax.random.key(0), 0, {"constraints": jnp.ones(9, jnp.int32), "penalty": -4.0}, args, {})
     assert int(explicit.z["constraints"].sum()) == 9 and float(explicit.z["penalty"]) == -4.0
-    np.testing.assert_array_equal(np.asarray(explicit.map_z["constraints"]), np.ones(9))
+    np.testing.assert_array_equal(np.asarray(explicit.map_estimate.z["constraints"]), np.ones(9))
 
 
 def test_bad_settings_and_start():
@@ -143,13 +143,13 @@ def test_move_counts_and_map_tracking(data):
     environment, demonstrations = data
     mcmc = run_grid_walk(environment.mdp, demonstrations, seed=1, num_samples=4000, flip_ratio=3.0)
     last = mcmc.last_state
-    proposals = int(last.flip_proposals) + int(last.penalty_proposals)
+    proposals = int(last.stats.flip_proposals) + int(last.stats.penalty_proposals)
     assert proposals == 4000
     # Binomial(4000, 3/4): 5 standard deviations is about 137.
-    assert abs(int(last.flip_proposals) - 3000) < 140
+    assert abs(int(last.stats.flip_proposals) - 3000) < 140
     lp = -np.asarray(mcmc.get_extra_fields()["potential_energy"])
-    assert float(-last.map_potential_energy) == pytest.approx(lp.max(), rel=1e-6)
-    assert int(last.flip_accepts) <= int(last.flip_proposals)
+    assert float(-last.map_estimate.potential_energy) == pytest.approx(lp.max(), rel=1e-6)
+    assert int(last.stats.flip_accepts) <= int(last.stats.flip_proposals)
 
 
 def test_works_under_mcmc_with_chains_progress_bar_and_arviz(data):

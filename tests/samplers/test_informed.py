@@ -119,14 +119,14 @@ def test_flip_move_proposal_and_acceptance_match_a_hand_computation(three_states
     for seed in range(12):
         state = initial._replace(rng_key=jax.random.key(seed))
         plan = proposal(state)
-        np.testing.assert_allclose(np.asarray(jax.nn.softmax(plan.log_weights[0])), probabilities, rtol=1e-7)
-        site = int(plan.site[0])
+        np.testing.assert_allclose(np.asarray(jax.nn.softmax(plan.flip.log_weights[0])), probabilities, rtol=1e-7)
+        site = int(plan.flip.site[0])
         seen_sites.add(site)
         _, _, log_z_proposal = _hand_proposal(configurations, log_joints, neighbours[site])
         expected_accept = min(1.0, float(np.exp(log_z_current - log_z_proposal)))
         new_state = step(state)
         np.testing.assert_allclose(float(new_state.accept_prob), expected_accept, rtol=1e-7)
-        assert int(new_state.flip_proposals) == 1
+        assert int(new_state.stats.flip_proposals) == 1
     assert len(seen_sites) >= 2
 
 
@@ -172,7 +172,7 @@ def test_cached_neighbourhood_equals_fresh_evaluations(three_states, constraint_
     kernel = InformedFlip(flip_ratio=2.0, step_size=2.0, init="prior")
     state = kernel.init(jax.random.split(jax.random.key(3), 2), 0, None, args, kwargs)
     state = jax.jit(lambda s: jax.lax.fori_loop(0, 15, lambda i, s: kernel.sample(s, args, kwargs), s))(state)
-    assert int(state.flip_proposals.sum()) > 0 and int(state.penalty_proposals.sum()) > 0
+    assert int(state.stats.flip_proposals.sum()) > 0 and int(state.stats.penalty_proposals.sum()) > 0
     for chain in range(2):
         z = jax.tree.map(lambda leaf, c=chain: leaf[c], state.z)
         log_joint = float(log_density(bicrl_model, args, kwargs, z)[0])
@@ -212,7 +212,7 @@ def test_a_state_with_a_nan_log_joint_is_never_proposed_or_entered(three_states)
 
     state, bit_zero = jax.jit(lambda s: jax.lax.scan(body, s, None, length=200))(state)
     assert not np.any(np.asarray(bit_zero))
-    assert int(state.flip_accepts.sum()) > 0 and np.all(np.isfinite(np.asarray(state.potential_energy)))
+    assert int(state.stats.flip_accepts.sum()) > 0 and np.all(np.isfinite(np.asarray(state.potential_energy)))
 
 
 @pytest.mark.slow

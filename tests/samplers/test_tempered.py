@@ -93,11 +93,8 @@ def test_bad_ladders_are_refused(temperatures, match):
         ReplicaExchange(temperatures=temperatures)
 
 
-def test_default_ladder_matches_the_registry():
-    from bicrl.samplers.registry import KERNELS
-
+def test_the_default_ladder_is_valid():
     assert validate_temperatures(DEFAULT_TEMPERATURES) == DEFAULT_TEMPERATURES
-    assert KERNELS["tempered"].defaults["temperatures"] == DEFAULT_TEMPERATURES
 
 
 @pytest.mark.parametrize(
@@ -123,8 +120,8 @@ def test_replicas_keep_their_parts_consistent_and_the_cold_replica_is_the_sample
         )
     state = jax.jit(lambda s: jax.lax.fori_loop(0, 30, lambda i, s: kernel.sample(s, args, kwargs), s))(state)
     # Even and odd pairs alternate: after 30 steps each of the 2 pairs was offered 15 times.
-    np.testing.assert_array_equal(np.asarray(state.swap_proposals), [[15, 15], [15, 15]])
-    assert int(state.swap_accepts.sum()) > 0
+    np.testing.assert_array_equal(np.asarray(state.swaps.proposals), [[15, 15], [15, 15]])
+    assert int(state.swaps.accepts.sum()) > 0
     for chain in range(2):
         z = jax.tree.map(lambda leaf, c=chain: leaf[c], state.z)
         for name in ("constraints", "penalty"):
@@ -136,7 +133,7 @@ def test_replicas_keep_their_parts_consistent_and_the_cold_replica_is_the_sample
             penalty = state.replica_z["penalty"][chain, replica]
             expected = constraint_log_likelihood(mdp, demonstrations, constraints, penalty, 1.0)[0]
             np.testing.assert_allclose(float(state.replica_log_likelihood[chain, replica]), float(expected), rtol=1e-7)
-        assert float(state.map_potential_energy[chain]) <= float(state.potential_energy[chain])
+        assert float(state.map_estimate.potential_energy[chain]) <= float(state.potential_energy[chain])
 
 
 def test_penalty_proposal_is_grid_walks_step_or_an_independent_prior_draw():
