@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl import __version__
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting
 
 __all__ = ["main", "build_parser", "SAMPLERS"]
 
@@ -160,25 +161,26 @@ class Sampler(NamedTuple):
     settings: object
 
 
-# bicrl.samplers.registry.KERNEL_NAMES, spelt out so that --help need not import JAX (a test checks they match).
-SAMPLER_NAMES = ("gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
-# Kernel options of `infer` and the samplers they apply to (the registry's settings).
+# The registry's names (importing it imports no JAX, so --help stays fast).
+SAMPLER_NAMES = KERNEL_NAMES
+# Kernel options of `infer` by registry setting; the samplers each applies to are those
+# with that setting (bicrl.samplers.registry.kernels_with_setting, read when a command runs).
 _KERNEL_OPTIONS = {
-    "flip_ratio": ("--flip-ratio", ("gridwalk", "informed", "tempered", "multiflip")),
-    "step_size": ("--step-size", ("gridwalk", "informed", "tempered", "multiflip")),
-    "modified": ("--modified", ("dhmcgibbs",)),
-    "temperatures": ("--temperatures", ("tempered",)),
-    "flip_scale": ("--flip-scale", ("multiflip",)),
-    "penalty_jump": ("--penalty-jump", ("informed", "tempered", "multiflip")),
+    "flip_ratio": "--flip-ratio",
+    "step_size": "--step-size",
+    "modified": "--modified",
+    "temperatures": "--temperatures",
+    "flip_scale": "--flip-scale",
+    "penalty_jump": "--penalty-jump",
 }
 
 
 def _kernel_settings(name: str, args) -> dict:
     """The registry settings of sampler ``name`` given on the command line (unset ones keep its defaults)."""
     settings = {"init": args.init}
-    for key, (_, samplers) in _KERNEL_OPTIONS.items():
+    for key in _KERNEL_OPTIONS:
         value = getattr(args, key, None)
-        if name in samplers and value is not None:
+        if value is not None and name in kernels_with_setting(key):
             settings[key] = value
     return settings
 
@@ -212,18 +214,19 @@ def _registered_sampler(name: str) -> Sampler:
 SAMPLERS: dict[str, Sampler] = {name: _registered_sampler(name) for name in SAMPLER_NAMES}
 """Sampler names accepted by ``bicrl infer --sampler`` (the kernels of :mod:`bicrl.samplers.registry`)."""
 
-# KernelSpec.default_warmup of the registry (a test checks they match): HMC adapts its step size.
-_DEFAULT_WARMUP = {"gridwalk": 0, "dhmcgibbs": 200, "mixedhmc": 200, "informed": 0, "tempered": 0, "multiflip": 0}
-
 
 def _check_kernel_options(args) -> None:
     """Refuse a kernel option given for a sampler it does not apply to; fill in the sampler's warm-up."""
-    for key, (option, samplers) in _KERNEL_OPTIONS.items():
+    for key, option in _KERNEL_OPTIONS.items():
         value = getattr(args, key, None)
-        if value is not None and value is not False and args.sampler not in samplers:
+        if value is None or value is False:  # not given (0 is given: no `in (None, False)`)
+            continue
+        samplers = kernels_with_setting(key)
+        if args.sampler not in samplers:
             raise UsageError(f"{option}: applies to --sampler {' or '.join(samplers)} only, not {args.sampler}")
     if args.warmup is None:
-        args.warmup = _DEFAULT_WARMUP[args.sampler]
+        # HMC adapts its step size in the warm-up.
+        args.warmup = KERNELS[args.sampler].default_warmup
 
 
 # --------------------------------------------------------------------------- helpers

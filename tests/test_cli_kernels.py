@@ -71,16 +71,13 @@ def no_sampling(monkeypatch):
         monkeypatch.setitem(cli.SAMPLERS, name, cli.Sampler(run=refuse, settings=lambda args: {}))
 
 
-def test_the_cli_names_every_registered_kernel():
-    assert cli.SAMPLER_NAMES == KERNEL_NAMES
-    assert set(cli.SAMPLERS) == set(KERNEL_NAMES)
-    assert cli._DEFAULT_WARMUP == {name: spec.default_warmup for name, spec in KERNELS.items()}
+def test_the_cli_offers_every_registered_kernel():
     infer = cli.build_parser()._subparsers._group_actions[0].choices["infer"]
     (sampler,) = [action for action in infer._actions if action.dest == "sampler"]
     assert tuple(sampler.choices) == KERNEL_NAMES
-    # Every kernel option of the CLI is a setting of the kernels it names.
-    for key, (_, samplers) in cli._KERNEL_OPTIONS.items():
-        assert all(key in KERNELS[name].defaults for name in samplers)
+    # Every kernel option of the CLI is a setting of some kernel (else it could never apply).
+    for key in cli._KERNEL_OPTIONS:
+        assert any(key in spec.defaults for spec in KERNELS.values()), key
 
 
 BAD_KERNEL_OPTIONS = [

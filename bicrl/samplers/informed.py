@@ -25,7 +25,7 @@ proposed point and its ``n`` neighbours, which become the cache when it is accep
 hierarchical ``Beta(a, b)`` constraint prior, every step first redraws
 ``constraint_probability`` from its conjugate conditional (a Gibbs step, as in Grid Walk).
 
-:class:`InformedMultiFlip` (registry name ``multiflip``) uses the same batch for a
+:class:`~bicrl.samplers.multiflip.InformedMultiFlip` (registry name ``multiflip``) uses the same batch for a
 product proposal that flips many bits per move, each with its scaled Gibbs probability.
 
 Cost: one batch of ``n + 1`` solves per step, all chains' batches flattened into one
@@ -42,12 +42,10 @@ so a change of the shared probability does not invalidate the cache.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.scipy.special import logsumexp
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
@@ -67,12 +65,15 @@ from bicrl.samplers.metropolis import (
 )
 
 __all__ = [
+    "FlipOutcome",
+    "FlipProposal",
     "InformedFlip",
-    "InformedMultiFlip",
     "InformedState",
     "informed_log_acceptance",
     "informed_log_weights",
-    "product_log_proposal",
+    "neighbour_log_weights",
+    "single_flip_outcome",
+    "single_flip_proposal",
 ]
 
 
@@ -96,7 +97,7 @@ class InformedState(NamedTuple):
     mean_accept_prob = mean_accept_prob_of_stats
 
 
-InformedState.__doc__ = """State of :class:`InformedFlip` and :class:`InformedMultiFlip`.
+InformedState.__doc__ = """State of :class:`InformedFlip` and :class:`~bicrl.samplers.multiflip.InformedMultiFlip`.
 
  - **i** - iteration (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
@@ -155,7 +156,7 @@ def informed_log_acceptance(log_weights_current, log_weights_proposal):
     return jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
 
 
-class _FlipProposal(NamedTuple):
+class FlipProposal(NamedTuple):
     """A chain's constraint move, drawn before the move kind is known.
 
     ``site``: the flipped bit (single flips) or the flip mask (product flips);
@@ -170,7 +171,7 @@ class _FlipProposal(NamedTuple):
     neighbour_warm: jnp.ndarray
 
 
-class _FlipOutcome(NamedTuple):
+class FlipOutcome(NamedTuple):
     """A constraint move evaluated on its batch: its log MH ratio and the proposal's cache."""
 
     log_ratio: jnp.ndarray
@@ -184,7 +185,7 @@ class _MovePlan(NamedTuple):
     """One chain's drawn move, before its batch of solves."""
 
     is_flip: jnp.ndarray
-    flip: _FlipProposal
+    flip: FlipProposal
     centre: dict
     centre_warm: jnp.ndarray
     neighbour_warm: jnp.ndarray
@@ -193,7 +194,7 @@ class _MovePlan(NamedTuple):
     key_next: jnp.ndarray
 
 
-def _neighbour_log_weights(state):
+def neighbour_log_weights(state):
     """:func:`informed_log_weights` of the current state's cached neighbourhood."""
     constraints = state.z[CONSTRAINTS_SITE]
     return informed_log_weights(
@@ -201,10 +202,10 @@ def _neighbour_log_weights(state):
     )
 
 
-def single_flip_proposal(state, rng_key) -> _FlipProposal:
+def single_flip_proposal(state, rng_key) -> FlipProposal:
     """One bit, drawn with probability ``softmax`` of the locally balanced weights."""
     constraints = state.z[CONSTRAINTS_SITE]
-    log_weights = _neighbour_log_weights(state)
+    log_weights = neighbour_log_weights(state)
     site = jax.random.categorical(rng_key, log_weights)
     # A flip's neighbour flip_k(y) starts from V(flip_k x) + V(y) - V(x), exact when the
     # two flips do not interact (most pairs): fewer sweeps for the slowest member of the
@@ -213,7 +214,7 @@ def single_flip_proposal(state, rng_key) -> _FlipProposal:
     proposal_values = state.neighbour_values[site]
     additive_warm = state.neighbour_values + (proposal_values - state.value_function)
     additive_warm = additive_warm.at[site].set(state.value_function)
-    return _FlipProposal(
+    return FlipProposal(
         site=site,
         log_weights=log_weights,
         flipped=constraints.at[site].set(1 - constraints[site]),
@@ -222,7 +223,7 @@ def single_flip_proposal(state, rng_key) -> _FlipProposal:
     )
 
 
-def single_flip_outcome(state, plan, parts) -> _FlipOutcome:
+def single_flip_outcome(state, plan, parts) -> FlipOutcome:
     """The exact MH ratio ``Z(x) / Z(y)`` of a single flip, from one value per state.
 
     ``y``'s likelihood is its cached neighbour entry, and ``y``'s neighbour ``site`` is ``x`` itself.
@@ -235,53 +236,12 @@ def single_flip_outcome(state, plan, parts) -> _FlipOutcome:
         neighbour_log_likelihood,
         flip_log_likelihood,
     )
-    return _FlipOutcome(
+    return FlipOutcome(
         log_ratio=informed_log_acceptance(plan.flip.log_weights, flip_log_weights),
         log_likelihood=flip_log_likelihood,
         value_function=state.neighbour_values[site],
         neighbour_log_likelihood=neighbour_log_likelihood,
         neighbour_values=parts.value_function[1:].at[site].set(state.value_function),
-    )
-
-
-def product_flip_proposal(state, rng_key, flip_scale: float) -> _FlipProposal:
-    """Every bit flipped independently with probability ``flip_scale * sigmoid(log ratio)``."""
-    constraints = state.z[CONSTRAINTS_SITE]
-    # informed_log_weights are half the log ratios.
-    log_ratios = 2.0 * _neighbour_log_weights(state)
-    flip_probability = flip_scale * jax.nn.sigmoid(log_ratios)
-    flips = jax.random.uniform(rng_key, constraints.shape, state.value_function.dtype) < flip_probability
-    return _FlipProposal(
-        site=flips,
-        log_weights=log_ratios,
-        flipped=jnp.where(flips, 1 - constraints, constraints),
-        centre_warm=state.value_function,
-        # flip_k(y) starts from V(flip_k x): one bit closer than V(x) whenever few bits flip.
-        neighbour_warm=state.neighbour_values,
-    )
-
-
-def product_flip_outcome(state, plan, parts, flip_scale: float) -> _FlipOutcome:
-    """The MH ratio ``pi(y) q(y -> x) / (pi(x) q(x -> y))`` of a product flip, from ``y``'s batch."""
-    centre_log_likelihood = parts.log_likelihood[0]
-    neighbour_log_likelihood = parts.log_likelihood[1:]
-    proposal_log_ratios = 2.0 * informed_log_weights(
-        bit_log_priors(state.bit_log_prior, plan.centre[CONSTRAINTS_SITE]),
-        neighbour_log_likelihood,
-        centre_log_likelihood,
-    )
-    flips = plan.flip.site
-    log_ratio = parts.log_prior[0] + centre_log_likelihood - (state.log_prior + state.log_likelihood)
-    log_ratio = log_ratio + (
-        product_log_proposal(proposal_log_ratios, flips, flip_scale)
-        - product_log_proposal(plan.flip.log_weights, flips, flip_scale)
-    )
-    return _FlipOutcome(
-        log_ratio=log_ratio,
-        log_likelihood=centre_log_likelihood,
-        value_function=parts.value_function[0],
-        neighbour_log_likelihood=neighbour_log_likelihood,
-        neighbour_values=parts.value_function[1:],
     )
 
 
@@ -470,76 +430,3 @@ class InformedFlip(ChainBatchedKernel):
             map_estimate=update_map(state.map_estimate, new_z, new_potential),
             rng_key=plan.key_next,
         )
-
-
-def product_log_proposal(log_ratios, flips, scale: float):
-    """Log probability of flipping exactly the bits ``flips`` under the product proposal.
-
-    Bit ``k`` flips independently with probability ``scale * sigmoid(log_ratios[k])``, its
-    Gibbs probability of being the other value (scaled).
-
-    Parameters
-    ----------
-    log_ratios : Array, shape (n,)
-        ``log pi(flip_k x) - log pi(x)``; NaN counts as ``-inf`` (never flip).
-    flips : Array, shape (n,), bool
-    scale : float
-        In (0, 1].
-
-    Returns
-    -------
-    Array, shape ()
-    """
-    log_ratios = jnp.where(jnp.isnan(log_ratios), -jnp.inf, log_ratios)
-    log_flip = jnp.log(scale) + jax.nn.log_sigmoid(log_ratios)
-    if scale == 1.0:
-        log_stay = jax.nn.log_sigmoid(-log_ratios)
-    else:
-        log_stay = jnp.log1p(-scale * jax.nn.sigmoid(log_ratios))
-    return jnp.sum(jnp.where(flips, log_flip, log_stay))
-
-
-class InformedMultiFlip(InformedFlip):
-    """Informed proposals that flip many bits at once: each from its scaled Gibbs probability.
-
-    A constraint move flips every bit ``k`` independently with probability
-    ``flip_scale * sigmoid(log pi(flip_k x) - log pi(x))`` (the cached neighbourhood gives
-    all the log ratios) and corrects with the exact Metropolis-Hastings ratio
-
-        pi(y) q(y -> x) / (pi(x) q(x -> y)),
-
-    which needs ``pi(y)`` and the neighbourhood of ``y``: the same one batch of ``n + 1``
-    solves per step as :class:`InformedFlip`. Bits the data leave alone (ratio near 1)
-    are redrawn about every other step instead of every ``n`` steps; for independent
-    bits the ratio is exactly 1. Penalty moves, the cache and the Beta Gibbs step are
-    those of :class:`InformedFlip`.
-
-    Parameters
-    ----------
-    flip_scale : float
-        In (0, 1]: scales every flip probability (smaller: fewer bits per move, higher
-        acceptance where bits interact). Default 0.5.
-    penalty_jump : float
-        As in :class:`InformedFlip`, but default 0.5: half the penalty moves draw from the
-        prior, which lets the chain leave the ridge where the bits and the penalty must
-        move together.
-    model, flip_ratio, step_size, init
-        As in :class:`InformedFlip`.
-    """
-
-    def __init__(
-        self,
-        model=bicrl_model,
-        flip_scale: float = 0.5,
-        flip_ratio: float = 4.0,
-        step_size: float = 1.0,
-        init: str = "all_off",
-        penalty_jump: float = 0.5,
-    ):
-        super().__init__(model, flip_ratio=flip_ratio, step_size=step_size, init=init, penalty_jump=penalty_jump)
-        flip_scale = float(flip_scale)
-        if not (np.isfinite(flip_scale) and 0.0 < flip_scale <= 1.0):
-            raise ValueError(f"flip_scale must lie in (0, 1], got {flip_scale}")
-        self.flip_scale = flip_scale
-        self._propose_flip = partial(product_flip_proposal, flip_scale=flip_scale)
-        self._flip_outcome = partial(product_flip_outcome, flip_scale=flip_scale)

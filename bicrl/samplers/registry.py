@@ -1,15 +1,15 @@
 """The sampler kernels by name: how to build each, how to run its chains, what to record.
 
-======================  ===================================================  ==============
-name                    kernel                                               chains run by
-======================  ===================================================  ==============
-``gridwalk``            :class:`~bicrl.samplers.GridWalk` (the paper's)      the kernel itself
-``dhmcgibbs``           NumPyro ``DiscreteHMCGibbs(NUTS(model))``            ``jax.vmap``
-``mixedhmc``            NumPyro ``MixedHMC(HMC(model))``                     ``jax.vmap``
-``informed``            :class:`~bicrl.samplers.informed.InformedFlip`       the kernel itself
-``tempered``            :class:`~bicrl.samplers.tempered.ReplicaExchange`    the kernel itself
-``multiflip``           :class:`~bicrl.samplers.informed.InformedMultiFlip`  the kernel itself
-======================  ===================================================  ==============
+======================  ====================================================  ==============
+name                    kernel                                                chains run by
+======================  ====================================================  ==============
+``gridwalk``            :class:`~bicrl.samplers.GridWalk` (the paper's)       the kernel itself
+``dhmcgibbs``           NumPyro ``DiscreteHMCGibbs(NUTS(model))``             ``jax.vmap``
+``mixedhmc``            NumPyro ``MixedHMC(HMC(model))``                      ``jax.vmap``
+``informed``            :class:`~bicrl.samplers.informed.InformedFlip`        the kernel itself
+``tempered``            :class:`~bicrl.samplers.tempered.ReplicaExchange`     the kernel itself
+``multiflip``           :class:`~bicrl.samplers.multiflip.InformedMultiFlip`  the kernel itself
+======================  ====================================================  ==============
 
 "The kernel itself" is ``chain_method="vectorized"``: the kernel gets a batch of keys and
 batches its chains (the fastest form on one device); NumPyro's Gibbs-type kernels refuse
@@ -17,13 +17,19 @@ it and run under ``chain_method=jax.vmap``. Every kernel starts its chains from 
 points for the same seed: :func:`~bicrl.samplers.initialization.initial_latent_values`
 of the same key split (setting ``init``, ``"all_off"`` or ``"prior"``).
 
-Builders import their kernel module only when called. (The command line spells the
-names out, so that ``bicrl --help`` needs no JAX; a test checks they match.)
+This is the one list of kernels: the command line reads its names and flags from here.
+A kernel's settings and their defaults are the keyword parameters of its constructor
+(after ``model``), read with :func:`inspect.signature` when first needed; the constructor
+validates them. Importing this module imports neither JAX nor any kernel (``bicrl --help``
+needs neither); a kernel's module is imported when it is built or its settings are read.
+Adding a kernel is its module and one entry of :data:`KERNELS` (see :mod:`bicrl.samplers`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
+import importlib
+import inspect
 from typing import NamedTuple
 
 __all__ = [
@@ -33,7 +39,9 @@ __all__ = [
     "build_kernel",
     "chain_method",
     "extra_fields",
+    "kernel_defaults",
     "kernel_settings",
+    "kernels_with_setting",
     "log_likelihood_evaluations",
     "recorded_settings",
     "run_sampler",
@@ -49,10 +57,10 @@ class KernelSpec(NamedTuple):
     ----------
     summary : str
         One line for help texts and tables.
-    defaults : dict
-        Its settings and their defaults (``init`` for every kernel).
-    build : callable
-        ``build(model, **settings) -> MCMCKernel``.
+    constructor : str
+        ``"module:name"`` of the class or function that builds it as
+        ``constructor(model, **settings) -> MCMCKernel``; its keyword parameters after
+        ``model`` are the kernel's settings and their defaults.
     vectorized : bool
         Whether the kernel batches its own chains (``chain_method="vectorized"``);
         otherwise chains run under ``jax.vmap``.
@@ -63,114 +71,71 @@ class KernelSpec(NamedTuple):
     """
 
     summary: str
-    defaults: dict
-    build: Callable
+    constructor: str
     vectorized: bool
     default_warmup: int
     hmc: bool
 
+    @property
+    def build(self):
+        """The constructor itself (its module imported now)."""
+        module, name = self.constructor.split(":")
+        return getattr(importlib.import_module(module), name)
 
-def _build_gridwalk(model, flip_ratio, step_size, init):
-    from bicrl.samplers.grid_walk import GridWalk
-
-    return GridWalk(model, flip_ratio=flip_ratio, step_size=step_size, init=init)
-
-
-def _build_dhmcgibbs(model, modified, init):
-    from bicrl.samplers.hmc_kernels import discrete_hmc_gibbs
-
-    if not isinstance(modified, bool):
-        raise ValueError(f"modified must be True or False, got {modified!r}")
-    return discrete_hmc_gibbs(model, modified=modified, init=init)
+    @property
+    def defaults(self) -> dict:
+        """The kernel's settings and their defaults (``init`` for every kernel, last)."""
+        return _constructor_defaults(self.constructor)
 
 
-def _build_mixedhmc(model, num_discrete_updates, init):
-    from bicrl.samplers.hmc_kernels import mixed_hmc
+@functools.cache
+def _constructor_defaults(constructor: str) -> dict:
+    module, name = constructor.split(":")
+    parameters = inspect.signature(getattr(importlib.import_module(module), name)).parameters
+    defaults = {key: p.default for key, p in parameters.items() if key != "model" and p.default is not p.empty}
+    # init last: tables and netCDF attributes list a kernel's own settings before its start.
+    return {**{key: value for key, value in defaults.items() if key != "init"}, "init": defaults["init"]}
 
-    return mixed_hmc(model, num_discrete_updates=num_discrete_updates, init=init)
-
-
-def _build_informed(model, flip_ratio, step_size, penalty_jump, init):
-    from bicrl.samplers.informed import InformedFlip
-
-    return InformedFlip(model, flip_ratio=flip_ratio, step_size=step_size, init=init, penalty_jump=penalty_jump)
-
-
-def _build_multiflip(model, flip_scale, flip_ratio, step_size, penalty_jump, init):
-    from bicrl.samplers.informed import InformedMultiFlip
-
-    return InformedMultiFlip(
-        model, flip_ratio=flip_ratio, step_size=step_size, init=init, flip_scale=flip_scale, penalty_jump=penalty_jump
-    )
-
-
-def _build_tempered(model, temperatures, flip_ratio, step_size, penalty_jump, init):
-    from bicrl.samplers.tempered import ReplicaExchange
-
-    return ReplicaExchange(
-        model,
-        temperatures=temperatures,
-        flip_ratio=flip_ratio,
-        step_size=step_size,
-        init=init,
-        penalty_jump=penalty_jump,
-    )
-
-
-# bicrl.samplers.tempered.DEFAULT_TEMPERATURES (a test checks they match).
-_DEFAULT_TEMPERATURES = (1.0, 0.3, 0.1, 0.0)
 
 KERNELS: dict[str, KernelSpec] = {
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
-        defaults={"flip_ratio": 20.0, "step_size": 1.0, "init": "all_off"},
-        build=_build_gridwalk,
+        constructor="bicrl.samplers.grid_walk:GridWalk",
         vectorized=True,
         default_warmup=0,
         hmc=False,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
-        defaults={"modified": False, "init": "all_off"},
-        build=_build_dhmcgibbs,
+        constructor="bicrl.samplers.hmc_kernels:discrete_hmc_gibbs",
         vectorized=False,
         default_warmup=200,
         hmc=True,
     ),
     "mixedhmc": KernelSpec(
         summary="NumPyro MixedHMC(HMC): bit updates interleaved with HMC sub-trajectories",
-        defaults={"num_discrete_updates": None, "init": "all_off"},
-        build=_build_mixedhmc,
+        constructor="bicrl.samplers.hmc_kernels:mixed_hmc",
         vectorized=False,
         default_warmup=200,
         hmc=True,
     ),
     "informed": KernelSpec(
         summary="informed single-bit flips (Zanella 2020, sqrt-balanced, all neighbours in one batch)",
-        defaults={"flip_ratio": 4.0, "step_size": 1.0, "penalty_jump": 0.0, "init": "all_off"},
-        build=_build_informed,
+        constructor="bicrl.samplers.informed:InformedFlip",
         vectorized=True,
         default_warmup=0,
         hmc=False,
     ),
     "tempered": KernelSpec(
         summary="replica exchange over likelihood temperatures, Grid-Walk moves",
-        defaults={
-            "temperatures": _DEFAULT_TEMPERATURES,
-            "flip_ratio": 20.0,
-            "step_size": 1.0,
-            "penalty_jump": 0.0,
-            "init": "all_off",
-        },
-        build=_build_tempered,
+        constructor="bicrl.samplers.tempered:ReplicaExchange",
         vectorized=True,
         default_warmup=0,
         hmc=False,
     ),
     "multiflip": KernelSpec(
         summary="informed multi-bit flips (each bit from its scaled Gibbs probability) and prior penalty jumps",
-        defaults={"flip_scale": 0.5, "flip_ratio": 4.0, "step_size": 1.0, "penalty_jump": 0.5, "init": "all_off"},
-        build=_build_multiflip,
+        constructor="bicrl.samplers.multiflip:InformedMultiFlip",
         vectorized=True,
         default_warmup=0,
         hmc=False,
@@ -202,6 +167,22 @@ def kernel_settings(name: str, **settings) -> dict:
             f"{name} has no setting {', '.join(map(repr, unknown))}; its settings are {', '.join(spec.defaults)}"
         )
     return {**spec.defaults, **settings}
+
+
+def kernel_defaults(name: str) -> dict:
+    """The settings of kernel ``name`` and their defaults, from its constructor's signature.
+
+    Raises
+    ------
+    ValueError
+        If the sampler is unknown.
+    """
+    return dict(_spec(name).defaults)
+
+
+def kernels_with_setting(setting: str) -> tuple[str, ...]:
+    """The kernels (in registry order) that have the setting ``setting``."""
+    return tuple(name for name, spec in KERNELS.items() if setting in spec.defaults)
 
 
 def build_kernel(name: str, model=None, **settings):

@@ -19,13 +19,8 @@ from bicrl.model import bicrl_model, make_demonstrations, mdp_from_dense
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers import GridWalk
 from bicrl.samplers.density import split_log_density
-from bicrl.samplers.informed import (
-    InformedFlip,
-    InformedMultiFlip,
-    informed_log_acceptance,
-    informed_log_weights,
-    product_log_proposal,
-)
+from bicrl.samplers.informed import InformedFlip, informed_log_acceptance, informed_log_weights
+from bicrl.samplers.multiflip import InformedMultiFlip, product_log_proposal
 
 PENALTY = -3.0
 PRIOR = dist.Bernoulli(0.3)

@@ -1,5 +1,10 @@
 """The kernel registry: names, settings validation, chain methods, shared starting points."""
 
+import doctest
+import inspect
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,7 +16,8 @@ from numpyro.infer.util import log_density
 from bicrl.model import bicrl_model, gridworld, make_demonstrations
 from bicrl.samplers import GridWalk
 from bicrl.samplers.hmc_kernels import HMCAdapter
-from bicrl.samplers.informed import InformedFlip, InformedMultiFlip
+from bicrl.samplers.informed import InformedFlip
+from bicrl.samplers.multiflip import InformedMultiFlip
 from bicrl.samplers.registry import (
     KERNEL_NAMES,
     KERNELS,
@@ -29,6 +35,26 @@ from bicrl.samplers.tempered import ReplicaExchange
 def test_the_kernels_are_registered():
     assert KERNEL_NAMES == ("gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
     assert all(spec.defaults["init"] == "all_off" for spec in KERNELS.values())
+
+
+def test_settings_are_the_constructors_keyword_parameters():
+    for spec in KERNELS.values():
+        parameters = inspect.signature(spec.build).parameters
+        assert list(parameters)[0] == "model"
+        assert spec.defaults == {key: parameters[key].default for key in spec.defaults}
+        assert set(spec.defaults) == set(parameters) - {"model"} and list(spec.defaults)[-1] == "init"
+
+
+def test_importing_the_registry_imports_no_jax():
+    code = "import sys, bicrl.samplers.registry, bicrl.cli; print('jax' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "False"
+
+
+def test_the_how_to_add_a_kernel_example_runs():
+    import bicrl.samplers
+
+    assert doctest.testmod(bicrl.samplers).failed == 0
 
 
 def test_builders_give_the_right_kernels():
