@@ -41,7 +41,7 @@ Several chains (``chain_method``):
 - a callable such as ``jax.vmap`` maps the one-chain chunk (NumPyro's Gibbs-type kernels
   refuse ``"vectorized"``).
 
-:func:`fastest_chain_method` picks one for the platform and device count.
+Which one a registered kernel runs with is :func:`bicrl.samplers.registry.chain_method`.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ from jax import lax
 from numpyro.infer import MCMC
 from numpyro.util import is_prng_key
 
-__all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES", "RunHooks", "fastest_chain_method", "run_hooks"]
+__all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES", "RunHooks", "run_hooks"]
 
 DEFAULT_PROGRESS_UPDATES = 10
 """Chunks per run when no ``chunk_size`` is given (the progress bar's resolution)."""
@@ -131,17 +131,6 @@ def run_hooks(chunk_size=None, chunk_callback=None, resume=None, progress_bar=No
         yield hooks
     finally:
         _RUN_HOOKS.reset(token)
-
-
-def fastest_chain_method(num_chains: int) -> str:
-    """The chain method that is fastest here for ``num_chains`` chains of any kernel.
-
-    ``"parallel"`` with several local devices, else ``"vectorized"`` on an accelerator and
-    ``"sequential"`` on CPU (see the module docstring for the measurements behind this).
-    """
-    if num_chains > 1 and jax.local_device_count() > 1:
-        return "parallel"
-    return "sequential" if jax.default_backend() == "cpu" else "vectorized"
 
 
 def _device_groups(num_chains: int) -> int:

@@ -212,7 +212,7 @@ _SPREAD_OVER_DEVICES = """
 import jax, numpy as np
 from bicrl.model import gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
-from bicrl.samplers.chunked import ChunkedMCMC, fastest_chain_method
+from bicrl.samplers.chunked import ChunkedMCMC
 assert jax.local_device_count() == 2
 environment = gridworld(2, 3, goal=[(0, 0)], start=[(1, 2)], true_constraints=[(1, 1)], true_penalty=-8.0)
 demos = simulate_boltzmann_demonstrations(
@@ -239,7 +239,6 @@ for chains in (6, 3):
             np.testing.assert_array_equal(draws[name], expected[name])
         np.testing.assert_array_equal(state.z["penalty"], expected_state.z["penalty"])
         np.testing.assert_array_equal(jax.random.key_data(state.rng_key), jax.random.key_data(expected_state.rng_key))
-print(fastest_chain_method(6))
 """
 
 
@@ -253,7 +252,6 @@ def test_parallel_chains_spread_over_two_host_devices():
         [sys.executable, "-c", _SPREAD_OVER_DEVICES], env=environment, capture_output=True, text=True, timeout=600
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert result.stdout.strip() == "parallel"
 
 
 def test_warmup_then_run_and_arviz(problem):
