@@ -24,6 +24,7 @@ import numpy as np
 
 from bicrl import __version__
 from bicrl.compilation_cache import enable_compilation_cache
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting
 
 __all__ = ["main", "build_parser", "SAMPLERS"]
 
@@ -169,25 +170,26 @@ class Sampler(NamedTuple):
     settings: object
 
 
-# bicrl.samplers.registry.KERNEL_NAMES, spelt out so that --help need not import JAX (a test checks they match).
-SAMPLER_NAMES = ("gibbs", "gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
-# Kernel options of `infer` and the samplers they apply to (the registry's settings).
+# The registry's names (importing it imports no JAX, so --help stays fast).
+SAMPLER_NAMES = KERNEL_NAMES
+# Kernel options of `infer` by registry setting; the samplers each applies to are those
+# with that setting (bicrl.samplers.registry.kernels_with_setting, read when a command runs).
 _KERNEL_OPTIONS = {
-    "flip_ratio": ("--flip-ratio", ("gridwalk", "informed", "tempered", "multiflip")),
-    "step_size": ("--step-size", ("gridwalk", "informed", "tempered", "multiflip")),
-    "modified": ("--modified", ("dhmcgibbs",)),
-    "temperatures": ("--temperatures", ("tempered",)),
-    "flip_scale": ("--flip-scale", ("multiflip",)),
-    "penalty_jump": ("--penalty-jump", ("informed", "tempered", "multiflip")),
+    "flip_ratio": "--flip-ratio",
+    "step_size": "--step-size",
+    "modified": "--modified",
+    "temperatures": "--temperatures",
+    "flip_scale": "--flip-scale",
+    "penalty_jump": "--penalty-jump",
 }
 
 
 def _kernel_settings(name: str, args) -> dict:
     """The registry settings of sampler ``name`` given on the command line (unset ones keep its defaults)."""
     settings = {} if getattr(args, "init", None) is None else {"init": args.init}
-    for key, (_, samplers) in _KERNEL_OPTIONS.items():
+    for key in _KERNEL_OPTIONS:
         value = getattr(args, key, None)
-        if name in samplers and value is not None:
+        if value is not None and name in kernels_with_setting(key):
             settings[key] = value
     return settings
 
@@ -221,31 +223,21 @@ def _registered_sampler(name: str) -> Sampler:
 SAMPLERS: dict[str, Sampler] = {name: _registered_sampler(name) for name in SAMPLER_NAMES}
 """Sampler names accepted by ``bicrl infer --sampler`` (the kernels of :mod:`bicrl.samplers.registry`)."""
 
-# KernelSpec.default_warmup of the registry (a test checks they match): HMC adapts its step size.
-_DEFAULT_WARMUP = {
-    "gibbs": 200,
-    "gridwalk": 0,
-    "dhmcgibbs": 200,
-    "mixedhmc": 200,
-    "informed": 0,
-    "tempered": 0,
-    "multiflip": 0,
-}
-# Kept draws per chain when --steps is not given: a Gibbs sweep visits every bit, a Grid-Walk step one.
-_DEFAULT_STEPS = {"gibbs": 1000}
-_OTHER_DEFAULT_STEPS = 4000
-
 
 def _check_kernel_options(args) -> None:
     """Refuse a kernel option given for a sampler it does not apply to; fill in the sampler's warm-up."""
-    for key, (option, samplers) in _KERNEL_OPTIONS.items():
+    for key, option in _KERNEL_OPTIONS.items():
         value = getattr(args, key, None)
-        if value is not None and value is not False and args.sampler not in samplers:
+        if value is None or value is False:  # not given (0 is given: no `in (None, False)`)
+            continue
+        samplers = kernels_with_setting(key)
+        if args.sampler not in samplers:
             raise UsageError(f"{option}: applies to --sampler {' or '.join(samplers)} only, not {args.sampler}")
     if args.warmup is None:
-        args.warmup = _DEFAULT_WARMUP[args.sampler]
+        # HMC adapts its step size in the warm-up; gibbs anneals in it.
+        args.warmup = KERNELS[args.sampler].default_warmup
     if args.steps is None:
-        args.steps = _DEFAULT_STEPS.get(args.sampler, _OTHER_DEFAULT_STEPS)
+        args.steps = KERNELS[args.sampler].default_samples
 
 
 # --------------------------------------------------------------------------- helpers
@@ -426,9 +418,10 @@ def _command_demo(args) -> int:
         f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
         f"({demonstrations.n_pairs} pairs), seed {args.seed}"
     )
+    spec = KERNELS[DEFAULT_SAMPLER]
     print(
-        f"Sampling: {DEFAULT_SAMPLER}, {DEFAULT_CHAINS} chains x ({_DEFAULT_WARMUP[DEFAULT_SAMPLER]} warm-up + "
-        f"{_DEFAULT_STEPS[DEFAULT_SAMPLER]}) sweeps, constraint prior {DEFAULT_CONSTRAINT_PRIOR} (compiling first)...",
+        f"Sampling: {DEFAULT_SAMPLER}, {DEFAULT_CHAINS} chains x ({spec.default_warmup} warm-up + "
+        f"{spec.default_samples}) sweeps, constraint prior {DEFAULT_CONSTRAINT_PRIOR} (compiling first)...",
         flush=True,
     )
     sampling_started = time.perf_counter()
@@ -437,8 +430,8 @@ def _command_demo(args) -> int:
         environment.mdp,
         demonstrations,
         seed=args.seed,
-        num_samples=_DEFAULT_STEPS[DEFAULT_SAMPLER],
-        num_warmup=_DEFAULT_WARMUP[DEFAULT_SAMPLER],
+        num_samples=spec.default_samples,
+        num_warmup=spec.default_warmup,
         num_chains=DEFAULT_CHAINS,
         beta=DEMO_BETA,
         penalty_prior=penalty_prior,
@@ -449,8 +442,8 @@ def _command_demo(args) -> int:
 
     settings = {
         **recorded_settings(DEFAULT_SAMPLER, {}),
-        "steps": _DEFAULT_STEPS[DEFAULT_SAMPLER],
-        "warmup": _DEFAULT_WARMUP[DEFAULT_SAMPLER],
+        "steps": spec.default_samples,
+        "warmup": spec.default_warmup,
         "chains": DEFAULT_CHAINS,
         "beta": DEMO_BETA,
         "penalty_prior": DEFAULT_PENALTY_PRIOR,
@@ -471,7 +464,7 @@ def _command_demo(args) -> int:
 
     # The paper's sampler and prior, given as many likelihood evaluations per chain (capped).
     evaluations = log_likelihood_evaluations(DEFAULT_SAMPLER, environment.mdp.n_states, {}, beta_prior=True) * (
-        _DEFAULT_STEPS[DEFAULT_SAMPLER] + _DEFAULT_WARMUP[DEFAULT_SAMPLER]
+        spec.default_samples + spec.default_warmup
     )
     paper_steps = int(min(evaluations, DEMO_PAPER_MAX_STEPS))
     print()

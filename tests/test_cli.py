@@ -262,8 +262,8 @@ def _check_demo_output(out, text, steps):
 
 def test_demo_writes_the_figure1_outputs(capsys, tmp_path, monkeypatch):
     # The output's form, on a short run (the full demo is test_demo_converges, slow).
-    monkeypatch.setitem(cli._DEFAULT_STEPS, cli.DEFAULT_SAMPLER, 30)
-    monkeypatch.setitem(cli._DEFAULT_WARMUP, cli.DEFAULT_SAMPLER, 10)
+    spec = cli.KERNELS[cli.DEFAULT_SAMPLER]
+    monkeypatch.setitem(cli.KERNELS, cli.DEFAULT_SAMPLER, spec._replace(default_samples=30, default_warmup=10))
     monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 100)
     out = tmp_path / "demo"
     status, text, err = run(capsys, "demo", "--out", out)
@@ -277,7 +277,7 @@ def test_demo_converges(capsys, tmp_path):
     out = tmp_path / "demo"
     status, text, err = run(capsys, "demo", "--out", out)
     assert status == 0, err
-    tree = _check_demo_output(out, text, cli._DEFAULT_STEPS[cli.DEFAULT_SAMPLER])
+    tree = _check_demo_output(out, text, cli.KERNELS[cli.DEFAULT_SAMPLER].default_samples)
     assert "Verdict: converged" in text
     assert tree.attrs["convergence"] == "converged"
     assert tree.attrs["convergence_max_rhat"] <= 1.01 and tree.attrs["convergence_min_ess_bulk"] >= 400

@@ -328,7 +328,8 @@ def test_demo_writes_its_three_files_all_or_nothing(tmp_path, capsys, monkeypatc
         raise RuntimeError("no PNG today")
 
     # Few draws are enough to test the writes (the verdict on them warns, which is not what is tested here).
-    monkeypatch.setattr(cli, "_DEFAULT_STEPS", {cli.DEFAULT_SAMPLER: 20})
+    spec = cli.KERNELS[cli.DEFAULT_SAMPLER]
+    monkeypatch.setitem(cli.KERNELS, cli.DEFAULT_SAMPLER, spec._replace(default_samples=20, default_warmup=5))
     monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 20)
     monkeypatch.setattr(Figure, "savefig", broken)
     out = tmp_path / "demo"

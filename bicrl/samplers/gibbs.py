@@ -44,8 +44,8 @@ import numpy as np
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.samplers.chain_batched import ChainBatchedKernel
-from bicrl.samplers.density import conjugate_probability, propose_penalty, validate_move_settings
-from bicrl.samplers.initialization import validate_init_strategy
+from bicrl.samplers.density import conjugate_probability, propose_penalty
+from bicrl.samplers.metropolis import MapEstimate, metropolis_accept, running_mean, select, update_map
 
 __all__ = ["GibbsSweep", "GibbsState", "penalty_cells", "validate_grid_size"]
 
@@ -63,8 +63,7 @@ class GibbsState(NamedTuple):
     mean_accept_prob: jnp.ndarray
     flip_rate: jnp.ndarray
     penalty_accept_prob: jnp.ndarray
-    map_z: dict
-    map_potential_energy: jnp.ndarray
+    map_estimate: MapEstimate
     rng_key: jnp.ndarray
 
 
@@ -84,7 +83,7 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
  - **mean_accept_prob** - running mean of ``accept_prob``.
  - **flip_rate** - fraction of bits flipped in the last sweep.
  - **penalty_accept_prob** - mean acceptance probability of the last sweep's penalty moves.
- - **map_z**, **map_potential_energy** - the highest log-joint state seen at the end of a sweep.
+ - **map_estimate** - the highest log-joint state seen at the end of a sweep.
  - **rng_key** - the key of the next sweep.
 """
 
@@ -148,9 +147,12 @@ class GibbsSweep(ChainBatchedKernel):
     init : {"all_off", "prior"}
         How to start a chain without explicit ``init_params``. Default ``"prior"``: chains
         start overdispersed, so that their disagreement can show.
-    step_size : float
+    anneal : float
+        Share in [0, 1] of the warm-up spent annealing the likelihood (see :meth:`_temperature`).
+        Default 0.5.
+    walk_step_size : float
         Standard deviation of the random-walk penalty move, used only for penalty priors
-        without ``cdf``/``icdf``.
+        without ``cdf``/``icdf`` (the command line has no flag for it).
 
     Examples
     --------
@@ -164,24 +166,20 @@ class GibbsSweep(ChainBatchedKernel):
         grid_size: int = 16,
         penalty_moves: int = 4,
         init: str = "prior",
-        step_size: float = 1.0,
         anneal: float = 0.5,
+        walk_step_size: float = 1.0,
     ):
-        _, step_size = validate_move_settings(1.0, step_size)
-        self._model = model
+        # flip_ratio is Grid Walk's: a sweep visits every bit, so it keeps the frame's default unused.
+        self._configure(model, step_size=walk_step_size, init=init)
         self.grid_size = validate_grid_size(grid_size)
         if isinstance(penalty_moves, bool) or not isinstance(penalty_moves, (int, np.integer)) or penalty_moves < 1:
             raise ValueError(f"penalty_moves must be an integer >= 1, got {penalty_moves!r}")
         self.penalty_moves = int(penalty_moves)
-        self.init_strategy = validate_init_strategy(init)
-        self.step_size = step_size
         anneal = float(anneal)
         if not 0.0 <= anneal <= 1.0:  # also refuses nan
             raise ValueError(f"anneal must lie in [0, 1], got {anneal}")
         self.anneal = anneal
         self._anneal_sweeps = 0
-        self._sample_fn = None
-        self._beta_prior = None
         self._penalty_prior = None
         self._use_grid = None
 
@@ -222,8 +220,7 @@ class GibbsSweep(ChainBatchedKernel):
             mean_accept_prob=zero,
             flip_rate=zero,
             penalty_accept_prob=zero,
-            map_z=z,
-            map_potential_energy=-log_joint,
+            map_estimate=MapEstimate(z, -log_joint),
             rng_key=key_state,
         )
 
@@ -251,9 +248,6 @@ class GibbsSweep(ChainBatchedKernel):
         midpoints = penalty_cells(self._penalty_prior, n_grid, dtype) if use_grid else jnp.zeros((0,), dtype)
         grid_log_likelihood0 = jnp.full((n_chains, n_grid), -jnp.inf, dtype)
         temperature = self._temperature(states.i, dtype)
-
-        def rows(mask, new, old):
-            return jnp.where(mask.reshape(-1, *[1] * (new.ndim - 1)), new, old)
 
         def move(carry, inputs):
             z, log_prior, log_likelihood, values, grid_ll, grid_values, conditional, flips, bit_acc, pen_acc = carry
@@ -315,9 +309,7 @@ class GibbsSweep(ChainBatchedKernel):
             # The conjugate draw is a Gibbs step: always taken (its likelihood is unchanged).
             log_ratio = jnp.where(is_probability, jnp.inf, log_ratio)
             log_ratio = jnp.where(is_grid, -jnp.inf, log_ratio)
-            accept_prob = jnp.exp(jnp.minimum(log_ratio, 0.0))
-            uniform = jax.vmap(lambda k: jax.random.uniform(k, (), dtype))(key_accept)
-            accept = jnp.log(uniform) < log_ratio
+            _, accept_prob, accept = jax.vmap(lambda k, r: metropolis_accept(k, r, dtype))(key_accept, log_ratio)
 
             # P(C_k = 1 | rest) = sigmoid(log pi(C_k = 1) - log pi(C_k = 0)), from the bit's visit.
             log_odds_on = jnp.where(current_bit == 1, -log_ratio, log_ratio)
@@ -332,10 +324,11 @@ class GibbsSweep(ChainBatchedKernel):
                 )
                 grid_values = jnp.where(is_grid, grid_values.at[:, grid_index].set(new_values), grid_values)
             carry = (
-                jax.tree.map(lambda new, old: rows(accept, new, old), proposal, z),
-                rows(accept, new_log_prior, log_prior),
-                rows(accept, new_log_likelihood, log_likelihood),
-                rows(accept, new_values, values),
+                *select(
+                    accept,
+                    (proposal, new_log_prior, new_log_likelihood, new_values),
+                    (z, log_prior, log_likelihood, values),
+                ),
                 grid_ll,
                 grid_values,
                 conditional,
@@ -363,7 +356,6 @@ class GibbsSweep(ChainBatchedKernel):
         potential = -(log_prior + log_likelihood)
         accept_prob = (bit_acc + pen_acc) / (n_states + self.penalty_moves)
         i = states.i + 1
-        is_new_map = potential < states.map_potential_energy
         return GibbsState(
             i=i,
             z=z,
@@ -374,11 +366,10 @@ class GibbsSweep(ChainBatchedKernel):
             grid_values=grid_values,
             conditional_probability=conditional,
             accept_prob=accept_prob,
-            mean_accept_prob=states.mean_accept_prob + (accept_prob - states.mean_accept_prob) / i,
+            mean_accept_prob=running_mean(states.mean_accept_prob, accept_prob, i),
             flip_rate=flips / n_states,
             penalty_accept_prob=pen_acc / self.penalty_moves,
-            map_z=jax.tree.map(lambda new, old: rows(is_new_map, new, old), z, states.map_z),
-            map_potential_energy=jnp.where(is_new_map, potential, states.map_potential_energy),
+            map_estimate=update_map(states.map_estimate, z, potential),
             rng_key=key_next,
         )
 
@@ -396,9 +387,6 @@ class GibbsSweep(ChainBatchedKernel):
             return jnp.ones(sweeps_done.shape, dtype)
         progress = jnp.minimum(sweeps_done.astype(dtype) / self._anneal_sweeps, 1.0)
         return jnp.asarray(10.0, dtype) ** (-3.0 * (1.0 - progress))
-
-    def postprocess_fn(self, model_args, model_kwargs):
-        return lambda z: z
 
     def get_diagnostics_str(self, state):
         return f"flip rate {float(state.flip_rate):.2f}, penalty acc. {float(state.penalty_accept_prob):.2f}"

@@ -20,7 +20,7 @@ from bicrl.samplers.registry import run_sampler
         ({"anneal": 1.5}, "anneal must lie in [0, 1]"),
         ({"anneal": float("nan")}, "anneal must lie in [0, 1]"),
         ({"init": "random"}, "init must be one of"),
-        ({"step_size": 0.0}, "step_size must be finite and > 0"),
+        ({"walk_step_size": 0.0}, "step_size must be finite and > 0"),
     ],
 )
 def test_bad_settings_are_refused(settings, fragment):
