@@ -15,7 +15,7 @@ One step of :class:`GibbsSweep` is a sweep:
    evaluated at every draw of everything else).
 3. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
    likelihood ``l_j`` is evaluated at the midpoints (in prior quantile) of ``K`` cells of
-   equal prior mass, in one batch of solves warm-started from the previous sweep's grid.
+   equal prior mass, one solve each, warm-started from the previous sweep's grid.
    The proposal density ``q(r) ∝ prior(r) exp(l_j(r))`` (``j(r)`` the cell of ``r``) is
    drawn exactly (a cell from ``softmax(l)``, then the prior truncated to it, by its
    inverse CDF) and corrected by the independence Metropolis-Hastings ratio, in which the
@@ -281,8 +281,14 @@ class GibbsSweep(ChainBatchedKernel):
                 drawn_penalty = jnp.asarray(self._penalty_prior.icdf(quantile), dtype)
                 current_quantile = jnp.asarray(self._penalty_prior.cdf(z[PENALTY_SITE]), dtype)
                 current_cell = jnp.clip(jnp.floor(current_quantile * n_grid).astype(jnp.int32), 0, n_grid - 1)
-                # q(r) ∝ prior(r) exp(l_j(r)): the prior cancels in the independence ratio.
-                penalty_correction = temperature * (grid_ll[chains, current_cell] - grid_ll[chains, cell])
+                # log q(r) - log q(r') for q(r) ∝ prior(r) exp(t l_j(r)); with the target's prior ratio
+                # (in log_ratio below) the prior cancels: only the likelihood's error within a cell is left.
+                penalty_prior_ratio = self._penalty_prior.log_prob(z[PENALTY_SITE]) - self._penalty_prior.log_prob(
+                    drawn_penalty
+                )
+                penalty_correction = temperature * (
+                    grid_ll[chains, current_cell] - grid_ll[chains, cell]
+                ) + jnp.asarray(penalty_prior_ratio, dtype)
                 penalty = jnp.where(
                     is_grid, midpoints[grid_index], jnp.where(is_penalty, drawn_penalty, z[PENALTY_SITE])
                 )

@@ -75,10 +75,18 @@ def test_a_prior_without_quantiles_falls_back_to_random_walk_moves(monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("constraint_prior", [dist.Bernoulli(0.5), dist.Beta(1.0, 3.0)])
-def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, constraint_prior):
+@pytest.mark.parametrize(
+    ("penalty_prior", "constraint_prior"),
+    [
+        (dist.Uniform(-20.0, 0.0), dist.Bernoulli(0.5)),
+        (dist.Uniform(-20.0, 0.0), dist.Beta(1.0, 3.0)),
+        # A prior that is not flat: its ratio must cancel in the griddy penalty draw, not count twice.
+        (dist.TruncatedNormal(-6.0, 4.0, high=0.0), dist.Beta(1.0, 3.0)),
+    ],
+)
+def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, penalty_prior, constraint_prior):
     environment, demonstrations = _problem()
-    priors = {"penalty_prior": dist.Uniform(-20.0, 0.0), "constraint_prior": constraint_prior}
+    priors = {"penalty_prior": penalty_prior, "constraint_prior": constraint_prior}
     exact = exact_posterior(environment.mdp, demonstrations, beta=1.0, **priors)
     mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=2, num_samples=1500, num_chains=4, **priors)
     conditional = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["conditional_probability"])
