@@ -159,8 +159,10 @@ def _hashes(case: str, problem) -> dict:
 
 # Compiling NUTS / HMC through value iteration's implicit derivative takes about a minute
 # per kernel here, so the two HMC cases run with the slow tests (only their MAP tracker is
-# shared with the Metropolis kernels).
-_SLOW = {"dhmcgibbs", "mixedhmc"}
+# shared with the Metropolis kernels). Every case compiles its own program (20-40 s on 2
+# cores), so the default suite keeps the paper's sampler and one chain-batched kernel; CI's
+# slow run checks the rest.
+_SLOW = {"dhmcgibbs", "mixedhmc", "gridwalk-beta", "informed-beta", "tempered", "multiflip"}
 
 
 @pytest.mark.parametrize(
