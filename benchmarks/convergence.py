@@ -125,7 +125,8 @@ def main(argv=None) -> list[dict]:
         for index, (name, spec) in enumerate(problems):
             cache = folder / f"cache{index}" if options.cold else shared_cache
             environment_variables = {**os.environ, "BICRL_CACHE_DIR": str(cache)}
-            row = run_problem(name, spec, options.seed + index, folder, environment_variables, options.infer_args.split())
+            extra = options.infer_args.split()
+            row = run_problem(name, spec, options.seed + index, folder, environment_variables, extra)
             rows.append(row)
             print(
                 f"{row['problem']:8s} R-hat {row['max_rhat']:.3f}  ESS bulk {row['min_ess_bulk']:6.0f}  "
