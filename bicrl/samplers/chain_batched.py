@@ -78,3 +78,16 @@ class ChainBatchedKernel(MetropolisKernel):
         flat = jax.tree.map(lambda x: x.reshape(n_chains * n_points, *x.shape[2:]), (params, warm_starts))
         parts = evaluate_batch(self._model, model_args, model_kwargs, *flat)
         return jax.tree.map(lambda x: x.reshape(n_chains, n_points, *x.shape[1:]), parts)
+
+    def _evaluate_one_per_chain(self, z, warm_starts, model_args, model_kwargs):
+        """Evaluate one point per chain: ``z`` with a leading chain dim, ``warm_starts`` of shape (C, S).
+
+        Returns
+        -------
+        DensityParts
+            Each field with the leading chain dimension ``C`` only.
+        """
+        parts = self._evaluate_chains(
+            jax.tree.map(lambda x: x[:, None], z), warm_starts[:, None], model_args, model_kwargs
+        )
+        return jax.tree.map(lambda x: x[:, 0], parts)

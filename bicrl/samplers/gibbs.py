@@ -200,10 +200,9 @@ class GibbsSweep(ChainBatchedKernel):
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
         n_chains, n_states = z[CONSTRAINTS_SITE].shape
         dtype = mdp.rewards.dtype
-        cold_start = jnp.zeros((n_chains, 1, n_states), dtype)
-        parts = self._evaluate_chains(jax.tree.map(lambda x: x[:, None], z), cold_start, model_args, model_kwargs)
-        log_prior, log_likelihood = parts.log_prior[:, 0], parts.log_likelihood[:, 0]
-        values = parts.value_function[:, 0]
+        cold_start = jnp.zeros((n_chains, n_states), dtype)
+        parts = self._evaluate_one_per_chain(z, cold_start, model_args, model_kwargs)
+        log_prior, log_likelihood, values = parts.log_prior, parts.log_likelihood, parts.value_function
         n_grid = self.grid_size if self._uses_grid() else 0
         log_joint = log_prior + log_likelihood
         zero = jnp.zeros(n_chains, dtype)
@@ -303,11 +302,8 @@ class GibbsSweep(ChainBatchedKernel):
                 penalty_correction = correction
             proposal[PENALTY_SITE] = penalty
 
-            parts = self._evaluate_chains(
-                jax.tree.map(lambda x: x[:, None], proposal), warm[:, None], model_args, model_kwargs
-            )
-            new_log_prior, new_log_likelihood = parts.log_prior[:, 0], parts.log_likelihood[:, 0]
-            new_values = parts.value_function[:, 0]
+            parts = self._evaluate_one_per_chain(proposal, warm, model_args, model_kwargs)
+            new_log_prior, new_log_likelihood, new_values = parts.log_prior, parts.log_likelihood, parts.value_function
             log_ratio = new_log_prior - log_prior + temperature * (new_log_likelihood - log_likelihood)
             log_ratio = jnp.where(is_penalty, log_ratio + penalty_correction, log_ratio)
             log_ratio = jnp.where(is_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)

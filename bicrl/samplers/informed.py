@@ -315,9 +315,8 @@ class InformedFlip(ChainBatchedKernel):
         z, key_state = self._starting_points(keys, init_params, model_args, model_kwargs)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
         n_chains, n_states = z[CONSTRAINTS_SITE].shape
-        cold_start = jnp.zeros((n_chains, 1, n_states), mdp.rewards.dtype)
-        values = self._evaluate_chains(jax.tree.map(lambda x: x[:, None], z), cold_start, model_args, model_kwargs)
-        values = values.value_function[:, 0]
+        cold_start = jnp.zeros((n_chains, n_states), mdp.rewards.dtype)
+        values = self._evaluate_one_per_chain(z, cold_start, model_args, model_kwargs).value_function
         parts = self._neighbourhoods(
             z, values, jnp.broadcast_to(values[:, None], (n_chains, n_states, n_states)), model_args, model_kwargs
         )
@@ -357,15 +356,12 @@ class InformedFlip(ChainBatchedKernel):
         )
         z = {**states.z, CONSTRAINT_PROBABILITY_SITE: probability}
         # The rewards are unchanged, so these solves stop after one sweep.
-        parts = self._evaluate_chains(
-            jax.tree.map(lambda x: x[:, None], z), states.value_function[:, None], model_args, model_kwargs
-        )
-        log_prior = parts.log_prior[:, 0]
+        parts = self._evaluate_one_per_chain(z, states.value_function, model_args, model_kwargs)
         return states._replace(
             z=z,
-            log_prior=log_prior,
-            potential_energy=-(log_prior + states.log_likelihood),
-            bit_log_prior=parts.bit_log_prior[:, 0],
+            log_prior=parts.log_prior,
+            potential_energy=-(parts.log_prior + states.log_likelihood),
+            bit_log_prior=parts.bit_log_prior,
         )
 
     def _propose(self, state):
