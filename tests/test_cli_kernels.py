@@ -181,7 +181,9 @@ def test_compare_writes_the_table_and_the_csv(capsys, problem, tmp_path):
         # 6 states: the exact posterior is enumerated, so the accuracy columns are filled.
         assert 0 <= float(row["max_marginal_error"]) <= 1
         assert float(row["wall_s"]) >= 0 and int(row["chains"]) == 2 and int(row["draws"]) == 40
-    assert float(rows[1]["evaluations_per_draw"]) == 4  # tempered: one solve per replica, 4 by default
+    # tempered: one solve per replica (4 by default), and one more per replica after the Gibbs step on the
+    # shared probability of the default Beta constraint prior.
+    assert float(rows[1]["evaluations_per_draw"]) == 4 * 2
     assert "no true_constraints" in stdout
 
 
