@@ -614,11 +614,6 @@ def _command_infer(args) -> int:
 
     sampler = SAMPLERS[args.sampler]
     identity = _run_identity(args, sampler)
-    if args.chains > 1:
-        import numpyro
-
-        # Before JAX starts: one CPU device per core, so that chains run side by side (no-op on GPU).
-        numpyro.set_host_device_count(min(args.chains, os.cpu_count() or 1))
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
     from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
@@ -1014,6 +1009,20 @@ def _one_line(message: str) -> str:
     return " ".join(str(message).split())
 
 
+def _spread_chains_over_cores(args) -> None:
+    """Let JAX see one CPU device per core (up to the chains a command runs), so that chains run side by side.
+
+    It must run before anything starts JAX's backend (reading an environment makes arrays):
+    XLA reads the device count once. Called again in a process where JAX runs already (the
+    tests call :func:`main` in-process), it changes nothing there. No-op on accelerators.
+    """
+    chains = DEFAULT_CHAINS if args.command == "demo" else getattr(args, "chains", 1)
+    if chains > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        import numpyro
+
+        numpyro.set_host_device_count(min(chains, os.cpu_count() or 1))
+
+
 def main(argv=None) -> int:
     """Run ``bicrl`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
@@ -1025,6 +1034,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        _spread_chains_over_cores(args)
         enable_compilation_cache()
         if args.command is None:
             commands = ("demo", "simulate", "infer", "summarize", "active", "compare")

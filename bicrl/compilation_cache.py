@@ -52,7 +52,7 @@ def enable_compilation_cache(path=None) -> Path | None:
         return None
     settings = {
         "jax_compilation_cache_dir": str(folder),
-        "jax_persistent_cache_min_compile_time_secs": 0.5,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
         "jax_persistent_cache_min_entry_size_bytes": 0,
     }
     if "jax" in sys.modules:

@@ -22,7 +22,8 @@ from __future__ import annotations
 import warnings
 from typing import NamedTuple
 
-import arviz as az
+# ArviZ's diagnostics package (the top-level ``arviz`` also imports its plotting, about 1 s more).
+import arviz_stats as az
 import numpy as np
 import xarray as xr
 

@@ -23,7 +23,8 @@ Root attributes record the sampler, its settings, the seed and the package versi
 
 from __future__ import annotations
 
-import arviz as az
+# ArviZ's base package (the top-level ``arviz`` also imports its plotting, about 1 s more).
+import arviz_base as az
 import numpy as np
 import xarray as xr
 

@@ -27,7 +27,7 @@ from bicrl.model.priors import (
     validate_penalty_prior,
 )
 
-__all__ = ["ExactPosterior", "exact_posterior", "MAX_EXACT_STATES"]
+__all__ = ["ExactPosterior", "exact_posterior", "exact_posteriors", "MAX_EXACT_STATES"]
 
 MAX_EXACT_STATES = 14
 
@@ -47,6 +47,8 @@ class ExactPosterior(NamedTuple):
         Quadrature nodes.
     penalty_density : ndarray, shape (G,)
         Marginal posterior density of the penalty at the nodes.
+    penalty_weights : ndarray, shape (G,)
+        Quadrature weights of the nodes (``sum(penalty_density * penalty_weights) == 1``).
     configurations : ndarray, shape (2^S, S), int
         Every constraint vector (row ``i`` is the binary expansion of ``i``, state 0 first).
     configuration_probabilities : ndarray, shape (2^S,)
@@ -62,6 +64,7 @@ class ExactPosterior(NamedTuple):
     penalty_sd: float
     penalty_grid: np.ndarray
     penalty_density: np.ndarray
+    penalty_weights: np.ndarray
     configurations: np.ndarray
     configuration_probabilities: np.ndarray
     constraint_probability_mean: float | None
@@ -146,21 +149,50 @@ def exact_posterior(
     ValueError
         On too many states, bad priors or demonstrations.
     """
+    (posterior,) = exact_posteriors(
+        mdp, demonstrations, beta, penalty_prior, [constraint_prior], penalty_range, n_panels, panel_order
+    )
+    return posterior
+
+
+def exact_posteriors(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations,
+    beta: float = 1.0,
+    penalty_prior=None,
+    constraint_priors=(None,),
+    penalty_range=None,
+    n_panels: int = 40,
+    panel_order: int = 8,
+) -> list[ExactPosterior]:
+    """:func:`exact_posterior` under each of several constraint priors, sharing one likelihood table.
+
+    The ``2^S x G`` table of log-likelihoods is the whole cost; the priors only reweight it.
+
+    Parameters
+    ----------
+    constraint_priors : sequence of numpyro Distribution or None
+        None means the default prior.
+    mdp, demonstrations, beta, penalty_prior, penalty_range, n_panels, panel_order
+        As in :func:`exact_posterior`.
+
+    Returns
+    -------
+    list of ExactPosterior
+        One per prior, in order.
+    """
     if mdp.n_states > MAX_EXACT_STATES:
         raise ValueError(f"mdp has {mdp.n_states} states; exact enumeration allows at most {MAX_EXACT_STATES}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
-    constraint_prior = validate_constraint_prior(
-        default_constraint_prior() if constraint_prior is None else constraint_prior
-    )
+    constraint_priors = [
+        validate_constraint_prior(default_constraint_prior() if prior is None else prior) for prior in constraint_priors
+    ]
     low, high = _penalty_range(penalty_prior, penalty_range)
     grid, grid_weights = _quadrature(low, high, n_panels, panel_order)
 
     n_states = mdp.n_states
     configurations = (np.arange(2**n_states)[:, None] >> np.arange(n_states)[None, :]) & 1
-    log_prior_configurations, probability_given_configuration = _log_prior_configurations(
-        constraint_prior, configurations
-    )
     dtype = mdp.rewards.dtype
     log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
 
@@ -174,7 +206,24 @@ def exact_posterior(
     log_likelihoods = np.asarray(table(jnp.asarray(configurations, jnp.int32), jnp.asarray(grid, dtype)), np.float64)
     if np.any(np.isnan(log_likelihoods)):
         raise ValueError("value iteration did not converge for some configuration")
+    return [
+        _posterior_from_table(
+            configurations,
+            log_likelihoods,
+            log_prior_penalty,
+            grid,
+            grid_weights,
+            *_log_prior_configurations(prior, configurations),
+        )
+        for prior in constraint_priors
+    ]
 
+
+def _posterior_from_table(
+    configurations, log_likelihoods, log_prior_penalty, grid, grid_weights, log_prior_configurations,
+    probability_given_configuration,
+) -> ExactPosterior:  # fmt: skip
+    """Normalise ``prior x likelihood`` over configurations (rows) and quadrature nodes (columns)."""
     log_joint = (
         log_prior_configurations[:, None] + log_prior_penalty[None, :] + log_likelihoods + np.log(grid_weights)[None, :]
     )
@@ -193,6 +242,7 @@ def exact_posterior(
         penalty_sd=penalty_sd,
         penalty_grid=grid,
         penalty_density=penalty_mass / grid_weights,
+        penalty_weights=grid_weights,
         configurations=configurations,
         configuration_probabilities=configuration_probabilities,
         constraint_probability_mean=probability_mean,

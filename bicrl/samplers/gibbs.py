@@ -267,27 +267,41 @@ class GibbsSweep(ChainBatchedKernel):
             proposal = {**z, CONSTRAINTS_SITE: jnp.where(is_bit, flipped, constraints)}
             warm = values
             penalty_correction = jnp.zeros(n_chains, dtype)
+            # The move's kind is the same for every chain (t is not batched), so lax.cond runs
+            # only the proposal it needs: the Beta draw's rejection loop and the penalty's
+            # icdf in every bit visit cost a third of a sweep.
             if n_probability:
-                drawn = jax.vmap(lambda k, c: conjugate_probability(k, self._beta_prior, c, dtype))(
-                    key_draw, constraints
+                proposal[CONSTRAINT_PROBABILITY_SITE] = jax.lax.cond(
+                    is_probability,
+                    lambda: jax.vmap(lambda k, c: conjugate_probability(k, self._beta_prior, c, dtype))(
+                        key_draw, constraints
+                    ),
+                    lambda: z[CONSTRAINT_PROBABILITY_SITE],
                 )
-                proposal[CONSTRAINT_PROBABILITY_SITE] = jnp.where(is_probability, drawn, z[CONSTRAINT_PROBABILITY_SITE])
             if use_grid:
-                cell = jax.vmap(jax.random.categorical)(key_draw, temperature[:, None] * grid_ll)
-                within = jax.vmap(lambda k: jax.random.uniform(k, (), dtype))(key_within)
-                tiny, top = jnp.finfo(dtype).tiny, 1.0 - jnp.finfo(dtype).epsneg
-                quantile = jnp.clip((cell + within) / n_grid, tiny, top)
-                drawn_penalty = jnp.asarray(self._penalty_prior.icdf(quantile), dtype)
-                current_quantile = jnp.asarray(self._penalty_prior.cdf(z[PENALTY_SITE]), dtype)
-                current_cell = jnp.clip(jnp.floor(current_quantile * n_grid).astype(jnp.int32), 0, n_grid - 1)
-                # log q(r) - log q(r') for q(r) ∝ prior(r) exp(t l_j(r)); with the target's prior ratio
-                # (in log_ratio below) the prior cancels: only the likelihood's error within a cell is left.
-                penalty_prior_ratio = self._penalty_prior.log_prob(z[PENALTY_SITE]) - self._penalty_prior.log_prob(
-                    drawn_penalty
-                )
-                penalty_correction = temperature * (
-                    grid_ll[chains, current_cell] - grid_ll[chains, cell]
-                ) + jnp.asarray(penalty_prior_ratio, dtype)
+
+                def grid_proposal():
+                    cell = jax.vmap(jax.random.categorical)(key_draw, temperature[:, None] * grid_ll)
+                    within = jax.vmap(lambda k: jax.random.uniform(k, (), dtype))(key_within)
+                    tiny, top = jnp.finfo(dtype).tiny, 1.0 - jnp.finfo(dtype).epsneg
+                    quantile = jnp.clip((cell + within) / n_grid, tiny, top)
+                    drawn_penalty = jnp.asarray(self._penalty_prior.icdf(quantile), dtype)
+                    current_quantile = jnp.asarray(self._penalty_prior.cdf(z[PENALTY_SITE]), dtype)
+                    current_cell = jnp.clip(jnp.floor(current_quantile * n_grid).astype(jnp.int32), 0, n_grid - 1)
+                    # log q(r) - log q(r') for q(r) ∝ prior(r) exp(t l_j(r)); with the target's prior ratio
+                    # (in log_ratio below) the prior cancels: only the likelihood's error within a cell is left.
+                    penalty_prior_ratio = self._penalty_prior.log_prob(z[PENALTY_SITE]) - self._penalty_prior.log_prob(
+                        drawn_penalty
+                    )
+                    correction = temperature * (grid_ll[chains, current_cell] - grid_ll[chains, cell]) + jnp.asarray(
+                        penalty_prior_ratio, dtype
+                    )
+                    return drawn_penalty, jnp.asarray(correction, dtype), cell.astype(jnp.int32)
+
+                def no_proposal():
+                    return z[PENALTY_SITE], jnp.zeros(n_chains, dtype), jnp.zeros(n_chains, jnp.int32)
+
+                drawn_penalty, penalty_correction, cell = jax.lax.cond(is_penalty, grid_proposal, no_proposal)
                 penalty = jnp.where(
                     is_grid, midpoints[grid_index], jnp.where(is_penalty, drawn_penalty, z[PENALTY_SITE])
                 )

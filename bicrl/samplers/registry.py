@@ -217,11 +217,19 @@ def build_kernel(name: str, model=None, **settings):
 
 
 def chain_method(name: str):
-    """The fastest ``chain_method`` that works for the kernel: ``"vectorized"`` or ``jax.vmap``."""
-    if _spec(name).vectorized:
-        return "vectorized"
+    """The fastest ``chain_method`` that works for the kernel: ``"parallel"``, ``"vectorized"`` or ``jax.vmap``.
+
+    A kernel that batches its own chains runs them ``"vectorized"`` on an accelerator
+    (the chain axis sharded over the devices), and ``"parallel"`` on CPU: there each chain
+    is its own call of the one-chain program on the host's devices in turn, because a
+    batch of value-iteration solves runs until its slowest member converges (4 gibbs
+    chains on 2 cores: benchmarks/README.md). The per-chain program is the same for any
+    number of cores, so that a seed gives the same draws on every CPU machine.
+    """
     import jax
 
+    if _spec(name).vectorized:
+        return "parallel" if jax.default_backend() == "cpu" else "vectorized"
     return jax.vmap
 
 
@@ -293,11 +301,13 @@ def run_sampler(
     init_params: dict | None = None,
     progress_bar: bool = False,
     model=None,
+    chain_method_override=None,
     **settings,
 ):
     """Build the kernel ``name`` and sample with :func:`~bicrl.samplers.run.run_kernel`.
 
-    The chain method comes from :func:`chain_method`, the fields from :func:`extra_fields`.
+    The chain method comes from :func:`chain_method` (unless overridden), the fields from
+    :func:`extra_fields`.
 
     Parameters
     ----------
@@ -307,6 +317,10 @@ def run_sampler(
         Default: the kernel's ``default_warmup`` (0, or 200 for the HMC kernels).
     init_params : dict, optional
         Constrained starting values (leading chain dimension with several chains).
+    chain_method_override : str or callable, optional
+        A ``chain_method`` of :class:`~bicrl.samplers.chunked.ChunkedMCMC` to use instead of
+        :func:`chain_method`'s (the draws are the same; the log densities may differ in the
+        last bits, since a batch of solves stops when its slowest member converges).
     **settings
         The kernel's settings (see :data:`KERNELS`).
     Other parameters as in :func:`~bicrl.samplers.run.run_kernel`.
@@ -334,7 +348,7 @@ def run_sampler(
         num_samples=num_samples,
         num_warmup=num_warmup,
         num_chains=num_chains,
-        chain_method=chain_method(name),
+        chain_method=chain_method(name) if chain_method_override is None else chain_method_override,
         beta=beta,
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,

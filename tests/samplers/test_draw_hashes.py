@@ -147,6 +147,9 @@ def _hashes(case: str, problem) -> dict:
         num_warmup=num_warmup,
         num_chains=2,
         constraint_prior=dist.Beta(1.0, 1.0) if constraint_prior == "beta" else None,
+        # The recorded path: the chains batched in one program (on CPU the registry now
+        # dispatches them one by one, whose draws are the same; tests/samplers/test_chunked.py).
+        chain_method_override="vectorized" if name in _BATCHED else None,
     )
     hashes = {f"sample/{site}": _digest(value) for site, value in mcmc.get_samples(group_by_chain=True).items()}
     hashes |= {f"extra/{field}": _digest(value) for field, value in mcmc.get_extra_fields(group_by_chain=True).items()}
@@ -156,6 +159,8 @@ def _hashes(case: str, problem) -> dict:
     hashes["last_state"] = state.hexdigest()
     return hashes
 
+
+_BATCHED = {"gridwalk", "informed", "tempered", "multiflip"}
 
 # Compiling NUTS / HMC through value iteration's implicit derivative takes about a minute
 # per kernel here, so the two HMC cases run with the slow tests (only their MAP tracker is

@@ -73,7 +73,10 @@ def test_builders_give_the_right_kernels():
 
 
 def test_chain_methods_are_the_fastest_that_work():
-    assert [chain_method(name) for name in ("gridwalk", "informed", "tempered", "multiflip")] == ["vectorized"] * 4
+    # On CPU (the tests' backend) the self-batching kernels dispatch their chains one by one.
+    assert [chain_method(name) for name in ("gibbs", "gridwalk", "informed", "tempered", "multiflip")] == [
+        "parallel"
+    ] * 5
     assert chain_method("dhmcgibbs") is jax.vmap and chain_method("mixedhmc") is jax.vmap
     assert extra_fields("gridwalk") == ("potential_energy", "accept_prob")
     assert extra_fields("dhmcgibbs") == ("potential_energy", "accept_prob", "num_steps")
