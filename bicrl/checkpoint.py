@@ -10,7 +10,17 @@ leaves either the previous checkpoint or the new one, never half of one. It hold
 - the position in the run (steps done, total steps, first kept step);
 - every leaf of the kernel state (PRNG keys as their raw key data, and the warm-start
   value function among them), in the order of ``jax.tree.flatten``;
-- the draws collected so far, one array per field (``draws/z/penalty``, ...).
+- the draws collected so far, one array per field (``draws/z/penalty``, ...);
+- ``state_paths``: each state leaf's place in the state (``.z['constraints']``), so that
+  the sampled sites in the state can be checked before anything is compiled.
+
+The identity also records ``payload_sha256``, a SHA-256 of every other array (names,
+dtypes, shapes and bytes): a resume refuses a file changed after it was written. That
+catches edits and corruption, not forgery (anyone can recompute a digest), so every
+value read is validated as well: :func:`read_checkpoint` refuses files that are not
+regular, duplicate or unknown members, clashing names, headers declaring more data than
+the file holds, and :mod:`bicrl.checkpoint_checks` checks the position, the draws and the
+state against the run about to resume.
 
 Loading needs no code object: the state's structure comes from a fresh ``init`` of the
 same kernel (see :meth:`bicrl.samplers.chunked.ChunkedMCMC.resume_from`), which checks
@@ -21,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 import zipfile
 from collections.abc import Callable
@@ -30,23 +41,32 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from bicrl.checkpoint_checks import ExpectedRun, validate_checkpoint
 from bicrl.io import atomic_write
+from bicrl.model.file_limits import check_declared_bytes, npy_header, open_input
 from bicrl.samplers.chunked import ChunkProgress, run_hooks
 
 __all__ = [
     "CHECKPOINT_SUFFIX",
+    "Checkpoint",
     "CheckpointedRun",
     "remove_checkpoint",
     "run_with_checkpoints",
     "checkpoint_path",
     "file_digest",
+    "payload_digest",
     "identity_differences",
     "read_checkpoint",
     "write_checkpoint",
 ]
 
 CHECKPOINT_SUFFIX = ".checkpoint.npz"
-_FORMAT = "bicrl-checkpoint-1"
+_FORMAT = "bicrl-checkpoint-2"
+_DIGEST_KEY = "payload_sha256"
+# Every member a checkpoint may hold (numpy's savez adds ".npy" to each name).
+_MEMBER = re.compile(
+    r"(format|identity|position|state_paths|state/[0-9]{1,6}|state_key/[0-9]{1,6}|draws(/[A-Za-z0-9_.]+)+)"
+)
 
 
 def checkpoint_path(output) -> Path:
@@ -80,15 +100,16 @@ def _flatten_draws(draws: dict, prefix: str = "draws") -> dict:
     return arrays
 
 
-def _unflatten_draws(arrays: dict) -> dict:
-    draws: dict = {}
-    for key, value in arrays.items():
-        parts = key.split("/")[1:]
-        node = draws
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return draws
+def payload_digest(arrays: dict) -> str:
+    """SHA-256 (hex) of a checkpoint's arrays other than ``identity``: names, dtypes, shapes and bytes."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == "identity":
+            continue
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(json.dumps([name, value.dtype.str, list(value.shape)]).encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
 
 
 def write_checkpoint(path, progress: ChunkProgress, identity: dict) -> Path:
@@ -106,17 +127,22 @@ def write_checkpoint(path, progress: ChunkProgress, identity: dict) -> Path:
     -------
     Path
     """
+    if _DIGEST_KEY in identity:
+        raise ValueError(f"checkpoint: the identity must not hold {_DIGEST_KEY!r} (the file's own digest)")
+    leaves_with_paths = jax.tree_util.tree_flatten_with_path(progress.state)[0]
     arrays = {
         "format": np.asarray(_FORMAT),
-        "identity": np.asarray(json.dumps(identity, sort_keys=True)),
         "position": np.asarray([progress.steps_done, progress.total_steps, progress.first_kept_step], np.int64),
+        "state_paths": np.asarray(json.dumps([jax.tree_util.keystr(place) for place, _ in leaves_with_paths])),
     }
-    for index, leaf in enumerate(jax.tree.leaves(progress.state)):
+    for index, (_, leaf) in enumerate(leaves_with_paths):
         if _is_key(leaf):
             arrays[f"state_key/{index}"] = np.asarray(jax.random.key_data(leaf))
         else:
             arrays[f"state/{index}"] = np.asarray(leaf)
     arrays.update(_flatten_draws(progress.draws))
+    recorded = {**identity, _DIGEST_KEY: payload_digest(arrays)}
+    arrays["identity"] = np.asarray(json.dumps(recorded, sort_keys=True))
 
     def write(temporary: Path):
         with open(temporary, "wb") as handle:
@@ -125,45 +151,159 @@ def write_checkpoint(path, progress: ChunkProgress, identity: dict) -> Path:
     return atomic_write(path, write)
 
 
-def read_checkpoint(path) -> tuple[dict, ChunkProgress]:
-    """Read a checkpoint written by :func:`write_checkpoint`.
+class Checkpoint(NamedTuple):
+    """What :func:`read_checkpoint` returns.
 
-    Returns
-    -------
+    Attributes
+    ----------
     identity : dict
+        The run's identity (without the payload digest, which has been checked).
     progress : ChunkProgress
         ``state`` is the list of leaves (raw key data where the state holds a PRNG key),
         for :meth:`~bicrl.samplers.chunked.ChunkedMCMC.resume_from`.
-
-    Raises
-    ------
-    ValueError
-        Naming the file, when it is not a complete bicrl checkpoint.
+    state_paths : list of str
+        Each leaf's place in the state, as :func:`jax.tree_util.keystr` writes it.
     """
-    path = Path(path)
+
+    identity: dict
+    progress: ChunkProgress
+    state_paths: list
+
+
+def _reject_duplicate_keys(pairs):
+    keys = [key for key, _ in pairs]
+    if len(set(keys)) != len(keys):
+        duplicated = sorted({key for key in keys if keys.count(key) > 1})
+        raise ValueError(f"key {duplicated[0]!r} appears twice")
+    return dict(pairs)
+
+
+def _read_members(path: Path) -> dict:
+    """The arrays of the zip file ``path``, each header checked against its member's size before loading."""
+    arrays = {}
+    with open_input(path, allow_pipe=False) as handle, zipfile.ZipFile(handle) as archive:
+        members = archive.infolist()
+        names = [member.filename for member in members]
+        if len(set(names)) != len(names):
+            duplicated = sorted({name for name in names if names.count(name) > 1})
+            raise ValueError(f"{path}: damaged bicrl checkpoint (member {duplicated[0]!r} appears twice)")
+        declared = 0
+        for member in members:
+            name = member.filename.removesuffix(".npy")
+            if not member.filename.endswith(".npy") or not _MEMBER.fullmatch(name):
+                raise ValueError(f"{path}: not a bicrl checkpoint (unexpected member {member.filename!r:.80})")
+            with archive.open(member) as stream:
+                shape, dtype, n_bytes = npy_header(stream, f"{path}: {name}")
+                declared += n_bytes
+                check_declared_bytes(path, f"{name} of shape {shape}", n_bytes, member.file_size - stream.tell())
+                check_declared_bytes(path, "the arrays together", declared)
+                stream.seek(0)
+                arrays[name] = np.lib.format.read_array(stream, allow_pickle=False)
+    return arrays
+
+
+def _string(arrays: dict, name: str, path: Path) -> str:
+    value = arrays.get(name)
+    if value is None:
+        raise ValueError(f"{path}: {name}: missing (damaged bicrl checkpoint)")
+    if value.shape != () or value.dtype.kind != "U":
+        raise ValueError(f"{path}: {name}: must be one string, got {value.dtype} of shape {value.shape}")
+    return str(value)
+
+
+def _json(arrays: dict, name: str, path: Path, kind: type):
     try:
-        # Our own handle, so that a file numpy cannot parse is closed all the same.
-        with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as contents:
-            arrays = {name: contents[name] for name in contents.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        raise ValueError(f"{path}: not a readable bicrl checkpoint ({error})") from error
-    if "format" not in arrays or str(arrays["format"]) != _FORMAT:
-        raise ValueError(f"{path}: not a bicrl checkpoint (format {_FORMAT!r} expected)")
-    try:
-        identity = json.loads(str(arrays["identity"]))
-        steps_done, total_steps, first_kept_step = (int(value) for value in arrays["position"])
-    except (KeyError, ValueError, TypeError) as error:
-        raise ValueError(f"{path}: damaged bicrl checkpoint ({error})") from error
+        value = json.loads(_string(arrays, name, path), object_pairs_hook=_reject_duplicate_keys)
+    except (ValueError, RecursionError) as error:  # JSONDecodeError is a ValueError
+        raise ValueError(f"{path}: {name}: not valid JSON ({error})") from error
+    if not isinstance(value, kind):
+        raise ValueError(f"{path}: {name}: must be a JSON {kind.__name__}, got {type(value).__name__}")
+    return value
+
+
+def _position(arrays: dict, path: Path) -> tuple[int, int, int]:
+    position = arrays.get("position")
+    if position is None or position.shape != (3,) or not np.issubdtype(position.dtype, np.integer):
+        got = "nothing" if position is None else f"{position.dtype} of shape {position.shape}"
+        raise ValueError(f"{path}: position: must be 3 integers (steps done, total, first kept), got {got}")
+    steps_done, total_steps, first_kept_step = (int(value) for value in position)
+    return steps_done, total_steps, first_kept_step
+
+
+def _state_leaves(arrays: dict, path: Path) -> list:
     leaves = {}
     for name, value in arrays.items():
         kind, _, index = name.partition("/")
         if kind in ("state", "state_key"):
+            if int(index) in leaves:
+                raise ValueError(f"{path}: {name}: clashes with another state leaf of index {index}")
+            if kind == "state_key" and value.dtype != np.uint32:
+                raise ValueError(f"{path}: {name}: PRNG key data must be uint32, got {value.dtype}")
             leaves[int(index)] = value
     if sorted(leaves) != list(range(len(leaves))):
-        raise ValueError(f"{path}: damaged bicrl checkpoint (state leaves missing)")
-    state = [leaves[index] for index in range(len(leaves))]
-    draws = _unflatten_draws({name: value for name, value in arrays.items() if name.startswith("draws/")})
-    return identity, ChunkProgress(steps_done, total_steps, first_kept_step, state, draws)
+        raise ValueError(f"{path}: state: leaves missing (damaged bicrl checkpoint)")
+    return [leaves[index] for index in range(len(leaves))]
+
+
+def _draws(arrays: dict, path: Path) -> dict:
+    draws: dict = {}
+    for name in sorted(name for name in arrays if name.startswith("draws/")):
+        parts = name.split("/")[1:]
+        node = draws
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{path}: {name}: clashes with the array {'/'.join(['draws', *parts[:-1]])}")
+        if parts[-1] in node:
+            raise ValueError(f"{path}: {name}: clashes with the fields under it")
+        value = arrays[name]
+        if not (np.issubdtype(value.dtype, np.number) or value.dtype == np.bool_):
+            raise ValueError(f"{path}: {name}: dtype {value.dtype}, expected numbers")
+        node[parts[-1]] = value
+    return draws
+
+
+def read_checkpoint(path) -> Checkpoint:
+    """Read a checkpoint written by :func:`write_checkpoint`; its structure is checked, not yet its values.
+
+    Returns
+    -------
+    Checkpoint
+        ``(identity, progress, state_paths)``; check the values against the run with
+        :func:`bicrl.checkpoint_checks.validate_checkpoint`.
+
+    Raises
+    ------
+    ValueError
+        Naming the file (and the field), when it is not a regular file, not a complete
+        bicrl checkpoint, holds duplicate, unknown or clashing members, declares more data
+        than it holds, or its arrays do not match the digest recorded in its identity.
+    """
+    path = Path(path)
+    try:
+        arrays = _read_members(path)
+    except (OSError, zipfile.BadZipFile, EOFError, zipfile.LargeZipFile) as error:
+        raise ValueError(f"{path}: not a readable bicrl checkpoint ({error})") from error
+    except ValueError as error:
+        if str(error).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable bicrl checkpoint ({error})") from error
+    if "format" not in arrays or arrays["format"].shape != () or str(arrays["format"]) != _FORMAT:
+        raise ValueError(f"{path}: not a bicrl checkpoint (format {_FORMAT!r} expected)")
+    identity = _json(arrays, "identity", path, dict)
+    recorded = identity.pop(_DIGEST_KEY, None)
+    if recorded != payload_digest(arrays):
+        raise ValueError(
+            f"{path}: {_DIGEST_KEY}: the arrays do not match the digest in the identity "
+            "(the file was changed after it was written)"
+        )
+    steps_done, total_steps, first_kept_step = _position(arrays, path)
+    state = _state_leaves(arrays, path)
+    state_paths = _json(arrays, "state_paths", path, list)
+    if len(state_paths) != len(state) or not all(isinstance(place, str) for place in state_paths):
+        raise ValueError(f"{path}: state_paths: must name each of the {len(state)} state leaves")
+    draws = _draws(arrays, path)
+    return Checkpoint(identity, ChunkProgress(steps_done, total_steps, first_kept_step, state, draws), state_paths)
 
 
 def identity_differences(saved: dict, current: dict) -> list[str]:
@@ -181,15 +321,18 @@ class CheckpointedRun(NamedTuple):
     Attributes
     ----------
     mcmc : ChunkedMCMC
-        Finished, or stopped by Ctrl-C with the draws made so far.
+        Finished, or stopped by Ctrl-C (or SIGTERM) with the draws made so far.
     interrupted : bool
     resumed_at : int or None
         Steps already done when the run resumed from a checkpoint.
+    interrupt : KeyboardInterrupt or None
+        What stopped it (a :class:`bicrl.termination.Terminated` for SIGTERM), for the exit status.
     """
 
     mcmc: Any
     interrupted: bool
     resumed_at: int | None
+    interrupt: BaseException | None = None
 
 
 def _report_checkpoint(path: Path, progress: ChunkProgress) -> None:
@@ -207,17 +350,20 @@ def run_with_checkpoints(
     resume: bool = False,
     progress_bar: bool = False,
     report: Callable[[Path, ChunkProgress], None] = _report_checkpoint,
+    expected: ExpectedRun | None = None,
 ) -> CheckpointedRun:
     """Call ``run()`` (which samples through a :class:`ChunkedMCMC`) with checkpoints next to ``output``.
 
     - Every ``checkpoint_every`` steps the draws so far and the sampler state are written
       atomically to :func:`checkpoint_path` ``(output)`` (and ``report`` is called).
     - With ``resume``, the run continues from that checkpoint; it is refused unless the
-      checkpoint's ``identity`` equals this run's.
+      checkpoint's ``identity`` equals this run's and its values agree with ``expected``
+      (:func:`bicrl.checkpoint_checks.validate_checkpoint`), all before ``run`` is called.
     - Without ``resume``, an existing checkpoint is refused (it holds an unfinished run that
       a fresh run would overwrite).
-    - Ctrl-C during sampling writes a checkpoint of everything sampled so far and returns
-      with ``interrupted`` set (Ctrl-C before the first chunk propagates).
+    - Ctrl-C (or SIGTERM, see :mod:`bicrl.termination`) during sampling writes a checkpoint of
+      everything sampled so far and returns with ``interrupted`` set (before the first chunk
+      it propagates).
 
     Raises
     ------
@@ -230,10 +376,12 @@ def run_with_checkpoints(
     if resume:
         if not path.is_file():
             raise ValueError(f"--resume: no checkpoint at {path} (nothing to resume)")
-        saved_identity, progress = read_checkpoint(path)
+        saved_identity, progress, state_paths = read_checkpoint(path)
         differences = identity_differences(saved_identity, identity)
         if differences:
             raise ValueError(f"--resume: {path} was written by a run with other settings: " + "; ".join(differences))
+        if expected is not None:
+            validate_checkpoint(path, progress, state_paths, expected)
         resumed_at = progress.steps_done
     elif path.exists():
         raise ValueError(
@@ -248,12 +396,12 @@ def run_with_checkpoints(
     with run_hooks(checkpoint_every, callback, progress, progress_bar) as hooks:
         try:
             mcmc = run()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as interrupt:
             mcmc = hooks.mcmc
             if mcmc is None or mcmc._position is None:
                 raise
             save(mcmc.progress())
-            return CheckpointedRun(mcmc, True, resumed_at)
+            return CheckpointedRun(mcmc, True, resumed_at, interrupt)
     return CheckpointedRun(mcmc, False, resumed_at)
 
 

@@ -25,11 +25,16 @@ import numpy as np
 from bicrl import __version__
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting
+from bicrl.termination import EXIT_INTERRUPTED, exit_status_of, sigterm_as_interrupt
 
 __all__ = ["main", "build_parser", "SAMPLERS"]
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_FAILURE = 1
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a writer whose reader went away
+# Every checkpoint rewrites all draws so far, so that N checkpoints of a run cost ~N/2 full writes:
+# `--checkpoint-every 1` over 5000 steps took 158 s against 1 s without (benchmarks/README.md).
+MAX_CHECKPOINTS_PER_RUN = 100
 DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
 # Hierarchical: the share p of constrained states is learnt, with prior mean 0.1 (see the README's
 # "Defaults" section: under Bernoulli(0.5) or Beta(1, 1) chains freeze in modes with dozens of bits on).
@@ -593,12 +598,66 @@ def _input_files(args) -> list[str]:
     return [args.env, *[str(path) for path in position_file_paths(args.positions)]]
 
 
+def _check_checkpoint_interval(args) -> None:
+    """Refuse a ``--checkpoint-every`` that would write more than :data:`MAX_CHECKPOINTS_PER_RUN` checkpoints."""
+    if args.checkpoint_every is None:
+        return
+    total = args.steps + args.warmup
+    count = math.ceil(total / args.checkpoint_every)
+    if count > MAX_CHECKPOINTS_PER_RUN:
+        minimum = math.ceil(total / MAX_CHECKPOINTS_PER_RUN)
+        raise UsageError(
+            f"--checkpoint-every: {args.checkpoint_every} would write {count} checkpoints of this "
+            f"{total}-step run, each rewriting every draw so far (the cost grows as the square of their "
+            f"number); at most {MAX_CHECKPOINTS_PER_RUN} a run: use --checkpoint-every {minimum} or more"
+        )
+
+
+def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
+    """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`)."""
+    import numpyro.distributions as dist
+
+    from bicrl.checkpoint_checks import ExpectedRun, SiteSupport
+
+    sites = {
+        "constraints": SiteSupport(True, (n_states,), lambda bits: (bits == 0) | (bits == 1), "0 or 1"),
+        "penalty": SiteSupport(
+            False, (), lambda values: penalty_prior.support(values), f"the support of {args.penalty_prior}"
+        ),
+    }
+    if isinstance(constraint_prior, dist.Beta):
+        sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
+    # HMC kernels keep the continuous sites unconstrained in their state: only the bits can be checked there.
+    state_sites = {"constraints": sites["constraints"]} if KERNELS[args.sampler].hmc else None
+    return ExpectedRun(
+        total_steps=args.warmup + args.steps,
+        first_kept_step=args.warmup,
+        num_chains=args.chains,
+        sites=sites,
+        state_sites=state_sites,
+    )
+
+
 def _command_infer(args) -> int:
-    from bicrl.io import read_demonstrations, read_environment, write_posterior
+    from bicrl.checkpoint import checkpoint_path
+    from bicrl.output_lock import output_lock
+    from bicrl.output_safety import remove_stale_temporaries
 
     _check_kernel_options(args)
+    _check_checkpoint_interval(args)
     penalty_prior, constraint_prior = _parse_priors(args.penalty_prior, args.constraint_prior)
     out = _check_output_file(Path(args.out), "--out")
+    # One writer per output: a second run of the same --out is refused here, before it reads anything.
+    with output_lock(out):
+        # Temporaries a killed run (kill -9) left behind; none is a live writer's, since we hold the lock.
+        for path in (out, checkpoint_path(out)):
+            remove_stale_temporaries(path)
+        return _infer_holding_the_lock(args, out, penalty_prior, constraint_prior)
+
+
+def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) -> int:
+    from bicrl.io import read_demonstrations, read_environment, write_posterior
+
     environment = read_environment(args.env)
     if args.positions is not None:
         demonstrations = _read_positions(args.positions, environment, args.env)
@@ -631,12 +690,13 @@ def _command_infer(args) -> int:
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
         progress_bar=sys.stderr.isatty(),
+        expected=_expected_run(args, n_states, penalty_prior, constraint_prior),
     )
     mcmc = outcome.mcmc
     elapsed = time.perf_counter() - started
     if outcome.interrupted and not mcmc.get_samples(group_by_chain=True):
         print("bicrl: interrupted before the first kept draw; resume with --resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return exit_status_of(outcome.interrupt)
     settings = {
         **sampler.settings(args),
         "steps": args.steps,
@@ -656,7 +716,7 @@ def _command_infer(args) -> int:
     if outcome.interrupted:
         kept = mcmc.get_samples(group_by_chain=True)["penalty"].shape[1]
         print(f"bicrl: interrupted: wrote {out} with {kept} draws per chain; resume with --resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return exit_status_of(outcome.interrupt)
     remove_checkpoint(out)
     chains = "chain" if args.chains == 1 else "chains"
     print(
@@ -753,11 +813,16 @@ def _simulate_files(args):
 def _infer_files(args):
     from bicrl.checkpoint import checkpoint_path
     from bicrl.model.positions import position_file_paths
+    from bicrl.output_lock import lock_path
     from bicrl.output_safety import NamedPath
 
     out = Path(args.out)
     # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
-    outputs = [NamedPath("--out", out), NamedPath("--out", checkpoint_path(out), f"the checkpoint of {out}")]
+    outputs = [
+        NamedPath("--out", out),
+        NamedPath("--out", checkpoint_path(out), f"the checkpoint of {out}"),
+        NamedPath("--out", lock_path(out), f"the lock file of {out}"),
+    ]
     inputs = _environment_inputs(args.env)
     if args.positions is None:
         inputs.append(NamedPath("--demos", Path(args.demos)))
@@ -1017,31 +1082,60 @@ def _one_line(message: str) -> str:
 def main(argv=None) -> int:
     """Run ``bicrl`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
+    SIGTERM is handled as Ctrl-C (:mod:`bicrl.termination`): ``infer`` writes what it has
+    and a checkpoint, and the exit status is 143. A reader that goes away
+    (``bicrl summarize ... | head``) ends the command quietly with status 141.
+
     Returns
     -------
     int
-        0 on success, 2 on bad input (after one line on stderr), 130 on Ctrl-C.
+        0 on success, 2 on bad input (after one line on stderr), 1 on a library's
+        runtime error (one line), 130 on Ctrl-C, 143 on SIGTERM, 141 on a broken pipe.
     """
     parser = build_parser()
+    status = EXIT_USAGE
     try:
-        args = parser.parse_args(argv)
-        enable_compilation_cache()
-        if args.command is None:
-            commands = ("demo", "simulate", "infer", "summarize", "active", "compare")
-            raise UsageError(f"a command is required: {', '.join(commands)}")
-        _check_files(args)
-        return args.handler(args)
+        with sigterm_as_interrupt():
+            args = parser.parse_args(argv)
+            enable_compilation_cache()
+            if args.command is None:
+                commands = ("demo", "simulate", "infer", "summarize", "active", "compare")
+                raise UsageError(f"a command is required: {', '.join(commands)}")
+            _check_files(args)
+            status = args.handler(args)
+            sys.stdout.flush()  # here, where a reader gone away is a BrokenPipeError handled below, not at exit
+            return status
     except SystemExit as exit_request:  # --help and --version
         return exit_request.code if isinstance(exit_request.code, int) else 0
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
     except (UsageError, ValueError) as error:
         message = str(error)
     except OSError as error:
         message = f"{error.filename}: {error.strerror}" if error.filename and error.strerror else str(error)
-    except KeyboardInterrupt:
-        print("bicrl: interrupted", file=sys.stderr)
-        return 130
+    except (RuntimeError, MemoryError) as error:
+        # A library's error that no check caught (netCDF's "HDF error", XLA's RESOURCE_EXHAUSTED): one line.
+        message, status = f"{type(error).__name__}: {error}", EXIT_FAILURE
+    except KeyboardInterrupt as interrupt:
+        status = exit_status_of(interrupt)
+        print("bicrl: interrupted" if status == EXIT_INTERRUPTED else "bicrl: terminated", file=sys.stderr)
+        return status
     print(f"bicrl: error: {_one_line(message)}", file=sys.stderr)
-    return EXIT_USAGE
+    return status
+
+
+def _quiet_broken_pipe() -> int:
+    """After stdout's reader went away: point stdout at /dev/null, so that the exit's flush cannot fail again.
+
+    As the Python documentation recommends (signal module, "Note on SIGPIPE").
+    """
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # stdout replaced by something without a descriptor
+        pass
+    return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ import numpy as np
 
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations, validate_demonstrations
 from bicrl.model.environment import Environment
+from bicrl.model.file_limits import check_declared_bytes, load_npy, open_input
 from bicrl.model.gridworld import gridworld
 from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE, mdp_from_dense, validate_value_scale
 from bicrl.model.pointmass import pointmass
@@ -237,14 +238,11 @@ def _transitions(spec: dict, folder: Path) -> np.ndarray:
         array_path = _transitions_path(value, folder)
         if array_path.suffix != ".npy":
             raise _SpecError("transitions", f"a path must name a .npy file, got {value!r:.200}")
-        if array_path.exists() and not array_path.is_file():  # a folder, or a FIFO that would block
-            raise _SpecError("transitions", f"{array_path} is not a regular file")
         try:
-            array = np.load(array_path, allow_pickle=False)
-        except OSError as error:
-            raise _SpecError("transitions", f"cannot read {array_path}: {error.strerror or error}") from error
-        except (ValueError, EOFError) as error:  # not an .npy file, or a pickled one
-            raise _SpecError("transitions", f"cannot read {array_path}: {error}") from error
+            # A regular file whose header's shape fits the file (a FIFO would block, a forged header exhaust memory).
+            array = load_npy(array_path)
+        except ValueError as error:
+            raise _SpecError("transitions", f"cannot read {error}") from error
         if not np.issubdtype(array.dtype, np.number) or np.issubdtype(array.dtype, np.complexfloating):
             raise _SpecError("transitions", f"{array_path} holds {array.dtype} values, not real numbers")
     elif isinstance(value, list):
@@ -708,30 +706,48 @@ def write_posterior(path, tree) -> Path:
 def read_posterior(path):
     """Read POSTERIOR.nc into memory as an ArviZ DataTree (the file is closed afterwards).
 
+    The file must be a regular file whose variables declare no more bytes than this
+    machine's memory (checked on the lazily opened file, before any data is read), and
+    its content must pass :func:`bicrl.posterior_checks.validate_posterior_tree`.
+
     Raises
     ------
     ValueError
-        Naming the file, if it is missing, not netCDF, or has no ``posterior`` group with
-        ``constraints`` and ``penalty``.
+        Naming the file (and the group and variable), if it is missing, not a regular
+        file, not netCDF, too large, or not laid out as bicrl writes it (dims, dtypes, bits
+        other than 0/1, NaN, a penalty above 0, no draws).
     """
     # numpyro before arviz (see the project's API notes): not alphabetical on purpose.
     import numpyro  # noqa: F401, I001
     import arviz as az
 
+    from bicrl.posterior_checks import validate_posterior_tree
+
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"{path}: no such file")
+    open_input(path, allow_pipe=False).close()  # a regular file (a FIFO or device is refused, not read)
     try:
         tree = az.from_netcdf(path)
-        tree.load()
-        tree.close()
     except (OSError, ValueError, KeyError, TypeError, RuntimeError) as error:
         raise ValueError(f"{path}: not a readable netCDF posterior ({type(error).__name__}: {error})") from error
-    if "posterior" not in tree.children:
-        raise ValueError(f"{path}: no 'posterior' group (not written by bicrl infer?)")
-    missing = [name for name in ("constraints", "penalty") if name not in tree["posterior"].data_vars]
-    if missing:
-        raise ValueError(f"{path}: the posterior group has no {missing[0]!r} variable")
+    # xarray caches open files by path: close on every exit, so that a later write of the same path is read afresh.
+    try:
+        # Sizes of the lazily opened variables: their shapes and dtypes, no data read yet.
+        sizes = {
+            f"{node.path.strip('/')}/{name}": int(var.nbytes)
+            for node in tree.subtree
+            for name, var in node.variables.items()
+        }
+        if sizes:
+            largest = max(sizes, key=sizes.get)
+            check_declared_bytes(path, f"{largest} (of {sum(sizes.values())} bytes in all)", sum(sizes.values()))
+        tree.load()
+    except (OSError, KeyError, TypeError, RuntimeError, MemoryError) as error:
+        raise ValueError(f"{path}: not a readable netCDF posterior ({type(error).__name__}: {error})") from error
+    finally:
+        tree.close()
+    validate_posterior_tree(tree, path)
     return tree
 
 

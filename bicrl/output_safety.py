@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -26,7 +27,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["NamedPath", "WriteError", "atomic_write", "atomic_write_all", "check_outputs", "text_writer"]
+__all__ = [
+    "NamedPath",
+    "WriteError",
+    "atomic_write",
+    "atomic_write_all",
+    "check_outputs",
+    "remove_stale_temporaries",
+    "text_writer",
+]
 
 WriteFunction = Callable[[Path], Any]
 
@@ -138,13 +147,55 @@ def _refuse_to_replace(path: Path) -> None:
         raise OSError(code, reason, str(path))
 
 
+def _temporary_affixes(path: Path) -> tuple[str, str]:
+    """Prefix and suffix of ``path``'s temporaries: ``t.nc`` -> ``.t.``, ``.tmp.nc`` (the suffix kept for writers)."""
+    return f".{path.stem}.", f".tmp{path.suffix}"
+
+
+# mkstemp's random part: 8 characters of this alphabet (CPython's tempfile._RandomNameSequence).
+_RANDOM_PART = "[a-z0-9_]{8}"
+
+
+def remove_stale_temporaries(path) -> list[Path]:
+    """Delete temporaries of ``path`` that a killed run left behind (``kill -9`` during a write).
+
+    Only regular files named exactly as :func:`atomic_write` names ``path``'s own
+    temporaries (``.t.XXXXXXXX.tmp.nc`` for ``t.nc``) are removed, never another file's.
+    Call it while holding the output's lock (:mod:`bicrl.output_lock`): a running
+    writer's temporary is not stale. Hidden ``.old`` backups are left alone: after a
+    crash during the renames one may be the only copy of an old file.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    prefix, suffix = _temporary_affixes(path)
+    pattern = re.compile(re.escape(prefix) + _RANDOM_PART + re.escape(suffix))
+    removed = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for name in names:
+        candidate = directory / name
+        if pattern.fullmatch(name) and candidate.is_file() and not candidate.is_symlink():
+            try:
+                candidate.unlink()
+            except OSError:
+                continue
+            removed.append(candidate)
+    return removed
+
+
 def _stage(path: Path, write_fn: WriteFunction) -> Path:
     """Write ``path``'s new content to a temporary sibling (synced, with the final mode); return it."""
     directory = path.parent if str(path.parent) else Path(".")
+    prefix, suffix = _temporary_affixes(path)
     try:
-        descriptor, temporary_name = tempfile.mkstemp(
-            prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=directory
-        )
+        descriptor, temporary_name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=directory)
     except OSError as error:
         raise _named(error, path) from error
     os.close(descriptor)
@@ -173,12 +224,13 @@ def _stage(path: Path, write_fn: WriteFunction) -> Path:
 
 @contextmanager
 def _interrupts_deferred():
-    """Hold back Ctrl-C (SIGINT) while the staged files are renamed, so that it cannot split them.
+    """Hold back Ctrl-C (SIGINT) and SIGTERM while the staged files are renamed, so that they cannot split them.
 
-    A blocked SIGINT is delivered, and raises KeyboardInterrupt, once the block ends.
+    A blocked signal is delivered, and raises KeyboardInterrupt (or :class:`bicrl.termination.Terminated`),
+    once the block ends.
     """
     can_block = hasattr(signal, "pthread_sigmask")
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if can_block else None
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if can_block else None
     try:
         yield
     finally:

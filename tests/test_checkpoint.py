@@ -50,7 +50,7 @@ def test_resume_from_file_is_bitwise_the_uninterrupted_run(problem, tmp_path, nu
         interrupted.run(jax.random.key(7), *problem, extra_fields=("potential_energy", "accept_prob"))
     assert written == [8, 16]
 
-    identity, progress = read_checkpoint(path)
+    identity, progress, _ = read_checkpoint(path)
     assert identity == {"seed": 7}
     assert (progress.steps_done, progress.total_steps, progress.first_kept_step) == (16, 34, 4)
     resumed = _mcmc(num_chains=num_chains, chunk_size=5)  # the draws do not depend on the chunking
@@ -69,7 +69,7 @@ def test_progress_of_a_finished_run_round_trips(problem, tmp_path):
     mcmc = _mcmc()
     mcmc.run(jax.random.key(2), *problem)
     path = write_checkpoint(tmp_path / "c.npz", mcmc.progress(), {"a": [1, 2]})
-    identity, progress = read_checkpoint(path)
+    identity, progress, _ = read_checkpoint(path)
     assert identity == {"a": [1, 2]}
     np.testing.assert_array_equal(progress.draws["z"]["penalty"], np.asarray(mcmc.get_samples(True)["penalty"]))
     assert len(progress.state) == len(jax.tree.leaves(mcmc.last_state))

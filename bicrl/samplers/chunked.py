@@ -687,6 +687,12 @@ def _restored_state(saved, prototype):
                 leaf = jax.random.wrap_key_data(jnp.asarray(leaf), impl=jax.random.key_impl(fresh))
             restored.append(leaf)
         else:
+            # A float where the sampler keeps integers (or the reverse) is not a cast away from right.
+            if jnp.result_type(leaf).kind != jnp.result_type(fresh).kind:
+                raise ValueError(
+                    f"checkpoint: state leaf {index} has dtype {jnp.result_type(leaf)}, "
+                    f"this sampler's has {jnp.result_type(fresh)}"
+                )
             restored.append(jnp.asarray(leaf, dtype=fresh.dtype))
     return jax.tree.unflatten(tree, restored)
 
