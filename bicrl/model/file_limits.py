@@ -37,8 +37,9 @@ MAX_TEXT_BYTES = 256 * 2**20
 def open_input(path, *, allow_pipe: bool):
     """Open ``path`` for reading in binary mode, refusing what is not a regular file (or a pipe).
 
-    The file is opened without blocking and then checked with ``fstat``, so that neither a
-    FIFO without a writer nor a file swapped after a check can get through.
+    The file is checked with ``fstat`` once open, so that a file swapped after a check cannot
+    get through; what is not a pipe is opened without blocking (a FIFO without a writer
+    would block the open).
 
     Parameters
     ----------
@@ -57,7 +58,11 @@ def open_input(path, *, allow_pipe: bool):
     """
     path = Path(path)
     try:
-        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        # A pipe is opened blocking, to wait for its writer (non-blocking, a read before it comes finds
+        # end-of-file); anything else non-blocking, so that a FIFO swapped in after this check cannot hang us.
+        is_pipe = stat.S_ISFIFO(os.stat(path).st_mode)
+        flags = os.O_RDONLY if allow_pipe and is_pipe else os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
+        descriptor = os.open(path, flags)
     except OSError as error:
         raise ValueError(f"{path}: cannot read: {error.strerror or error}") from error
     try:
