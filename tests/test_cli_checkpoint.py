@@ -162,3 +162,44 @@ def test_resume_with_different_options_is_refused(inputs, tmp_path, capsys):
     assert cli.main([*changed, "--resume"]) == 2
     err = capsys.readouterr().err
     assert "other settings" in err and "seed: 11 in the checkpoint, 12 now" in err
+
+
+def test_sigterm_is_handled_as_ctrl_c(inputs, tmp_path):
+    """A batch scheduler's SIGTERM: the draws so far and a checkpoint are written, exit 143, and the resume is exact."""
+    out = tmp_path / "posterior.nc"
+    argv = _infer_argv(inputs["env"], inputs["demos"], out, "--checkpoint-every", EVERY)
+    status, err = _run_until_checkpoint(argv, 3, signal.SIGTERM)
+    assert status == 143, err
+    assert "Traceback" not in err
+    assert "interrupted: wrote" in err
+    partial = read_posterior(out)
+    assert "interrupted" in partial.attrs["complete"]
+    assert 1 <= partial["posterior"].sizes["draw"] < STEPS
+    assert checkpoint_path(out).is_file()
+
+    assert cli.main([*argv, "--resume"]) == 0
+    _assert_same_posterior(out, inputs["reference"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_any_sequence_of_interruptions_and_resumes_gives_the_uninterrupted_draws(inputs, tmp_path, seed):
+    """Property: a seeded sequence of SIGKILL, SIGINT and SIGTERM at random checkpoints, each followed by a resume."""
+    rng = np.random.default_rng(seed)
+    out = tmp_path / "posterior.nc"
+    argv = _infer_argv(inputs["env"], inputs["demos"], out, "--checkpoint-every", EVERY)
+    expected_status = {signal.SIGKILL: -signal.SIGKILL, signal.SIGINT: 130, signal.SIGTERM: 143}
+    resume = []
+    for _ in range(int(rng.integers(2, 4))):
+        stop_signal = [signal.SIGKILL, signal.SIGINT, signal.SIGTERM][int(rng.integers(3))]
+        # Each run writes at least one checkpoint before it is stopped; a resumed run's first one is new.
+        status, err = _run_until_checkpoint([*argv, *resume], int(rng.integers(1, 4)), stop_signal)
+        if status == 0:
+            break  # the run finished before its n-th checkpoint: nothing left to interrupt
+        assert status == expected_status[stop_signal], err
+        assert checkpoint_path(out).is_file()
+        resume = ["--resume"]
+    if checkpoint_path(out).exists():
+        assert cli.main([*argv, "--resume"]) == 0
+    _assert_same_posterior(out, inputs["reference"])
+    assert not checkpoint_path(out).exists()
