@@ -15,6 +15,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -148,6 +149,8 @@ def test_a_read_only_folder_is_refused_in_one_line(files, capsys, monkeypatch):
 
 
 def test_a_real_full_tmpfs(files, capsys, tmp_path):
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command")
     mount_point = tmp_path / "small"
     mount_point.mkdir()
     mounted = subprocess.run(
