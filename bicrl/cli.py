@@ -676,17 +676,19 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
     from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
+    from bicrl.compile_notice import compiling_notice
 
     started = time.perf_counter()
-    outcome = run_with_checkpoints(
-        lambda: sampler.run(environment.mdp, demonstrations, args, penalty_prior, constraint_prior),
-        out,
-        identity,
-        checkpoint_every=args.checkpoint_every,
-        resume=args.resume,
-        progress_bar=sys.stderr.isatty(),
-        expected=_expected_run(args, n_states, penalty_prior, constraint_prior),
-    )
+    with compiling_notice(_compiling_message(n_states)):
+        outcome = run_with_checkpoints(
+            lambda: sampler.run(environment.mdp, demonstrations, args, penalty_prior, constraint_prior),
+            out,
+            identity,
+            checkpoint_every=args.checkpoint_every,
+            resume=args.resume,
+            progress_bar=sys.stderr.isatty(),
+            expected=_expected_run(args, n_states, penalty_prior, constraint_prior),
+        )
     mcmc = outcome.mcmc
     elapsed = time.perf_counter() - started
     if outcome.interrupted and not mcmc.get_samples(group_by_chain=True):
@@ -926,7 +928,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--steps",
         type=_integer_at_least(1),
         default=None,
-        help="kept draws per chain (default 1000 sweeps for gibbs, 4000 steps otherwise)",
+        help=(
+            f"kept draws per chain (default {KERNELS['gibbs'].default_samples} sweeps for gibbs, "
+            f"{KERNELS['gridwalk'].default_samples} steps otherwise)"
+        ),
     )
     infer.add_argument(
         "--warmup",
@@ -1072,6 +1077,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _one_line(message: str) -> str:
     return " ".join(str(message).split())
+
+
+def _compiling_message(n_states: int) -> str:
+    """The notice printed while the sampler compiles (see :mod:`bicrl.compile_notice`)."""
+    from bicrl.compilation_cache import active_cache_dir
+
+    folder = active_cache_dir()
+    kept = f"kept in {folder} for later runs" if folder is not None else "not kept: the cache is off"
+    return (
+        f"bicrl: compiling the sampler for {n_states} states (once per problem size and settings, "
+        f"typically 20-60 s; {kept})..."
+    )
 
 
 def _spread_chains_over_cores(args) -> None:

@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.special import logsumexp
 
-__all__ = ["boltzmann_log_likelihood", "boltzmann_policy", "state_action_counts", "validate_beta"]
+__all__ = [
+    "PairCounts",
+    "boltzmann_log_likelihood",
+    "boltzmann_policy",
+    "pair_counts",
+    "state_action_counts",
+    "validate_beta",
+]
 
 
 def validate_beta(beta, name: str = "beta") -> float:
@@ -56,13 +64,48 @@ def boltzmann_policy(q_values, beta):
     return jnp.exp(logits - logsumexp(logits, axis=-1, keepdims=True))
 
 
+class PairCounts(NamedTuple):
+    """Demonstrations reduced to how often each (state, action) pair occurs: all the likelihood uses.
+
+    A sampler that takes these instead of the pairs compiles one program for every data
+    set on the same MDP (the pairs' length ``N`` is part of a compiled program's shape, so
+    each new demonstration file compiled afresh, tens of seconds).
+
+    Attributes
+    ----------
+    counts : Array, shape (S, A), float
+        Exact integers (below 2**24 in float32).
+    """
+
+    counts: jnp.ndarray
+
+
+def pair_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp.float32) -> PairCounts:
+    """:class:`PairCounts` of ``demonstrations``, counted on the host (no compilation per ``N``).
+
+    Parameters
+    ----------
+    demonstrations : Demonstrations
+        ``state`` and ``action`` of shape (N,), valid ids.
+    n_states, n_actions : int
+    dtype : dtype of the counts
+
+    Returns
+    -------
+    PairCounts
+    """
+    counts = np.zeros((n_states, n_actions), np.float64)
+    np.add.at(counts, (np.asarray(demonstrations.state), np.asarray(demonstrations.action)), 1.0)
+    return PairCounts(jnp.asarray(counts, dtype))
+
+
 def state_action_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp.float32):
     """How often each (state, action) pair occurs in ``demonstrations``.
 
     Parameters
     ----------
-    demonstrations : Demonstrations
-        ``state`` and ``action`` of shape (N,).
+    demonstrations : Demonstrations or PairCounts
+        ``state`` and ``action`` of shape (N,), or the counts themselves.
     n_states, n_actions : int
     dtype : dtype of the counts
 
@@ -70,6 +113,8 @@ def state_action_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp
     -------
     Array, shape (n_states, n_actions)
     """
+    if isinstance(demonstrations, PairCounts):
+        return demonstrations.counts.astype(dtype)
     counts = jnp.zeros((n_states, n_actions), dtype)
     return counts.at[demonstrations.state, demonstrations.action].add(1)
 
@@ -85,8 +130,8 @@ def boltzmann_log_likelihood(q_values, demonstrations, beta):
     Parameters
     ----------
     q_values : Array, shape (S, A)
-    demonstrations : Demonstrations
-        ``state`` and ``action`` of shape (N,).
+    demonstrations : Demonstrations or PairCounts
+        ``state`` and ``action`` of shape (N,), or their counts.
     beta : float
         Rationality.
 

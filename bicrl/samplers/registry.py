@@ -111,7 +111,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=True,
         default_warmup=200,
         hmc=False,
-        default_samples=1000,
+        default_samples=800,
         extra_fields=("conditional_probability",),
     ),
     "gridwalk": KernelSpec(

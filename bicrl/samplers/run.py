@@ -7,7 +7,7 @@ import numpy as np
 
 from bicrl.model.bicrl_model import bicrl_model
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.likelihood import validate_beta
+from bicrl.model.likelihood import pair_counts, validate_beta
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
 from bicrl.samplers.chunked import ChunkedMCMC
@@ -117,7 +117,9 @@ def run_kernel(
     mcmc.run(
         jax.random.key(seed),
         mdp,
-        demonstrations,
+        # The counts are all the likelihood uses, and their shape is the MDP's: one compiled
+        # program (and one persistent-cache entry) serves every data set on this MDP.
+        pair_counts(demonstrations, mdp.n_states, mdp.n_actions, mdp.rewards.dtype),
         extra_fields=tuple(extra_fields),
         init_params=init_params,
         **model_kwargs,
