@@ -74,10 +74,46 @@ def _assert_same_posterior(path, reference):
         np.testing.assert_array_equal(ours["sample_stats"][name].values, theirs["sample_stats"][name].values)
 
 
+# The child pauses after its n-th checkpoint report, so that the signal sent on reading the
+# report reaches a run that is still going: on a loaded machine the reader can lag by more
+# than the whole rest of a run this small, which then finished first and exited 0.
+_PAUSING_CLI = """
+import sys, time
+
+class PauseAfterCheckpointReports:
+    # print() writes the message, then the line end: the pause follows the line end of a report.
+    def __init__(self, stream):
+        self.stream, self.in_report, self.reports = stream, False, 0
+
+    def write(self, text):
+        written = self.stream.write(text)
+        if self.in_report and text.endswith(chr(10)):
+            self.reports += 1
+            if self.reports == REPORT:
+                self.stream.flush()
+                time.sleep(PAUSE)
+        self.in_report = text.startswith("bicrl: checkpoint:") and not text.endswith(chr(10))
+        return written
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+sys.stderr = PauseAfterCheckpointReports(sys.stderr)
+from bicrl.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+PAUSE_SECONDS = 5.0
+
+
 def _run_until_checkpoint(argv, n_checkpoints: int, stop_signal):
     """Start ``bicrl`` in a subprocess and send ``stop_signal`` right after its n-th checkpoint report."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "bicrl.cli", *argv],
+        [
+            sys.executable,
+            "-c",
+            _PAUSING_CLI.replace("PAUSE", repr(PAUSE_SECONDS)).replace("REPORT", str(n_checkpoints)),
+            *argv,
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
