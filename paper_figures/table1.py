@@ -86,15 +86,17 @@ def gici_constraints(environment, demonstrations, m: int):
     return np.zeros(environment.mdp.n_states, dtype=bool), 0
 
 
-def main(argv=None) -> dict:
-    options = parse_arguments(argv)
-    options.out.mkdir(parents=True, exist_ok=True)
+def layout_problems(seed: int):
+    """The 60 problems of the table: ``(environment, [(m, truth, demonstrations)], keys)``.
+
+    ``keys[i, layout, 2]`` is the sampler key of problem ``i * N_LAYOUTS + layout``.
+    """
     environment = paper_gridworld()
     mdp = environment.mdp
     goal = np.flatnonzero(np.asarray(mdp.terminal))
     excluded = np.concatenate([goal, environment.start_states])
     problems = []  # (m, truth, demonstrations)
-    keys = jax.random.split(jax.random.key(options.seed), (len(CONSTRAINT_COUNTS), N_LAYOUTS, 3))
+    keys = jax.random.split(jax.random.key(seed), (len(CONSTRAINT_COUNTS), N_LAYOUTS, 3))
     for index, m in enumerate(CONSTRAINT_COUNTS):
         for layout in range(N_LAYOUTS):
             truth = random_layout(keys[index, layout, 0], mdp.n_states, excluded, m)
@@ -108,7 +110,14 @@ def main(argv=None) -> dict:
                 environment.start_states,
             )
             problems.append((m, truth, demonstrations))
+    return environment, problems, keys
 
+
+def main(argv=None) -> dict:
+    options = parse_arguments(argv)
+    options.out.mkdir(parents=True, exist_ok=True)
+    environment, problems, keys = layout_problems(options.seed)
+    mdp = environment.mdp
     sample = grid_walk_batch_sampler(mdp, num_samples=STEPS, beta=BETA)
     sampler_keys = keys[:, :, 2].reshape(-1)
     data = [demonstrations for _, _, demonstrations in problems]
