@@ -51,6 +51,8 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="seed of the layouts, demonstrations and samplers")
     parser.add_argument("--layouts", type=int, default=20, help="layouts per m (at most 20, the table's)")
+    parser.add_argument("--warmup", type=int, default=None, help="warm-up sweeps (default: the kernel's)")
+    parser.add_argument("--m", type=int, default=None, help="only the layouts with this many constraints")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
     return parser.parse_args(argv)
 
@@ -62,6 +64,8 @@ def main(argv=None) -> dict:
     spec = KERNELS["gibbs"]
     per_m = len(problems) // len(CONSTRAINT_COUNTS)
     chosen = [i for i in range(len(problems)) if i % per_m < options.layouts]
+    chosen = [i for i in chosen if options.m is None or problems[i][0] == options.m]
+    warmup = spec.default_warmup if options.warmup is None else options.warmup
     layouts = []
     started_all = time.perf_counter()
     for count, index in enumerate(chosen):
@@ -74,7 +78,7 @@ def main(argv=None) -> dict:
             demonstrations,
             seed=seed,
             num_samples=spec.default_samples,
-            num_warmup=spec.default_warmup,
+            num_warmup=warmup,
             num_chains=CHAINS,
             constraint_prior=dist.Beta(1.0, 9.0),
         )
@@ -107,6 +111,8 @@ def main(argv=None) -> dict:
     table = []
     for position, m in enumerate(CONSTRAINT_COUNTS):
         of_m = [layout for layout in layouts if layout["m"] == m]
+        if not of_m:
+            continue
         row = {"method": "BICRL default", "m": m, "layouts": len(of_m)}
         row["converged"] = sum(layout["converged"] for layout in of_m)
         for rate in RATES:
@@ -125,7 +131,7 @@ def main(argv=None) -> dict:
     numbers = {
         "setting": {
             "layouts": "table1.py's (seed below), the first --layouts of each m",
-            "sampler": f"gibbs, {CHAINS} chains, {spec.default_warmup} warm-up + {spec.default_samples} sweeps",
+            "sampler": f"gibbs, {CHAINS} chains, {warmup} warm-up + {spec.default_samples} sweeps",
             "priors": "penalty Uniform(-30, 0), constraints Beta(1, 9)",
             "estimate": "top-m states by posterior mean",
             "seed": options.seed,

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 from bicrl import cli
 
 ENV_SPEC = {
@@ -15,6 +18,18 @@ ENV_SPEC = {
     "true_penalty": -10.0,
 }
 """A 3 x 3 gridworld with one constraint in the middle: small enough for short runs."""
+
+DEMOS_TEXT = "row,col,action\n2,2,0\n1,2,0\n0,2,2\n0,1,2\n"
+"""Four pairs on :data:`ENV_SPEC`'s grid, in DEMOS.csv format."""
+
+
+def write_problem(folder: Path) -> dict:
+    """Write ``env.json`` (:data:`ENV_SPEC`) and ``demos.csv`` (:data:`DEMOS_TEXT`) into ``folder``; their paths."""
+    env = folder / "env.json"
+    env.write_text(json.dumps(ENV_SPEC))
+    demos = folder / "demos.csv"
+    demos.write_text(DEMOS_TEXT)
+    return {"env": env, "demos": demos, "folder": folder}
 
 
 def run(capsys, *argv):

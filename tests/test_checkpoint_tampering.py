@@ -19,9 +19,8 @@ import pytest
 from bicrl import cli
 from bicrl.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 from bicrl.samplers.chunked import ChunkProgress
-from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
+from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
-DEMOS_TEXT = "row,col,action\n2,2,0\n1,2,0\n0,2,2\n0,1,2\n"
 STEPS, WARMUP, CHAINS, N_STATES = 20, 4, 2, 9
 
 
@@ -34,10 +33,8 @@ class FakeState(NamedTuple):
 
 @pytest.fixture
 def files(tmp_path, monkeypatch):
-    env = tmp_path / "env.json"
-    env.write_text(json.dumps(ENV_SPEC))
-    demos = tmp_path / "demos.csv"
-    demos.write_text(DEMOS_TEXT)
+    problem = write_problem(tmp_path)
+    env, demos = problem["env"], problem["demos"]
     out = tmp_path / "posterior.nc"
     argv = [
         "infer",

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import errno
-import json
 import os
 import shutil
 import signal
@@ -29,18 +28,12 @@ import xarray as xr
 from bicrl.checkpoint import checkpoint_path
 from bicrl.output_lock import lock_path, output_lock
 from bicrl.output_safety import atomic_write, remove_stale_temporaries
-from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
-
-DEMOS_TEXT = "row,col,action\n2,2,0\n1,2,0\n0,2,2\n0,1,2\n"
+from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
 
 @pytest.fixture
 def files(tmp_path):
-    env = tmp_path / "env.json"
-    env.write_text(json.dumps(ENV_SPEC))
-    demos = tmp_path / "demos.csv"
-    demos.write_text(DEMOS_TEXT)
-    return {"env": env, "demos": demos, "out": tmp_path / "t.nc", "folder": tmp_path}
+    return {**write_problem(tmp_path), "out": tmp_path / "t.nc"}
 
 
 def infer_argv(files, *extra):

@@ -18,18 +18,12 @@ import pytest
 
 from bicrl import cli
 from bicrl.output_safety import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
-from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
-
-DEMOS_TEXT = "row,col,action\n2,2,0\n1,2,0\n0,2,2\n0,1,2\n"
+from tests.cli_helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
 
 
 @pytest.fixture
 def files(tmp_path):
-    env = tmp_path / "env.json"
-    env.write_text(json.dumps(ENV_SPEC))
-    demos = tmp_path / "demos.csv"
-    demos.write_text(DEMOS_TEXT)
-    return {"env": env, "demos": demos, "folder": tmp_path}
+    return write_problem(tmp_path)
 
 
 def snapshot(folder: Path) -> dict:

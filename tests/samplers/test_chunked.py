@@ -242,6 +242,10 @@ for chains in (6, 3):
 """
 
 
+# A fresh process compiles every chain method's programs cold (about a minute on 2 cores, the
+# slowest test of the suite), so it runs with the slow tests in CI; the one-device paths are
+# checked here by test_sequential_and_parallel_chains_match_vectorized_chains.
+@pytest.mark.slow
 def test_parallel_chains_spread_over_two_host_devices():
     import os
     import subprocess
