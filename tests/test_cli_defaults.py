@@ -57,3 +57,23 @@ def test_a_single_grid_walk_chain_is_never_called_converged(defaults_run, capsys
     assert "Verdict: NOT converged" in stdout
     assert "bicrl: warning:" in err and "--chains 4" in err
     assert read_posterior(out).attrs["convergence"] == "not converged"
+
+
+def test_the_chains_get_one_cpu_device_per_core_before_jax_starts(monkeypatch):
+    # main sets the device count before anything starts JAX's backend (reading the environment
+    # does), else XLA sees one device and the 4 default chains share one core.
+    import argparse
+    import os
+
+    from bicrl.cli import DEFAULT_CHAINS, _spread_chains_over_cores
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    _spread_chains_over_cores(argparse.Namespace(command="infer", chains=1))
+    assert "XLA_FLAGS" not in os.environ
+    _spread_chains_over_cores(argparse.Namespace(command="demo"))
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2" and DEFAULT_CHAINS > 1
+    # A device count the user set is kept.
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
+    _spread_chains_over_cores(argparse.Namespace(command="infer", chains=4))
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
