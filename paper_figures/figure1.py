@@ -11,12 +11,17 @@ Run from the repository root::
 
 Writes ``figure1.png`` and ``figure1.json`` (posterior mean penalty, the classification
 rates of the MAP and of the top-6 states, the posterior mean map, timings).
+
+With ``--default`` the same data are inferred as ``bicrl infer`` does with no options
+instead (4 chains of ``gibbs``, 200 warm-up + 800 sweeps, constraint prior Beta(1, 9)),
+with the convergence verdict, into ``figure1_default.png`` and ``figure1_default.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -33,6 +38,7 @@ from bicrl.analysis.summary import (
     posterior_mean_penalty,
     top_m_constraints,
 )
+from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
 from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run import run_grid_walk
@@ -49,11 +55,50 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and the sampler")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (must exist or be creatable)")
+    parser.add_argument("--default", action="store_true", help="the library's default inference instead")
     return parser.parse_args(argv)
+
+
+DEFAULT_CHAINS = 4
+
+
+def sample(options, environment, demonstrations):
+    """The paper's Grid-Walk chain, or with ``--default`` the library's default inference."""
+    if not options.default:
+        return run_grid_walk(
+            environment.mdp,
+            demonstrations,
+            seed=options.seed,
+            num_samples=STEPS,
+            beta=BETA,
+            flip_ratio=FLIP_RATIO,
+            step_size=STEP_SIZE,
+        )
+    import numpyro.distributions as dist
+
+    from bicrl.samplers.registry import KERNELS, run_sampler
+
+    spec = KERNELS["gibbs"]
+    return run_sampler(
+        "gibbs",
+        environment.mdp,
+        demonstrations,
+        seed=options.seed,
+        num_samples=spec.default_samples,
+        num_warmup=spec.default_warmup,
+        num_chains=DEFAULT_CHAINS,
+        beta=BETA,
+        constraint_prior=dist.Beta(1.0, 9.0),
+    )
 
 
 def main(argv=None) -> dict:
     options = parse_arguments(argv)
+    if options.default:
+        # Before anything starts JAX: one CPU device per core, so that the chains run side by side.
+        numpyro.set_host_device_count(min(DEFAULT_CHAINS, os.cpu_count() or 1))
+        enable_compilation_cache()
+    name = "figure1_default" if options.default else "figure1"
     options.out.mkdir(parents=True, exist_ok=True)
     environment = paper_gridworld()
     truth = np.asarray(environment.true_constraints, dtype=bool)
@@ -68,15 +113,7 @@ def main(argv=None) -> dict:
     )
 
     started = time.perf_counter()
-    mcmc = run_grid_walk(
-        environment.mdp,
-        demonstrations,
-        seed=options.seed,
-        num_samples=STEPS,
-        beta=BETA,
-        flip_ratio=FLIP_RATIO,
-        step_size=STEP_SIZE,
-    )
+    mcmc = sample(options, environment, demonstrations)
     mcmc.get_samples()["penalty"].block_until_ready()
     sampling_seconds = time.perf_counter() - started
 
@@ -87,11 +124,12 @@ def main(argv=None) -> dict:
     top_mask = top_m_constraints(posterior_mean, int(truth.sum()))
 
     figure = figure1(posterior_mean, environment, demonstrations)
+    how = "gibbs, 4 chains x 800 sweeps, Beta(1, 9)" if options.default else f"Grid Walk {STEPS} steps"
     figure.suptitle(
-        f"BICRL, {N_TRAJECTORIES} Boltzmann demonstrations (beta {BETA:g}), Grid Walk {STEPS} steps: "
+        f"BICRL, {N_TRAJECTORIES} Boltzmann demonstrations (beta {BETA:g}), {how}: "
         f"E[penalty] = {posterior_mean_penalty(tree):.2f} (true {environment.true_penalty:g})"
     )
-    png = atomic_write(options.out / "figure1.png", lambda temporary: figure.savefig(temporary, dpi=120))
+    png = atomic_write(options.out / f"{name}.png", lambda temporary: figure.savefig(temporary, dpi=120))
 
     numbers = {
         "setting": {
@@ -119,11 +157,24 @@ def main(argv=None) -> dict:
         "posterior_mean_map": np.asarray(posterior_mean).reshape(environment.grid_shape).round(3).tolist(),
         "sampling_seconds_including_compilation": sampling_seconds,
     }
+    if options.default:
+        from bicrl.analysis.convergence import convergence
+
+        verdict = convergence(tree)
+        numbers["setting"] |= {
+            "chains": DEFAULT_CHAINS,
+            "sampler": "gibbs (library defaults)",
+            "priors": "penalty Uniform(-30, 0), constraints Beta(1, 9)",
+            "init": "prior",
+        }
+        for key in ("steps", "flip_ratio", "step_size"):
+            numbers["setting"].pop(key)
+        numbers["convergence"] = verdict.as_attributes()
     atomic_write(
-        options.out / "figure1.json", lambda temporary: temporary.write_text(json.dumps(numbers, indent=2) + "\n")
+        options.out / f"{name}.json", lambda temporary: temporary.write_text(json.dumps(numbers, indent=2) + "\n")
     )
     print(json.dumps({key: numbers[key] for key in ("penalty", "map", "top_6_by_posterior_mean")}, indent=2))
-    print(f"Wrote {png} and {options.out / 'figure1.json'} ({sampling_seconds:.1f} s sampling)")
+    print(f"Wrote {png} and {options.out / (name + '.json')} ({sampling_seconds:.1f} s sampling)")
     return numbers
 
 
