@@ -74,11 +74,15 @@ def _assert_same_posterior(path, reference):
         np.testing.assert_array_equal(ours["sample_stats"][name].values, theirs["sample_stats"][name].values)
 
 
-# The child pauses after its n-th checkpoint report, so that the signal sent on reading the
-# report reaches a run that is still going: on a loaded machine the reader can lag by more
-# than the whole rest of a run this small, which then finished first and exited 0.
+# The child pauses after its n-th checkpoint report, so that the signal sent on reading that
+# report reaches a run that is still going, however far the reader lags behind (the rest of a
+# run this small takes milliseconds).
 _PAUSING_CLI = """
-import sys, time
+import signal, sys, time
+
+# A process started in the background by a non-interactive shell inherits SIGINT ignored, and
+# Python then installs no KeyboardInterrupt handler: the test's Ctrl-C must reach the run anyway.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 class PauseAfterCheckpointReports:
     # print() writes the message, then the line end: the pause follows the line end of a report.
