@@ -136,8 +136,11 @@ def _seconds_per_iteration(mcmc, mdp, demonstrations, vectorized, iterations, be
     def step(state):
         return sampler.sample(state, args, kwargs)
 
-    if not vectorized and mcmc.num_chains > 1:
-        step = jax.vmap(step)  # as chain_method=jax.vmap runs the chains
+    # The kernel holds one chain when the run mapped it (jax.vmap) or dispatched each chain by
+    # itself ("parallel", the CPU's way for self-batching kernels): vmap it over the chains.
+    one_chain_kernel = not vectorized or getattr(mcmc, "chain_method", None) == "parallel"
+    if one_chain_kernel and mcmc.num_chains > 1:
+        step = jax.vmap(step)
     loop = jax.jit(lambda state: jax.lax.fori_loop(0, iterations, lambda i, state: step(state), state))
     jax.block_until_ready(loop(mcmc.last_state))  # compiles
     started = time.perf_counter()
