@@ -127,10 +127,13 @@ def _seconds_per_iteration(mcmc, mdp, demonstrations, vectorized, iterations, be
     import jax
 
     from bicrl.model.demonstrations import validate_demonstrations
+    from bicrl.model.likelihood import pair_counts
     from bicrl.samplers.run import model_keyword_arguments
 
     sampler = mcmc.sampler
-    args = (mdp, validate_demonstrations(demonstrations, mdp))
+    # The model arguments the run had (run_kernel passes the pair counts), so that the timed step is the run's.
+    counted = pair_counts(validate_demonstrations(demonstrations, mdp), mdp.n_states, mdp.n_actions, mdp.rewards.dtype)
+    args = (mdp, counted)
     kwargs = model_keyword_arguments(beta, penalty_prior, constraint_prior)
 
     def step(state):

@@ -44,6 +44,9 @@ CASES = {
     "multiflip": ("multiflip", 25, 0, None),
 }
 
+# Kernels whose recorded path is their chains batched in one program (chain_method="vectorized").
+_BATCHED = {"gridwalk", "informed", "tempered", "multiflip"}
+
 # Recorded on the unmodified kernels (commit c7ef2eb).
 EXPECTED = {
     "gridwalk": {
@@ -159,8 +162,6 @@ def _hashes(case: str, problem) -> dict:
     hashes["last_state"] = state.hexdigest()
     return hashes
 
-
-_BATCHED = {"gridwalk", "informed", "tempered", "multiflip"}
 
 # Compiling NUTS / HMC through value iteration's implicit derivative takes about a minute
 # per kernel here, so the two HMC cases run with the slow tests (only their MAP tracker is
