@@ -24,6 +24,7 @@ __all__ = [
     "mdp_from_dense",
     "mdp_from_successors",
     "dense_transitions",
+    "sibling_states",
     "validate_value_scale",
 ]
 
@@ -224,3 +225,46 @@ def dense_transitions(mdp: TabularMDP) -> np.ndarray:
     for k in range(next_state.shape[-1]):
         np.add.at(dense, (s_index, a_index, next_state[..., k]), prob[..., k])
     return dense
+
+
+def sibling_states(next_state, prob) -> tuple[np.ndarray, np.ndarray]:
+    """Every state's siblings: the other states that share a predecessor with it.
+
+    ``j`` is a sibling of ``k`` when some state ``s`` reaches both with positive
+    probability (under any actions; ``s`` itself counts when an action can keep it there).
+
+    Parameters
+    ----------
+    next_state : array, shape (S, A, K)
+        Successor ids.
+    prob : array, shape (S, A, K)
+        Their probabilities.
+
+    Returns
+    -------
+    partners : ndarray of int32, shape (S, D)
+        ``partners[k, :degree[k]]`` are the siblings of ``k`` in increasing order; the rest
+        of the row is padding (``k`` itself). ``D`` is the largest degree, at least 1.
+    degree : ndarray of int32, shape (S,)
+    """
+    next_state, prob = np.asarray(next_state), np.asarray(prob)
+    n_states = next_state.shape[0]
+    # Each state's successors, a row each (-1 where an entry has probability 0 or repeats one).
+    successors = np.sort(np.where(prob > 0, next_state, -1).reshape(n_states, -1), axis=1)
+    successors[:, 1:][successors[:, 1:] == successors[:, :-1]] = -1
+    successors = np.sort(successors, axis=1)  # the -1s first: drop the columns that hold only them
+    successors = successors[:, np.any(successors >= 0, axis=0)]
+    # Every ordered pair of distinct successors of one state, once (vectorised: a grid's
+    # million states give tens of millions of pairs, too many for a Python loop).
+    first = np.repeat(successors, successors.shape[1], axis=1).ravel()
+    second = np.tile(successors, (1, successors.shape[1])).ravel()
+    keep = (first >= 0) & (second >= 0) & (first != second)
+    pairs = np.sort(first[keep].astype(np.int64) * n_states + second[keep])
+    pairs = pairs[np.concatenate([[True], pairs[1:] != pairs[:-1]])]  # np.unique's hashing is ~50x slower here
+    state, sibling = np.divmod(pairs, n_states)
+    degree = np.bincount(state, minlength=n_states).astype(np.int32)
+    partners = np.tile(np.arange(n_states, dtype=np.int32)[:, None], (1, max(int(degree.max(initial=0)), 1)))
+    # The pairs are sorted by state, then sibling: a pair's slot is its rank within its state.
+    group_start = np.concatenate([[0], np.cumsum(degree)[:-1]])
+    partners[state, np.arange(len(pairs)) - group_start[state]] = sibling
+    return partners, degree

@@ -13,7 +13,17 @@ One step of :class:`GibbsSweep` is a sweep:
    Rao-Blackwellised estimate of the marginal, whose diagnostics are defined even for a
    bit the data pin to one value (such a bit never moves, but its conditional was
    evaluated at every draw of everything else).
-3. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
+3. **Pairs.** ``pair_moves`` visits (default one per bit, in a fresh random order) each
+   offer to flip a bit together with a *sibling*: a state that shares a predecessor with
+   it (both are successors of one state under some actions, :func:`sibling_states`),
+   drawn uniformly from the bit's siblings. An answer at a state depends on the rewards
+   of its successors, so siblings are what the data couple: when both successors of a
+   start state are constrained, "both on" and "both off" explain its answers alike and
+   "one on" does not, and single flips cannot cross between the two (measured: chains
+   stuck for 800 sweeps in either). The proposal is symmetric (the visited bit's position
+   in the scan does not depend on the state, and its partner is drawn from a fixed list),
+   so the plain Metropolis ratio applies.
+4. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
    likelihood ``l_j`` is evaluated at the midpoints (in prior quantile) of ``K`` cells of
    equal prior mass, one solve each, warm-started from the previous sweep's grid.
    The proposal density ``q(r) ∝ prior(r) exp(l_j(r))`` (``j(r)`` the cell of ``r``) is
@@ -26,9 +36,21 @@ One step of :class:`GibbsSweep` is a sweep:
    It is near 1 wherever the likelihood is flat within a cell, and it crosses the whole
    support in one move, however far apart the conditional's modes are. The grid is fixed
    given the bits, so ``penalty_moves`` draws from it cost one solve each.
+5. **Joint moves.** ``joint_moves`` times (default 4) a bit ``k`` drawn uniformly is
+   flipped *and* the penalty redrawn from the grid built at the flipped bits (``K`` more
+   solves, warm-started from the current grid), in one Metropolis-Hastings move:
+
+       log alpha = log prior(C') - log prior(C) + [l(C', r') - l'_j(r')] - [l(C, r) - l_j(r)]
+                   + logsumexp(l') - logsumexp(l),
+
+   ``l`` and ``l'`` the grids at ``C`` and ``C' = flip_k C``. Up to the error within a
+   cell this is the ratio of the two bit vectors' likelihoods with the penalty integrated
+   out: a bit whose flip only pays once the penalty moves too (a state the demonstrations
+   cross, kept on by a mild penalty that it itself holds there) can flip.
 
 Penalty priors without ``cdf``/``icdf`` get Gaussian random-walk moves with prior jumps
-instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5).
+instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), and no
+joint moves.
 
 A NaN log joint (value iteration did not converge) is never accepted, and a NaN grid
 entry gets zero proposal weight.
@@ -43,11 +65,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
+from bicrl.model.mdp import sibling_states
+from bicrl.samplers import penalty_grid
 from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty
 from bicrl.samplers.metropolis import MapEstimate, metropolis_accept, running_mean, select, update_map
 
-__all__ = ["GibbsSweep", "GibbsState", "penalty_cells", "validate_grid_size"]
+__all__ = ["GibbsSweep", "GibbsState"]
 
 
 class GibbsState(NamedTuple):
@@ -62,6 +86,8 @@ class GibbsState(NamedTuple):
     accept_prob: jnp.ndarray
     mean_accept_prob: jnp.ndarray
     flip_rate: jnp.ndarray
+    pair_flip_rate: jnp.ndarray
+    joint_flip_rate: jnp.ndarray
     penalty_accept_prob: jnp.ndarray
     map_estimate: MapEstimate
     rng_key: jnp.ndarray
@@ -81,55 +107,46 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
    last sweep (the Rao-Blackwellised marginal is its mean over draws).
  - **accept_prob** - mean acceptance probability of the last sweep's moves (bits and penalty).
  - **mean_accept_prob** - running mean of ``accept_prob``.
- - **flip_rate** - fraction of bits flipped in the last sweep.
+ - **flip_rate** - fraction of single-bit visits of the last sweep that flipped their bit.
+ - **pair_flip_rate** - fraction of pair visits of the last sweep that flipped their pair.
+ - **joint_flip_rate** - fraction of joint moves of the last sweep that were taken.
  - **penalty_accept_prob** - mean acceptance probability of the last sweep's penalty moves.
  - **map_estimate** - the highest log-joint state seen at the end of a sweep.
  - **rng_key** - the key of the next sweep.
 """
 
 
-def validate_grid_size(grid_size) -> int:
-    """Check the number of penalty cells; return it as an int.
+class _SweepCounts(NamedTuple):
+    """What a sweep tallies as it goes, per chain: the bits' conditionals and the moves taken."""
+
+    conditional: jnp.ndarray
+    flips: jnp.ndarray
+    pair_flips: jnp.ndarray
+    joint_flips: jnp.ndarray
+    bit_accept: jnp.ndarray
+    penalty_accept: jnp.ndarray
+
+
+def _count(value, name: str, minimum: int) -> int:
+    """``value`` as an int if it is an integer >= ``minimum``, else a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def validate_pair_moves(pair_moves) -> int | None:
+    """Check the number of pair visits per sweep (``None``: one per bit); return it.
 
     Raises
     ------
     ValueError
-        Unless it is an integer >= 2.
+        Unless it is ``None`` or an integer >= 0.
     """
-    if isinstance(grid_size, bool) or not isinstance(grid_size, (int, np.integer)) or grid_size < 2:
-        raise ValueError(f"grid_size must be an integer >= 2, got {grid_size!r}")
-    return int(grid_size)
-
-
-def _has_quantiles(prior) -> bool:
-    """Whether ``prior`` has a working ``cdf`` and ``icdf`` (checked on the host)."""
-    try:
-        # Eager even inside the kernel's jitted init: the answer picks the program.
-        with jax.ensure_compile_time_eval():
-            middle = prior.icdf(jnp.asarray(0.5))
-            back = prior.cdf(middle)
-    except (NotImplementedError, AttributeError, TypeError, ValueError):
-        return False
-    return bool(np.isfinite(np.asarray(middle)) and abs(float(back) - 0.5) < 1e-3)
-
-
-def penalty_cells(prior, grid_size: int, dtype):
-    """Midpoints, in prior quantile, of ``grid_size`` cells of equal prior mass.
-
-    Parameters
-    ----------
-    prior : numpyro Distribution
-        With ``icdf``.
-    grid_size : int
-    dtype : floating dtype
-
-    Returns
-    -------
-    Array, shape (grid_size,)
-        ``icdf((j + 1/2) / grid_size)``.
-    """
-    quantiles = (jnp.arange(grid_size, dtype=dtype) + 0.5) / grid_size
-    return jnp.asarray(prior.icdf(quantiles), dtype)
+    if pair_moves is None:
+        return None
+    if isinstance(pair_moves, bool) or not isinstance(pair_moves, (int, np.integer)) or pair_moves < 0:
+        raise ValueError(f"pair_moves must be None or an integer >= 0, got {pair_moves!r}")
+    return int(pair_moves)
 
 
 class GibbsSweep(ChainBatchedKernel):
@@ -144,12 +161,19 @@ class GibbsSweep(ChainBatchedKernel):
         Cells of the penalty's conditional proposal (>= 2). Default 16.
     penalty_moves : int
         Independence Metropolis-Hastings penalty draws per sweep from one grid (>= 1). Default 4.
+    pair_moves : int or None
+        Visits per sweep that flip a bit and a sibling together (>= 0; 0 turns them off).
+        Default ``None``: one per bit.
+    joint_moves : int
+        Moves per sweep that flip one bit (drawn uniformly) and redraw the penalty from its
+        grid at the flipped bits, together (>= 0; 0 turns them off; each costs
+        ``grid_size + 1`` solves). Default 4.
     init : {"all_off", "prior"}
         How to start a chain without explicit ``init_params``. Default ``"prior"``: chains
         start overdispersed, so that their disagreement can show.
     anneal : float
         Share in [0, 1] of the warm-up spent annealing the likelihood (see :meth:`_temperature`).
-        Default 0.5.
+        Default 0.75.
     walk_step_size : float
         Standard deviation of the random-walk penalty move, used only for penalty priors
         without ``cdf``/``icdf`` (the command line has no flag for it).
@@ -165,16 +189,18 @@ class GibbsSweep(ChainBatchedKernel):
         model=bicrl_model,
         grid_size: int = 16,
         penalty_moves: int = 4,
+        pair_moves: int | None = None,
+        joint_moves: int = 4,
         init: str = "prior",
-        anneal: float = 0.5,
+        anneal: float = 0.75,
         walk_step_size: float = 1.0,
     ):
         # flip_ratio is Grid Walk's: a sweep visits every bit, so it keeps the frame's default unused.
         self._configure(model, step_size=walk_step_size, init=init)
-        self.grid_size = validate_grid_size(grid_size)
-        if isinstance(penalty_moves, bool) or not isinstance(penalty_moves, (int, np.integer)) or penalty_moves < 1:
-            raise ValueError(f"penalty_moves must be an integer >= 1, got {penalty_moves!r}")
-        self.penalty_moves = int(penalty_moves)
+        self.grid_size = penalty_grid.validate_grid_size(grid_size)
+        self.penalty_moves = _count(penalty_moves, "penalty_moves", 1)
+        self.pair_moves = validate_pair_moves(pair_moves)
+        self.joint_moves = _count(joint_moves, "joint_moves", 0)
         anneal = float(anneal)
         if not 0.0 <= anneal <= 1.0:  # also refuses nan
             raise ValueError(f"anneal must lie in [0, 1], got {anneal}")
@@ -190,7 +216,7 @@ class GibbsSweep(ChainBatchedKernel):
 
     def _uses_grid(self) -> bool:
         if self._use_grid is None:
-            self._use_grid = _has_quantiles(self._penalty_prior)
+            self._use_grid = penalty_grid.has_quantiles(self._penalty_prior)
         return self._use_grid
 
     # ------------------------------------------------------------------ init
@@ -218,6 +244,8 @@ class GibbsSweep(ChainBatchedKernel):
             accept_prob=zero,
             mean_accept_prob=zero,
             flip_rate=zero,
+            pair_flip_rate=zero,
+            joint_flip_rate=zero,
             penalty_accept_prob=zero,
             map_estimate=MapEstimate(z, -log_joint),
             rng_key=key_state,
@@ -228,45 +256,95 @@ class GibbsSweep(ChainBatchedKernel):
     def _sample_chains(self, states, model_args, model_kwargs):
         """One sweep of every chain (leading chain dim).
 
-        The sweep is one ``lax.scan`` over its moves (the shared-probability draw, S bit
-        visits, K grid points, ``penalty_moves`` penalty draws), each evaluating one point
-        per chain: one value-iteration loop in the compiled program instead of one per
-        kind of move (each costs seconds of compilation).
+        The sweep is one ``lax.scan`` over its moves, each evaluating one point per chain:
+        the shared-probability draw, S bit visits, the pair visits, K grid points,
+        ``penalty_moves`` penalty draws, then each joint move's K grid points and its
+        proposal. One value-iteration loop in the compiled program instead of one per kind
+        of move (each costs seconds of compilation).
         """
         n_chains, n_states = states.z[CONSTRAINTS_SITE].shape
         dtype = states.value_function.dtype
         use_grid = self._uses_grid()
         n_grid = self.grid_size if use_grid else 0
         n_probability = int(self._beta_prior is not None)
-        n_moves = n_probability + n_states + n_grid + self.penalty_moves
+        n_pairs = n_states if self.pair_moves is None else self.pair_moves
+        n_joint = self.joint_moves if use_grid else 0
+        # Where each kind of move starts in the scan.
+        start_bits = n_probability
+        start_pairs = start_bits + n_states
+        start_grid = start_pairs + n_pairs
+        start_penalty = start_grid + n_grid
+        start_joint = start_penalty + self.penalty_moves
+        n_moves = start_joint + n_joint * (n_grid + 1)
         keys = jax.vmap(lambda key: jax.random.split(key, 3), out_axes=1)(states.rng_key)
         key_order, key_moves, key_next = keys
         order = jax.vmap(lambda key: jax.random.permutation(key, n_states))(key_order)
+        # Keys folded from the bits' key, which keeps the bits' order as it was.
+        pair_order = jax.vmap(lambda key: jax.random.permutation(jax.random.fold_in(key, 1), n_states))(key_order)
+        joint_sites = jax.vmap(
+            lambda key: jax.random.randint(jax.random.fold_in(key, 2), (max(n_joint, 1),), 0, n_states)
+        )(key_order)
+        partners, degree = self._siblings(model_args, model_kwargs, n_states)
         move_keys = jax.vmap(lambda key: jax.random.split(key, n_moves), out_axes=1)(key_moves)
         chains = jnp.arange(n_chains)
-        midpoints = penalty_cells(self._penalty_prior, n_grid, dtype) if use_grid else jnp.zeros((0,), dtype)
-        grid_log_likelihood0 = jnp.full((n_chains, n_grid), -jnp.inf, dtype)
+        midpoints = (
+            penalty_grid.penalty_cells(self._penalty_prior, n_grid, dtype) if use_grid else jnp.zeros((0,), dtype)
+        )
         temperature = self._temperature(states.i, dtype)
 
+        def flip(constraints, site):
+            return constraints.at[chains, site].set(1 - constraints[chains, site])
+
+        def cell_of(penalty):
+            return penalty_grid.grid_cell(self._penalty_prior, penalty, n_grid, dtype)
+
+        def draw_from_grid(key_cell, key_within, grid_ll):
+            return jax.vmap(lambda kc, kw, ll: penalty_grid.draw_from_grid(kc, kw, ll, self._penalty_prior, dtype))(
+                key_cell, key_within, temperature[:, None] * grid_ll
+            )
+
+        def log_grid_density(cell, grid_ll):
+            return jax.vmap(penalty_grid.log_grid_density)(temperature[:, None] * grid_ll, cell)
+
         def move(carry, inputs):
-            z, log_prior, log_likelihood, values, grid_ll, grid_values, conditional, flips, bit_acc, pen_acc = carry
+            z, log_prior, log_likelihood, values, grid, joint_grid, stats = carry
+            grid_ll, grid_values = grid
+            joint_ll, joint_values = joint_grid
             t, key = inputs
             key_draw, key_within, key_accept = jax.vmap(lambda k: jax.random.split(k, 3), out_axes=1)(key)
-            bit_index = t - n_probability
-            grid_index = jnp.clip(bit_index - n_states, 0, max(n_grid - 1, 0))
-            is_probability = t < n_probability
-            is_bit = (bit_index >= 0) & (bit_index < n_states)
-            is_grid = (bit_index >= n_states) & (bit_index < n_states + n_grid)
-            is_penalty = bit_index >= n_states + n_grid
+            is_probability = t < start_bits
+            is_bit = (t >= start_bits) & (t < start_pairs)
+            is_pair = (t >= start_pairs) & (t < start_grid)
+            is_grid = (t >= start_grid) & (t < start_penalty)
+            is_penalty = (t >= start_penalty) & (t < start_joint)
+            joint_offset = jnp.maximum(t - start_joint, 0)
+            is_joint_grid = (t >= start_joint) & (joint_offset % (n_grid + 1) < n_grid)
+            is_joint = (t >= start_joint) & (joint_offset % (n_grid + 1) == n_grid)
+            grid_index = jnp.where(is_grid, t - start_grid, joint_offset % (n_grid + 1))
+            grid_index = jnp.clip(grid_index, 0, max(n_grid - 1, 0))
 
             # Proposals of every kind (cheap); the move's kind picks one.
             constraints = z[CONSTRAINTS_SITE]
-            site = order[chains, jnp.clip(bit_index, 0, n_states - 1)]
+            site = order[chains, jnp.clip(t - start_bits, 0, n_states - 1)]
             current_bit = constraints[chains, site]
-            flipped = constraints.at[chains, site].set(1 - current_bit)
-            proposal = {**z, CONSTRAINTS_SITE: jnp.where(is_bit, flipped, constraints)}
+            pair_site = pair_order[chains, jnp.clip(t - start_pairs, 0, max(n_pairs - 1, 0)) % n_states]
+            pair_degree = degree[pair_site]
+            partner_slot = jax.vmap(lambda k, d: jax.random.randint(k, (), 0, jnp.maximum(d, 1)))(
+                key_within, pair_degree
+            )
+            if partners is None:  # every other state: the slot counts on from the site
+                partner = (pair_site + 1 + partner_slot) % n_states
+            else:
+                partner = partners[pair_site, partner_slot]
+            pair_flipped = flip(flip(constraints, pair_site), partner)
+            joint_site = joint_sites[chains, jnp.clip(joint_offset // (n_grid + 1), 0, max(n_joint - 1, 0))]
+            joint_flipped = flip(constraints, joint_site)
+            proposed = jnp.where(is_bit, flip(constraints, site), constraints)
+            proposed = jnp.where(is_pair, pair_flipped, proposed)
+            proposed = jnp.where(is_joint_grid | is_joint, joint_flipped, proposed)
+            proposal = {**z, CONSTRAINTS_SITE: proposed}
             warm = values
-            penalty_correction = jnp.zeros(n_chains, dtype)
+            correction = jnp.zeros(n_chains, dtype)
             # The move's kind is the same for every chain (t is not batched), so lax.cond runs
             # only the proposal it needs: the Beta draw's rejection loop and the penalty's
             # icdf in every bit visit cost a third of a sweep.
@@ -280,97 +358,99 @@ class GibbsSweep(ChainBatchedKernel):
                 )
             if use_grid:
 
-                def grid_proposal():
-                    cell = jax.vmap(jax.random.categorical)(key_draw, temperature[:, None] * grid_ll)
-                    within = jax.vmap(lambda k: jax.random.uniform(k, (), dtype))(key_within)
-                    tiny, top = jnp.finfo(dtype).tiny, 1.0 - jnp.finfo(dtype).epsneg
-                    quantile = jnp.clip((cell + within) / n_grid, tiny, top)
-                    drawn_penalty = jnp.asarray(self._penalty_prior.icdf(quantile), dtype)
-                    current_quantile = jnp.asarray(self._penalty_prior.cdf(z[PENALTY_SITE]), dtype)
-                    current_cell = jnp.clip(jnp.floor(current_quantile * n_grid).astype(jnp.int32), 0, n_grid - 1)
-                    # log q(r) - log q(r') for q(r) ∝ prior(r) exp(t l_j(r)); with the target's prior ratio
-                    # (in log_ratio below) the prior cancels: only the likelihood's error within a cell is left.
+                def penalty_proposal():
+                    # Independence MH from the grid at the current bits (penalty moves), or from the
+                    # grid at the flipped bits (joint moves). With the target's prior ratio (in
+                    # log_ratio below) the prior of r cancels: what is left is the likelihood's error
+                    # within a cell, and for a joint move the ratio of the two grids' normalisers.
+                    proposal_ll = jnp.where(is_joint, joint_ll, grid_ll)
+                    drawn, cell = draw_from_grid(key_draw, key_within, proposal_ll)
                     penalty_prior_ratio = self._penalty_prior.log_prob(z[PENALTY_SITE]) - self._penalty_prior.log_prob(
-                        drawn_penalty
+                        drawn
                     )
-                    correction = temperature * (grid_ll[chains, current_cell] - grid_ll[chains, cell]) + jnp.asarray(
-                        penalty_prior_ratio, dtype
-                    )
-                    return drawn_penalty, jnp.asarray(correction, dtype), cell.astype(jnp.int32)
+                    log_correction = log_grid_density(cell_of(z[PENALTY_SITE]), grid_ll)
+                    log_correction = log_correction - log_grid_density(cell, proposal_ll)
+                    warm_start = jnp.where(is_joint, joint_values[chains, cell], grid_values[chains, cell])
+                    return drawn, jnp.asarray(log_correction + penalty_prior_ratio, dtype), warm_start
 
                 def no_proposal():
-                    return z[PENALTY_SITE], jnp.zeros(n_chains, dtype), jnp.zeros(n_chains, jnp.int32)
+                    return z[PENALTY_SITE], jnp.zeros(n_chains, dtype), values
 
-                drawn_penalty, penalty_correction, cell = jax.lax.cond(is_penalty, grid_proposal, no_proposal)
-                penalty = jnp.where(
-                    is_grid, midpoints[grid_index], jnp.where(is_penalty, drawn_penalty, z[PENALTY_SITE])
+                drawn_penalty, correction, drawn_warm = jax.lax.cond(
+                    is_penalty | is_joint, penalty_proposal, no_proposal
                 )
+                at_grid_point = is_grid | is_joint_grid
+                penalty = jnp.where(at_grid_point, midpoints[grid_index], drawn_penalty)
                 warm = jnp.where(
-                    is_grid, grid_values[:, grid_index], jnp.where(is_penalty, grid_values[chains, cell], values)
+                    is_grid,
+                    grid_values[:, grid_index],
+                    jnp.where(is_joint_grid, grid_values[:, grid_index], drawn_warm),
                 )
             else:
                 walked, correction = jax.vmap(
                     lambda k, p: propose_penalty(k, p, self.step_size, 0.5, self._penalty_prior)
                 )(key_draw, z[PENALTY_SITE])
                 penalty = jnp.where(is_penalty, walked, z[PENALTY_SITE])
-                penalty_correction = correction
             proposal[PENALTY_SITE] = penalty
 
             parts = self._evaluate_one_per_chain(proposal, warm, model_args, model_kwargs)
             new_log_prior, new_log_likelihood, new_values = parts.log_prior, parts.log_likelihood, parts.value_function
+            moves_penalty = is_penalty | is_joint
             log_ratio = new_log_prior - log_prior + temperature * (new_log_likelihood - log_likelihood)
-            log_ratio = jnp.where(is_penalty, log_ratio + penalty_correction, log_ratio)
-            log_ratio = jnp.where(is_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)
+            log_ratio = jnp.where(moves_penalty, log_ratio + correction, log_ratio)
+            log_ratio = jnp.where(moves_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)
             log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
             # The conjugate draw is a Gibbs step: always taken (its likelihood is unchanged).
             log_ratio = jnp.where(is_probability, jnp.inf, log_ratio)
-            log_ratio = jnp.where(is_grid, -jnp.inf, log_ratio)
+            log_ratio = jnp.where(is_grid | is_joint_grid, -jnp.inf, log_ratio)
+            # A state without siblings has no pair move.
+            log_ratio = jnp.where(is_pair & (pair_degree == 0), -jnp.inf, log_ratio)
             _, accept_prob, accept = jax.vmap(lambda k, r: metropolis_accept(k, r, dtype))(key_accept, log_ratio)
 
             # P(C_k = 1 | rest) = sigmoid(log pi(C_k = 1) - log pi(C_k = 0)), from the bit's visit.
+            conditional = stats.conditional
             log_odds_on = jnp.where(current_bit == 1, -log_ratio, log_ratio)
             conditional = jnp.where(is_bit, conditional.at[chains, site].set(jax.nn.sigmoid(log_odds_on)), conditional)
             if use_grid:
-                grid_ll = jnp.where(
-                    is_grid,
-                    grid_ll.at[:, grid_index].set(
-                        jnp.where(jnp.isnan(new_log_likelihood), -jnp.inf, new_log_likelihood)
-                    ),
-                    grid_ll,
-                )
+                finite_ll = jnp.where(jnp.isnan(new_log_likelihood), -jnp.inf, new_log_likelihood)
+                grid_ll = jnp.where(is_grid, grid_ll.at[:, grid_index].set(finite_ll), grid_ll)
                 grid_values = jnp.where(is_grid, grid_values.at[:, grid_index].set(new_values), grid_values)
-            carry = (
-                *select(
-                    accept,
-                    (proposal, new_log_prior, new_log_likelihood, new_values),
-                    (z, log_prior, log_likelihood, values),
-                ),
-                grid_ll,
-                grid_values,
-                conditional,
-                flips + (is_bit & accept),
-                bit_acc + jnp.where(is_bit, accept_prob, 0.0),
-                pen_acc + jnp.where(is_penalty, accept_prob, 0.0),
+                joint_ll = jnp.where(is_joint_grid, joint_ll.at[:, grid_index].set(finite_ll), joint_ll)
+                joint_values = jnp.where(is_joint_grid, joint_values.at[:, grid_index].set(new_values), joint_values)
+                # An accepted joint move changes the bits: its grid becomes the current one.
+                taken = (is_joint & accept)[:, None]
+                grid_ll = jnp.where(taken, joint_ll, grid_ll)
+                grid_values = jnp.where(taken[..., None], joint_values, grid_values)
+            stats = _SweepCounts(
+                conditional=conditional,
+                flips=stats.flips + (is_bit & accept),
+                pair_flips=stats.pair_flips + (is_pair & accept),
+                joint_flips=stats.joint_flips + (is_joint & accept),
+                bit_accept=stats.bit_accept + jnp.where(is_bit | is_pair, accept_prob, 0.0),
+                penalty_accept=stats.penalty_accept + jnp.where(is_penalty, accept_prob, 0.0),
             )
-            return carry, None
+            current = select(
+                accept,
+                (proposal, new_log_prior, new_log_likelihood, new_values),
+                (z, log_prior, log_likelihood, values),
+            )
+            return (*current, (grid_ll, grid_values), (joint_ll, joint_values), stats), None
 
         zero = jnp.zeros(n_chains, dtype)
+        unset = jnp.full((n_chains, n_grid), -jnp.inf, dtype)
         carry = (
             states.z,
             states.log_prior,
             states.log_likelihood,
             states.value_function,
-            grid_log_likelihood0,
-            states.grid_values,
-            states.conditional_probability,
-            zero,
-            zero,
-            zero,
+            (unset, states.grid_values),
+            (unset, states.grid_values),
+            _SweepCounts(states.conditional_probability, zero, zero, zero, zero, zero),
         )
         carry, _ = jax.lax.scan(move, carry, (jnp.arange(n_moves), move_keys))
-        z, log_prior, log_likelihood, values, _, grid_values, conditional, flips, bit_acc, pen_acc = carry
+        z, log_prior, log_likelihood, values, (_, grid_values), _, stats = carry
         potential = -(log_prior + log_likelihood)
-        accept_prob = (bit_acc + pen_acc) / (n_states + self.penalty_moves)
+        accept_prob = (stats.bit_accept + stats.penalty_accept) / (n_states + n_pairs + self.penalty_moves)
         i = states.i + 1
         return GibbsState(
             i=i,
@@ -380,14 +460,29 @@ class GibbsSweep(ChainBatchedKernel):
             log_likelihood=log_likelihood,
             value_function=values,
             grid_values=grid_values,
-            conditional_probability=conditional,
+            conditional_probability=stats.conditional,
             accept_prob=accept_prob,
             mean_accept_prob=running_mean(states.mean_accept_prob, accept_prob, i),
-            flip_rate=flips / n_states,
-            penalty_accept_prob=pen_acc / self.penalty_moves,
+            flip_rate=stats.flips / n_states,
+            pair_flip_rate=stats.pair_flips / max(n_pairs, 1),
+            joint_flip_rate=stats.joint_flips / max(n_joint, 1),
+            penalty_accept_prob=stats.penalty_accept / self.penalty_moves,
             map_estimate=update_map(states.map_estimate, z, potential),
             rng_key=key_next,
         )
+
+    def _siblings(self, model_args, model_kwargs, n_states):
+        """``(partners, degree)`` of :func:`sibling_states` for the run's MDP, as constants.
+
+        The MDP of a run is a constant of the compiled sweep; a traced one (an MDP passed
+        as a jitted argument) gives every state every other state as partner instead, which
+        is valid but proposes mostly pairs the data do not couple.
+        """
+        mdp = model_args[0] if model_args else model_kwargs["mdp"]
+        if isinstance(mdp.next_state, jax.core.Tracer) or isinstance(mdp.prob, jax.core.Tracer):
+            return None, jnp.full(n_states, n_states - 1, jnp.int32)
+        partners, degree = sibling_states(mdp.next_state, mdp.prob)
+        return jnp.asarray(partners), jnp.asarray(degree)
 
     def _temperature(self, sweeps_done, dtype):
         """Likelihood temperature of the next sweep, shape (C,): 1 after the annealed warm-up.
@@ -405,4 +500,7 @@ class GibbsSweep(ChainBatchedKernel):
         return jnp.asarray(10.0, dtype) ** (-3.0 * (1.0 - progress))
 
     def get_diagnostics_str(self, state):
-        return f"flip rate {float(state.flip_rate):.2f}, penalty acc. {float(state.penalty_accept_prob):.2f}"
+        return (
+            f"flip rate {float(state.flip_rate):.2f}, pair flips {float(state.pair_flip_rate):.2f}, "
+            f"joint {float(state.joint_flip_rate):.2f}, penalty acc. {float(state.penalty_accept_prob):.2f}"
+        )

@@ -106,7 +106,7 @@ def _constructor_defaults(constructor: str) -> dict:
 
 KERNELS: dict[str, KernelSpec] = {
     "gibbs": KernelSpec(
-        summary="Metropolised Gibbs sweeps over every bit, griddy conditional draws of the penalty (the default)",
+        summary="Gibbs sweeps: every bit, sibling pairs, griddy penalty draws, joint bit+penalty moves (the default)",
         constructor="bicrl.samplers.gibbs:GibbsSweep",
         vectorized=True,
         default_warmup=200,
@@ -257,8 +257,9 @@ def log_likelihood_evaluations(
     """Value-iteration solves (log-likelihood evaluations) per iteration of the kernel.
 
     ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its ``n`` neighbours);
-    ``tempered`` one per replica; ``gibbs`` ``n`` bit visits, ``grid_size`` grid points and
-    ``penalty_moves`` penalty draws per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n``
+    ``tempered`` one per replica; ``gibbs`` ``n`` bit visits, ``pair_moves`` pair visits,
+    ``grid_size`` grid points, ``penalty_moves`` penalty draws and ``grid_size + 1`` per
+    joint move per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n``
     (the Gibbs sweep) plus the NUTS
     leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default) plus
     its leapfrog steps (a lower bound: a refracted bit update costs one more). With a Beta
@@ -273,7 +274,9 @@ def log_likelihood_evaluations(
     """
     settings = kernel_settings(name, **settings)
     if name == "gibbs":
-        return n_states + settings["grid_size"] + settings["penalty_moves"] + beta_prior
+        pairs = n_states if settings["pair_moves"] is None else settings["pair_moves"]
+        grid = settings["grid_size"]
+        return n_states + pairs + grid + settings["penalty_moves"] + settings["joint_moves"] * (grid + 1) + beta_prior
     if name == "gridwalk":
         return 1.0 + beta_prior
     if name in ("informed", "multiflip"):

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from bicrl.model import dense_transitions, mdp_from_dense, mdp_from_successors
+from bicrl.model import dense_transitions, gridworld, mdp_from_dense, mdp_from_successors
+from bicrl.model.mdp import sibling_states
 
 
 def _chain_dense():
@@ -68,3 +69,32 @@ def test_successor_validation():
         mdp_from_successors(next_state, np.ones((2, 1, 2)), [0.0, 0.0], [], 0.9)
     with pytest.raises(ValueError, match="next_state must have shape"):
         mdp_from_successors(np.zeros((2, 1)), np.ones((2, 1)), [0.0, 0.0], [], 0.9)
+
+
+def test_siblings_are_the_states_that_share_a_predecessor():
+    # 2 x 3, deterministic moves, walls keep the agent in place. State 0 (a corner) is
+    # reached from 0 (bumping), 1 and 3, whose successors are {0, 1, 3}, {0, 1, 2, 4} and
+    # {0, 3, 4}: its siblings are 1, 2, 3 and 4, never 5 (two steps away from every predecessor).
+    environment = gridworld(2, 3, goal=[(1, 2)], start=[(0, 0)], slip=0.0, gamma=0.9)
+    partners, degree = sibling_states(environment.mdp.next_state, environment.mdp.prob)
+    assert degree[0] == 4
+    np.testing.assert_array_equal(partners[0, :4], [1, 2, 3, 4])
+    assert partners.shape == (6, degree.max())
+    for state in range(6):
+        assert state not in partners[state, : degree[state]]
+        # The relation is symmetric.
+        for other in partners[state, : degree[state]]:
+            assert state in partners[other, : degree[other]]
+
+
+def test_siblings_of_a_large_grid_match_a_loop_over_its_states():
+    environment = gridworld(7, 9, goal=[(0, 0)], start=[(6, 8)], slip=0.1, gamma=0.9)
+    next_state, prob = np.asarray(environment.mdp.next_state), np.asarray(environment.mdp.prob)
+    expected = [set() for _ in range(environment.mdp.n_states)]
+    for state in range(environment.mdp.n_states):
+        successors = set(next_state[state][prob[state] > 0].tolist())
+        for k in successors:
+            expected[k] |= successors - {k}
+    partners, degree = sibling_states(next_state, prob)
+    for k, siblings in enumerate(expected):
+        assert set(partners[k, : degree[k]].tolist()) == siblings

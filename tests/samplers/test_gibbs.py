@@ -7,7 +7,9 @@ import pytest
 
 from bicrl.analysis.exact import exact_posterior
 from bicrl.model import gridworld, simulate_boltzmann_demonstrations
-from bicrl.samplers.gibbs import GibbsSweep, penalty_cells
+from bicrl.model.mdp import sibling_states
+from bicrl.samplers.gibbs import GibbsSweep
+from bicrl.samplers.penalty_grid import penalty_cells
 from bicrl.samplers.registry import run_sampler
 
 
@@ -17,6 +19,10 @@ from bicrl.samplers.registry import run_sampler
         ({"grid_size": 1}, "grid_size must be an integer >= 2"),
         ({"grid_size": 2.5}, "grid_size must be an integer >= 2"),
         ({"penalty_moves": 0}, "penalty_moves must be an integer >= 1"),
+        ({"pair_moves": -1}, "pair_moves must be None or an integer >= 0"),
+        ({"pair_moves": 1.5}, "pair_moves must be None or an integer >= 0"),
+        ({"pair_moves": True}, "pair_moves must be None or an integer >= 0"),
+        ({"joint_moves": -1}, "joint_moves must be an integer >= 0"),
         ({"anneal": 1.5}, "anneal must lie in [0, 1]"),
         ({"anneal": float("nan")}, "anneal must lie in [0, 1]"),
         ({"init": "random"}, "init must be one of"),
@@ -65,7 +71,7 @@ def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
 def test_a_prior_without_quantiles_falls_back_to_random_walk_moves(monkeypatch):
     environment, demonstrations = _problem()
     # Every penalty prior NumPyro offers with support <= 0 has an icdf; pretend this one has none.
-    monkeypatch.setattr("bicrl.samplers.gibbs._has_quantiles", lambda prior: False)
+    monkeypatch.setattr("bicrl.samplers.penalty_grid.has_quantiles", lambda prior: False)
     mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=30, num_warmup=5, num_chains=2)
     state = mcmc.last_state
     assert state.grid_values.shape[-2] == 0
@@ -103,3 +109,50 @@ def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, penalty_
         exact.constraint_marginals,
         mcse,
     )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("moves", "penalty_prior"),
+    [
+        # Each kind of move on its own beside the single flips (two per bit, so that it is tested hard).
+        ({"pair_moves": 12, "joint_moves": 0}, dist.Uniform(-20.0, 0.0)),
+        ({"pair_moves": 0, "joint_moves": 12}, dist.Uniform(-20.0, 0.0)),
+        # Not flat: in a joint move the penalty prior must cancel, the two grids' normalisers must not.
+        ({"pair_moves": 0, "joint_moves": 12}, dist.TruncatedNormal(-6.0, 4.0, high=0.0)),
+    ],
+)
+def test_pair_and_joint_moves_keep_the_exact_posterior(float64, moves, penalty_prior):
+    """The draws (not the conditionals): marginals, E[penalty] and a sibling pair's joint probability."""
+    environment, demonstrations = _problem()
+    priors = {"penalty_prior": penalty_prior, "constraint_prior": dist.Beta(1.0, 3.0)}
+    exact = exact_posterior(environment.mdp, demonstrations, beta=1.0, **priors)
+    mcmc = run_sampler(
+        "gibbs", environment.mdp, demonstrations, seed=3, num_samples=1000, num_chains=4, **moves, **priors
+    )
+    state = mcmc.last_state
+    rate = state.pair_flip_rate if moves["pair_moves"] else state.joint_flip_rate
+    assert float(np.mean(np.asarray(rate))) > 0.0
+    import arviz as az
+    import xarray as xr
+
+    samples = mcmc.get_samples(group_by_chain=True)
+    constraints = np.asarray(samples["constraints"], float)
+    partners, _ = sibling_states(environment.mdp.next_state, environment.mdp.prob)
+    first, second = 0, int(partners[0, 0])
+    both_on = constraints[..., first] * constraints[..., second]
+    on_in_both = (exact.configurations[:, first] == 1) & (exact.configurations[:, second] == 1)
+    exact_both_on = float(exact.configuration_probabilities[on_in_both].sum())
+    dataset = xr.Dataset(
+        {
+            "constraints": (("chain", "draw", "state"), constraints),
+            "penalty": (("chain", "draw"), np.asarray(samples["penalty"])),
+            "both_on": (("chain", "draw"), both_on),
+        }
+    )
+    mcse = az.mcse(dataset)
+    estimates = dataset.mean(("chain", "draw"))
+    marginal_error = np.abs(np.asarray(estimates["constraints"]) - exact.constraint_marginals)
+    assert np.all(marginal_error <= 4.0 * np.maximum(np.asarray(mcse["constraints"]), 1e-3)), marginal_error
+    assert abs(float(estimates["penalty"]) - exact.penalty_mean) <= 4.0 * float(mcse["penalty"])
+    assert abs(float(estimates["both_on"]) - exact_both_on) <= 4.0 * max(float(mcse["both_on"]), 1e-3)
