@@ -23,8 +23,8 @@ the file holds, and :mod:`bicrl.checkpoint_checks` checks the position, the draw
 state against the run about to resume.
 
 Loading needs no code object: the state's structure comes from a fresh ``init`` of the
-same kernel (see :meth:`bicrl.samplers.chunked.ChunkedMCMC.resume_from`), which checks
-every leaf's shape.
+same kernel (see :meth:`bicrl.samplers.chunked.ChunkedMCMC.resume_from`), against which
+:func:`bicrl.samplers.restore.restored_state` checks every leaf.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from bicrl.checkpoint_checks import ExpectedRun, validate_checkpoint
 from bicrl.io import atomic_write
 from bicrl.model.file_limits import check_declared_bytes, npy_header, open_input
 from bicrl.samplers.chunked import ChunkProgress, run_hooks
+from bicrl.samplers.restore import is_key
 
 __all__ = [
     "CHECKPOINT_SUFFIX",
@@ -82,10 +83,6 @@ def file_digest(path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def _is_key(leaf) -> bool:
-    return hasattr(leaf, "dtype") and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
 
 
 def _flatten_draws(draws: dict, prefix: str = "draws") -> dict:
@@ -136,7 +133,7 @@ def write_checkpoint(path, progress: ChunkProgress, identity: dict) -> Path:
         "state_paths": np.asarray(json.dumps([jax.tree_util.keystr(place) for place, _ in leaves_with_paths])),
     }
     for index, (_, leaf) in enumerate(leaves_with_paths):
-        if _is_key(leaf):
+        if is_key(leaf):
             arrays[f"state_key/{index}"] = np.asarray(jax.random.key_data(leaf))
         else:
             arrays[f"state/{index}"] = np.asarray(leaf)

@@ -10,7 +10,8 @@ from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
 from bicrl.model import bicrl_model, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
-from bicrl.samplers.chunked import ChunkedMCMC, _aligned_empty, _StatePacking
+from bicrl.samplers.chain_dispatch import StatePacking, aligned_empty
+from bicrl.samplers.chunked import ChunkedMCMC
 
 from ..conftest import true_constraint_vector
 
@@ -178,7 +179,7 @@ def test_state_packing_round_trip_is_exact_for_every_dtype():
         extra={"small": jnp.asarray([1, 200, 255], jnp.uint8), "rate": jnp.full((chains, 0), 1.0, jnp.float32)},
         key=keys,
     )
-    packing = _StatePacking.of(jax.tree.map(lambda leaf: leaf[0], state), chains)
+    packing = StatePacking.of(jax.tree.map(lambda leaf: leaf[0], state), chains)
     parts = packing.pack_chains(state)
     assert len(parts) == chains
     # One buffer per dtype: int32, float32, bool, uint8 and the keys' uint32 data.
@@ -202,7 +203,7 @@ def test_state_packing_round_trip_is_exact_for_every_dtype():
 @pytest.mark.parametrize("shape", [(3, 4000, 80), (1, 7), (2, 0, 5), (5, 3)])
 @pytest.mark.parametrize("dtype", [np.int32, np.float64, np.bool_, np.uint8])
 def test_aligned_empty(shape, dtype):
-    array = _aligned_empty(shape, dtype)
+    array = aligned_empty(shape, dtype)
     assert array.shape == shape and array.dtype == dtype
     assert array.size == 0 or array.ctypes.data % 64 == 0
     assert array.flags.c_contiguous and array.flags.writeable
