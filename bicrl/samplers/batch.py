@@ -11,11 +11,10 @@ key, data and start, a problem's draws are those of
 :func:`bicrl.samplers.run.run_grid_walk` (the same key handling and the same step).
 
 Two ways over the problems: ``method="map"`` (default) runs them one after another with
-``lax.map``; ``method="vmap"`` vectorises them. On CPU the map is the faster: a vmapped
-value iteration sweeps every member until the slowest converges (a warm-started solve
-after a penalty move takes many more sweeps than after a bit flip), and measured on the
-paper's 8 x 10 grid, 10 problems x 4000 steps took ~3.6 s mapped against ~14 s vmapped
-(one problem ~0.3 s). ``vmap`` is for accelerators, where width is cheap.
+``lax.map``; ``method="vmap"`` vectorises them. On CPU the map is the faster (figures in
+``benchmarks/README.md``): a vmapped value iteration sweeps every member until the
+slowest converges, and a warm-started solve after a penalty move takes many more sweeps
+than after a bit flip. ``vmap`` is for accelerators, where width is cheap.
 
 Padding
 -------

@@ -29,11 +29,10 @@ hierarchical ``Beta(a, b)`` constraint prior, every step first redraws
 product proposal that flips many bits per move, each with its scaled Gibbs probability.
 
 Cost: one batch of ``n + 1`` solves per step, all chains' batches flattened into one
-``vmap`` (a ``vmap`` nested in the chains' one is ten times slower on XLA's CPU). On a CPU
-the solves are compute-bound, so a step costs about ``n / 2`` Grid-Walk steps (42 on the
-paper's 8 x 10 grid, 2 cores; the batch runs until its slowest member converges); on an
-accelerator the batch is nearly free, which is where this kernel is meant to pay off (see
-``benchmarks/compare_kernels.py``).
+``vmap`` (a ``vmap`` nested in the chains' one is much slower on XLA's CPU). On a CPU the
+solves are compute-bound and the batch runs until its slowest member converges, so a step
+costs many Grid-Walk steps; on an accelerator the batch is nearly free, which is where this
+kernel is meant to pay off (figures: ``benchmarks/README.md``, ``benchmarks/compare_kernels.py``).
 
 The kernels cache the neighbours' *log-likelihoods*; their priors come from the closed
 form of a one-bit change of the plate of Bernoullis (:func:`~bicrl.samplers.density.bit_log_priors`),

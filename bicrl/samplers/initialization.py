@@ -6,7 +6,7 @@ Strategies
     Every constraint bit off, ``penalty`` (and ``constraint_probability``) drawn from
     the prior. The paper's random start traps single-site samplers on a ridge where the
     penalty sits near the nominal reward and dozens of bits are on (a flip then changes
-    nothing); measured at top-m TPR 0.63 against 0.88 from this start.
+    nothing), and costs accuracy (``benchmarks/README.md``).
 ``"prior"``
     All latent sites drawn from their priors (the paper's initialisation, up to the prior).
 """

@@ -24,9 +24,10 @@ The likelihood and the prior come separately from the unchanged model's trace
 function, so its solves are warm-started like Grid Walk's; all replicas of all chains are
 solved in one flat vmapped batch.
 
-This targets the ridge of ../shared/notes (a penalty near the nominal reward with many
-bits on), where a single-site kernel started from the prior stays for thousands of steps:
-at low temperature the bits and the penalty move freely, and swaps carry them up.
+This targets the ridge (a penalty near the nominal reward with many bits on, see
+:mod:`bicrl.samplers.initialization`), where a single-site kernel started from the prior
+stays for thousands of steps: at low temperature the bits and the penalty move freely, and
+swaps carry them up.
 """
 
 from __future__ import annotations
