@@ -51,7 +51,6 @@ __all__ = [
     "keys_from_seeds",
     "pad_demonstrations",
     "padding_log_likelihood",
-    "run_grid_walk_batch",
 ]
 
 BATCH_METHODS = ("map", "vmap")
@@ -379,67 +378,3 @@ def _check_finite_starts(potential_energy) -> None:
             f"init_params: the starting points of problems {bad} have zero posterior density or a NaN "
             "log joint; is the penalty inside its prior's support?"
         )
-
-
-def run_grid_walk_batch(
-    mdp: TabularMDP,
-    demonstrations: Sequence[Demonstrations],
-    *,
-    seeds,
-    num_samples: int = 4000,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
-    flip_ratio: float = 20.0,
-    step_size: float = 1.0,
-    init: str = "all_off",
-    rewards=None,
-    init_params: dict | None = None,
-    track_map: bool = False,
-    method: str = "map",
-) -> BatchRun:
-    """Sample B independent BICRL posteriors with one Grid-Walk chain each, in one compilation.
-
-    Problem ``b`` with ``seeds[b]`` gives the draws of ``run_grid_walk(mdp, demonstrations[b],
-    seed=seeds[b], num_samples=num_samples, ...)`` (one chain, no warm-up).
-
-    Parameters
-    ----------
-    mdp : TabularMDP
-    demonstrations : sequence of Demonstrations
-        One per problem; lengths may differ (see the module docstring on padding).
-    seeds : sequence of int
-        One per problem.
-    num_samples, beta, penalty_prior, constraint_prior, flip_ratio, step_size, init, track_map, method
-        As in :func:`grid_walk_batch_sampler`.
-    rewards : array_like, shape (B, S), optional
-        Per-problem nominal rewards (default ``mdp.rewards`` for all).
-    init_params : dict, optional
-        Starting values with a leading problem dim.
-
-    Returns
-    -------
-    BatchRun
-
-    Raises
-    ------
-    ValueError
-        Naming the argument, before anything is compiled.
-    """
-    sample = grid_walk_batch_sampler(
-        mdp,
-        num_samples=num_samples,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-        flip_ratio=flip_ratio,
-        step_size=step_size,
-        init=init,
-        track_map=track_map,
-        method=method,
-    )
-    keys = keys_from_seeds(seeds)
-    if isinstance(demonstrations, Demonstrations) or len(demonstrations) != keys.shape[0]:
-        n_given = "one Demonstrations" if isinstance(demonstrations, Demonstrations) else len(demonstrations)
-        raise ValueError(f"seeds has {keys.shape[0]} entries but demonstrations has {n_given} problems")
-    return sample(keys, demonstrations, rewards=rewards, init_params=init_params)

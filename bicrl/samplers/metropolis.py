@@ -225,7 +225,6 @@ class MetropolisKernel(MCMCKernel):
         self.flip_ratio = flip_ratio
         self.step_size = step_size
         self.init_strategy = init
-        self._sample_fn = None
         self._beta_prior = None
 
     @property

@@ -1,4 +1,8 @@
-"""Grid Walk on a batch of problems: the same draws as separate runs, exact padding."""
+"""Grid Walk on a batch of problems: the same draws as separate runs, exact padding.
+
+The batch is run as the library runs it (active learning, the paper's figures): a sampler
+built once by :func:`grid_walk_batch_sampler`, called on one typed key per problem.
+"""
 
 import jax
 import jax.numpy as jnp
@@ -9,13 +13,7 @@ from numpyro.infer.util import log_density
 
 from bicrl.model import bellman_q_values, bicrl_model, gridworld, mdp_from_dense, simulate_boltzmann_demonstrations
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
-from bicrl.samplers.batch import (
-    grid_walk_batch_sampler,
-    keys_from_seeds,
-    pad_demonstrations,
-    padding_log_likelihood,
-    run_grid_walk_batch,
-)
+from bicrl.samplers.batch import grid_walk_batch_sampler, keys_from_seeds, pad_demonstrations, padding_log_likelihood
 from bicrl.samplers.run import run_grid_walk
 from tests.conftest import true_constraint_vector
 
@@ -45,6 +43,12 @@ def _problems(environment, trajectories=(3, 5, 2)):
     ]
 
 
+def _run_batch(mdp, problems, seeds, *, rewards=None, init_params=None, **settings):
+    """One Grid-Walk chain per problem, problem ``b`` keyed by ``jax.random.key(seeds[b])``."""
+    sample = grid_walk_batch_sampler(mdp, **settings)
+    return sample(keys_from_seeds(seeds), problems, rewards=rewards, init_params=init_params)
+
+
 def _assert_same_chain(batch, index, mcmc):
     samples = mcmc.get_samples()
     for name in ("constraints", "penalty"):
@@ -72,7 +76,7 @@ def separate_runs():
 @pytest.fixture(scope="module")
 def mapped_batch(separate_runs):
     environment, problems, _ = separate_runs
-    return run_grid_walk_batch(environment.mdp, problems, seeds=SEEDS, num_samples=STEPS)
+    return _run_batch(environment.mdp, problems, SEEDS, num_samples=STEPS)
 
 
 @pytest.mark.parametrize("method", ["map", "vmap"])
@@ -82,7 +86,7 @@ def test_batch_gives_the_draws_of_separate_runs(separate_runs, mapped_batch, met
     if method == "map":
         batch = mapped_batch
     else:
-        batch = run_grid_walk_batch(environment.mdp, problems, seeds=SEEDS, num_samples=STEPS, method=method)
+        batch = _run_batch(environment.mdp, problems, SEEDS, num_samples=STEPS, method=method)
     assert batch.samples["constraints"].shape == (3, STEPS, 9)
     np.testing.assert_array_equal(batch.n_pairs, [problem.n_pairs for problem in problems])
     assert batch.n_padding.min() == 0 and batch.n_padding.max() > 0
@@ -109,9 +113,7 @@ def test_batch_with_starting_points_and_rewards_matches_a_separate_run():
     problems = _problems(environment, (4, 2))
     init_params = {"constraints": np.array([[0, 0, 0, 0, 1, 0, 0, 0, 0], [1] * 9]), "penalty": np.array([-3.0, -12.0])}
     rewards = np.stack([np.asarray(environment.mdp.rewards), np.asarray(environment.mdp.rewards) - 0.5])
-    batch = run_grid_walk_batch(
-        environment.mdp, problems, seeds=(5, 6), num_samples=STEPS, init_params=init_params, rewards=rewards
-    )
+    batch = _run_batch(environment.mdp, problems, (5, 6), num_samples=STEPS, init_params=init_params, rewards=rewards)
     # The second problem is padded, starts with every bit on and has its own rewards.
     mdp = environment.mdp._replace(rewards=jnp.asarray(rewards[1], environment.mdp.rewards.dtype))
     start = {name: jnp.asarray(value[1]) for name, value in init_params.items()}
@@ -150,9 +152,7 @@ def test_map_trace_is_the_running_best_state(float64):
     environment = _environment()
     problems = _problems(environment, (3, 1))
     start = {"constraints": np.zeros((2, 9), np.int32), "penalty": np.array([-5.0, -20.0])}
-    batch = run_grid_walk_batch(
-        environment.mdp, problems, seeds=(1, 2), num_samples=200, init_params=start, track_map=True
-    )
+    batch = _run_batch(environment.mdp, problems, (1, 2), num_samples=200, init_params=start, track_map=True)
     density = jax.jit(lambda problem, z: log_density(bicrl_model, (environment.mdp, problem), {}, z)[0])
     for index, problem in enumerate(problems):
         start_log_joint = float(density(problem, {name: value[index] for name, value in start.items()}))
@@ -184,7 +184,7 @@ def test_padding_needs_a_terminal_state():
 
 
 BAD_CALLS = [
-    ({"seeds": (1,)}, "seeds has 1 entries"),
+    ({"seeds": (1,)}, r"rng_keys must be a batch of 2 typed jax.random keys \(shape \(2,\)\), got .* shape \(1,\)"),
     ({"seeds": (1, -2)}, "seeds must be integers"),
     ({"num_samples": 0}, "num_samples"),
     ({"method": "pmap"}, "method"),
@@ -203,7 +203,7 @@ def test_bad_arguments_are_value_errors(change, message):
     environment = _environment()
     arguments = {"seeds": (1, 2), "num_samples": 10, **change}
     with pytest.raises(ValueError, match=message):
-        run_grid_walk_batch(environment.mdp, _problems(environment, (1, 2)), **arguments)
+        _run_batch(environment.mdp, _problems(environment, (1, 2)), **arguments)
 
 
 def test_bad_demonstrations_and_keys_are_value_errors():
