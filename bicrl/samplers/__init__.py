@@ -10,13 +10,16 @@ shared Metropolis core (:mod:`bicrl.samplers.metropolis`); its constructor's key
 parameters after ``model`` are its settings and their defaults, and it validates them.
 Then one entry of :data:`bicrl.samplers.registry.KERNELS` names it, for example
 ``"toy": KernelSpec(summary=..., constructor="bicrl.samplers.toy:ToyWalk", vectorized=False,
-default_warmup=0, hmc=False)``, and ``bicrl infer --sampler toy`` runs it. A toy kernel
-(a penalty random walk; the bits stay where they start):
+default_warmup=0, hmc=False)``, and ``bicrl infer --sampler toy`` runs it (``init`` gets
+``init_params=None`` there: the kernel draws its start with
+:func:`~bicrl.samplers.initialization.initial_latent_values`). A toy kernel (a penalty
+random walk; the bits stay where they start):
 
 >>> from typing import NamedTuple
 >>> import jax, jax.numpy as jnp
 >>> from numpyro.infer.util import log_density
 >>> from bicrl.model import bicrl_model
+>>> from bicrl.samplers.initialization import initial_latent_values
 >>> from bicrl.samplers.metropolis import MetropolisKernel, metropolis_accept, select
 >>> class ToyState(NamedTuple):
 ...     i: jnp.ndarray
@@ -31,8 +34,11 @@ default_warmup=0, hmc=False)``, and ``bicrl infer --sampler toy`` runs it. A toy
 ...         log_joint, _ = log_density(self.model, model_args, model_kwargs, z)
 ...         return jnp.where(z["penalty"] <= 0, log_joint, -jnp.inf)  # the prior's support
 ...     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+...         key_init, key_state = jax.random.split(rng_key)
+...         if init_params is None:
+...             init_params = initial_latent_values(key_init, self.model, model_args, model_kwargs, self.init_strategy)
 ...         energy = -self._log_joint(init_params, model_args, model_kwargs)
-...         return ToyState(jnp.zeros((), jnp.int32), init_params, energy, jnp.zeros_like(energy), rng_key)
+...         return ToyState(jnp.zeros((), jnp.int32), init_params, energy, jnp.zeros_like(energy), key_state)
 ...     def sample(self, state, model_args, model_kwargs):
 ...         key_noise, key_accept, key_next = jax.random.split(state.rng_key, 3)
 ...         noise = self.step_size * jax.random.normal(key_noise)
@@ -45,11 +51,10 @@ default_warmup=0, hmc=False)``, and ``bicrl infer --sampler toy`` runs it. A toy
 >>> env = gridworld(2, 2, goal=[(0, 0)], start=[(1, 1)], true_constraints=[(0, 1)], true_penalty=-5.0)
 >>> demos = make_demonstrations([3, 2, 1], [0, 0, 2], n_states=4, n_actions=env.mdp.n_actions)
 >>> kernel = ToyWalk(step_size=0.5)
->>> start = {"constraints": jnp.zeros(4, jnp.int32), "penalty": jnp.asarray(-5.0)}
->>> state = kernel.init(jax.random.key(0), 0, start, (env.mdp, demos), {})
+>>> state = kernel.init(jax.random.key(0), 0, None, (env.mdp, demos), {})
 >>> state = kernel.sample(state, (env.mdp, demos), {})
->>> int(state.i), bool(jnp.isfinite(state.potential_energy))
-(1, True)
+>>> int(state.i), bool(jnp.isfinite(state.potential_energy)), kernel.get_diagnostics_str(state)
+(1, True, '')
 """
 
 import importlib

@@ -205,8 +205,9 @@ class MetropolisKernel(MCMCKernel):
     """The frame of the bicrl Metropolis kernels: move settings, model, identity postprocessing.
 
     A subclass calls :meth:`_configure` first in its ``__init__`` (it validates the
-    settings every kernel has, in the order of their error messages) and keeps a state
-    with a ``stats`` field (:class:`MoveStats`) for the default :meth:`get_diagnostics_str`.
+    settings every kernel has, in the order of their error messages); a state with a
+    ``stats`` field (:class:`MoveStats`) gets move acceptance rates from the default
+    :meth:`get_diagnostics_str` (shown beside a one-chain progress bar).
     """
 
     sample_field = "z"
@@ -236,7 +237,10 @@ class MetropolisKernel(MCMCKernel):
         return lambda z: z
 
     def get_diagnostics_str(self, state):
-        stats = state.stats
+        stats = getattr(state, "stats", None)
+        if stats is None:
+            # A kernel without move counters (the toy of the package docstring): NumPyro's empty default.
+            return super().get_diagnostics_str(state)
         flip_rate = int(stats.flip_accepts) / max(int(stats.flip_proposals), 1)
         penalty_rate = int(stats.penalty_accepts) / max(int(stats.penalty_proposals), 1)
         return f"flip acc. {flip_rate:.2f}, penalty acc. {penalty_rate:.2f}"
