@@ -42,6 +42,7 @@ from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
 from bicrl.model.mdp import TabularMDP
 from bicrl.samplers.grid_walk import GridWalk, GridWalkState
+from bicrl.samplers.restore import is_key
 from bicrl.samplers.run import model_keyword_arguments
 
 __all__ = [
@@ -206,7 +207,7 @@ def keys_from_seeds(seeds) -> jnp.ndarray:
 
 def _validate_keys(rng_keys, n_problems: int):
     rng_keys = jnp.asarray(rng_keys) if not isinstance(rng_keys, jax.Array) else rng_keys
-    if not jax.dtypes.issubdtype(rng_keys.dtype, jax.dtypes.prng_key) or rng_keys.shape != (n_problems,):
+    if not is_key(rng_keys) or rng_keys.shape != (n_problems,):
         raise ValueError(
             f"rng_keys must be a batch of {n_problems} typed jax.random keys (shape ({n_problems},)), "
             f"got dtype {rng_keys.dtype} and shape {rng_keys.shape}"
