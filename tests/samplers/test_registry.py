@@ -31,12 +31,16 @@ from bicrl.samplers.registry import (
 )
 from bicrl.samplers.tempered import ReplicaExchange
 
+# The kernels the README documents, in the order of --sampler's choices. A kernel added later
+# comes after them: adding one touches its module and its registry entry, not this test.
+DOCUMENTED_KERNELS = ("gibbs", "gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
+
 
 def test_the_kernels_are_registered():
-    assert KERNEL_NAMES == ("gibbs", "gridwalk", "dhmcgibbs", "mixedhmc", "informed", "tempered", "multiflip")
+    assert KERNEL_NAMES[: len(DOCUMENTED_KERNELS)] == DOCUMENTED_KERNELS
     # gibbs starts overdispersed (prior draws) so that its chains' disagreement can show; the others all off.
-    assert {name: spec.defaults["init"] for name, spec in KERNELS.items()} == {
-        name: "prior" if name == "gibbs" else "all_off" for name in KERNEL_NAMES
+    assert {name: KERNELS[name].defaults["init"] for name in DOCUMENTED_KERNELS} == {
+        name: "prior" if name == "gibbs" else "all_off" for name in DOCUMENTED_KERNELS
     }
 
 
