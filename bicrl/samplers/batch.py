@@ -11,11 +11,10 @@ key, data and start, a problem's draws are those of
 :func:`bicrl.samplers.run.run_grid_walk` (the same key handling and the same step).
 
 Two ways over the problems: ``method="map"`` (default) runs them one after another with
-``lax.map``; ``method="vmap"`` vectorises them. On CPU the map is the faster: a vmapped
-value iteration sweeps every member until the slowest converges (a warm-started solve
-after a penalty move takes many more sweeps than after a bit flip), and measured on the
-paper's 8 x 10 grid, 10 problems x 4000 steps took ~3.6 s mapped against ~14 s vmapped
-(one problem ~0.3 s). ``vmap`` is for accelerators, where width is cheap.
+``lax.map``; ``method="vmap"`` vectorises them. On CPU the map is the faster (figures in
+``benchmarks/README.md``): a vmapped value iteration sweeps every member until the
+slowest converges, and a warm-started solve after a penalty move takes many more sweeps
+than after a bit flip. ``vmap`` is for accelerators, where width is cheap.
 
 Padding
 -------
@@ -43,6 +42,7 @@ from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
 from bicrl.model.mdp import TabularMDP
 from bicrl.samplers.grid_walk import GridWalk, GridWalkState
+from bicrl.samplers.restore import is_key
 from bicrl.samplers.run import model_keyword_arguments
 
 __all__ = [
@@ -52,7 +52,6 @@ __all__ = [
     "keys_from_seeds",
     "pad_demonstrations",
     "padding_log_likelihood",
-    "run_grid_walk_batch",
 ]
 
 BATCH_METHODS = ("map", "vmap")
@@ -208,7 +207,7 @@ def keys_from_seeds(seeds) -> jnp.ndarray:
 
 def _validate_keys(rng_keys, n_problems: int):
     rng_keys = jnp.asarray(rng_keys) if not isinstance(rng_keys, jax.Array) else rng_keys
-    if not jax.dtypes.issubdtype(rng_keys.dtype, jax.dtypes.prng_key) or rng_keys.shape != (n_problems,):
+    if not is_key(rng_keys) or rng_keys.shape != (n_problems,):
         raise ValueError(
             f"rng_keys must be a batch of {n_problems} typed jax.random keys (shape ({n_problems},)), "
             f"got dtype {rng_keys.dtype} and shape {rng_keys.shape}"
@@ -380,67 +379,3 @@ def _check_finite_starts(potential_energy) -> None:
             f"init_params: the starting points of problems {bad} have zero posterior density or a NaN "
             "log joint; is the penalty inside its prior's support?"
         )
-
-
-def run_grid_walk_batch(
-    mdp: TabularMDP,
-    demonstrations: Sequence[Demonstrations],
-    *,
-    seeds,
-    num_samples: int = 4000,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
-    flip_ratio: float = 20.0,
-    step_size: float = 1.0,
-    init: str = "all_off",
-    rewards=None,
-    init_params: dict | None = None,
-    track_map: bool = False,
-    method: str = "map",
-) -> BatchRun:
-    """Sample B independent BICRL posteriors with one Grid-Walk chain each, in one compilation.
-
-    Problem ``b`` with ``seeds[b]`` gives the draws of ``run_grid_walk(mdp, demonstrations[b],
-    seed=seeds[b], num_samples=num_samples, ...)`` (one chain, no warm-up).
-
-    Parameters
-    ----------
-    mdp : TabularMDP
-    demonstrations : sequence of Demonstrations
-        One per problem; lengths may differ (see the module docstring on padding).
-    seeds : sequence of int
-        One per problem.
-    num_samples, beta, penalty_prior, constraint_prior, flip_ratio, step_size, init, track_map, method
-        As in :func:`grid_walk_batch_sampler`.
-    rewards : array_like, shape (B, S), optional
-        Per-problem nominal rewards (default ``mdp.rewards`` for all).
-    init_params : dict, optional
-        Starting values with a leading problem dim.
-
-    Returns
-    -------
-    BatchRun
-
-    Raises
-    ------
-    ValueError
-        Naming the argument, before anything is compiled.
-    """
-    sample = grid_walk_batch_sampler(
-        mdp,
-        num_samples=num_samples,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-        flip_ratio=flip_ratio,
-        step_size=step_size,
-        init=init,
-        track_map=track_map,
-        method=method,
-    )
-    keys = keys_from_seeds(seeds)
-    if isinstance(demonstrations, Demonstrations) or len(demonstrations) != keys.shape[0]:
-        n_given = "one Demonstrations" if isinstance(demonstrations, Demonstrations) else len(demonstrations)
-        raise ValueError(f"seeds has {keys.shape[0]} entries but demonstrations has {n_given} problems")
-    return sample(keys, demonstrations, rewards=rewards, init_params=init_params)
