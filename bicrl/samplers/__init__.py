@@ -10,7 +10,9 @@ shared Metropolis core (:mod:`bicrl.samplers.metropolis`); its constructor's key
 parameters after ``model`` are its settings and their defaults, and it validates them.
 Then one entry of :data:`bicrl.samplers.registry.KERNELS` names it, for example
 ``"toy": KernelSpec(summary=..., constructor="bicrl.samplers.toy:ToyWalk", vectorized=False,
-default_warmup=0, hmc=False)``, and ``bicrl infer --sampler toy`` runs it (``init`` gets
+default_warmup=0, hmc=False, solves=lambda n_states, settings, mean_num_steps, beta_prior: 1.0)``
+(``solves``, its cost per iteration, is what ``bicrl compare`` divides by), and
+``bicrl infer --sampler toy`` runs it (``init`` gets
 ``init_params=None`` there: the kernel draws its start with
 :func:`~bicrl.samplers.initialization.initial_latent_values`). A toy kernel (a penalty
 random walk; the bits stay where they start):

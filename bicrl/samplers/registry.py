@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+from collections.abc import Callable
 from typing import NamedTuple
 
 __all__ = [
@@ -73,6 +74,10 @@ class KernelSpec(NamedTuple):
         Grid-Walk step one).
     extra_fields : tuple of str
         State fields collected beside :data:`BASE_FIELDS` (and ``num_steps`` for HMC).
+    solves : callable or None
+        The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
+        value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
+        ``None`` for a kernel without one (``bicrl compare`` then refuses it by name).
     """
 
     summary: str
@@ -82,6 +87,7 @@ class KernelSpec(NamedTuple):
     hmc: bool
     default_samples: int = 4000
     extra_fields: tuple = ()
+    solves: Callable | None = None
 
     @property
     def build(self):
@@ -104,6 +110,33 @@ def _constructor_defaults(constructor: str) -> dict:
     return {**{key: value for key, value in defaults.items() if key != "init"}, "init": defaults["init"]}
 
 
+def _gibbs_solves(n_states, settings, mean_num_steps, beta_prior):
+    # Bits, pairs, the grid, the penalty draws, and K + 1 per joint move; one more with Beta.
+    pairs = n_states if settings["pair_moves"] is None else settings["pair_moves"]
+    grid = settings["grid_size"]
+    return n_states + pairs + grid + settings["penalty_moves"] + settings["joint_moves"] * (grid + 1) + beta_prior
+
+
+def _one_point_solves(n_states, settings, mean_num_steps, beta_prior):
+    return 1.0 + beta_prior
+
+
+def _neighbourhood_solves(n_states, settings, mean_num_steps, beta_prior):
+    return n_states + 1.0 + beta_prior
+
+
+def _replica_solves(n_states, settings, mean_num_steps, beta_prior):
+    return len(settings["temperatures"]) * (1.0 + beta_prior)
+
+
+def _discrete_hmc_gibbs_solves(n_states, settings, mean_num_steps, beta_prior):
+    return n_states + mean_num_steps + 2.0
+
+
+def _mixed_hmc_solves(n_states, settings, mean_num_steps, beta_prior):
+    return (settings["num_discrete_updates"] or n_states) + mean_num_steps
+
+
 KERNELS: dict[str, KernelSpec] = {
     "gibbs": KernelSpec(
         summary="Gibbs sweeps: every bit, sibling pairs, griddy penalty draws, joint bit+penalty moves (the default)",
@@ -113,6 +146,7 @@ KERNELS: dict[str, KernelSpec] = {
         hmc=False,
         default_samples=800,
         extra_fields=("conditional_probability",),
+        solves=_gibbs_solves,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -120,6 +154,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=True,
         default_warmup=0,
         hmc=False,
+        solves=_one_point_solves,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
@@ -127,6 +162,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=False,
         default_warmup=200,
         hmc=True,
+        solves=_discrete_hmc_gibbs_solves,
     ),
     "mixedhmc": KernelSpec(
         summary="NumPyro MixedHMC(HMC): bit updates interleaved with HMC sub-trajectories",
@@ -134,6 +170,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=False,
         default_warmup=200,
         hmc=True,
+        solves=_mixed_hmc_solves,
     ),
     "informed": KernelSpec(
         summary="informed single-bit flips (Zanella 2020, sqrt-balanced, all neighbours in one batch)",
@@ -141,6 +178,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=True,
         default_warmup=0,
         hmc=False,
+        solves=_neighbourhood_solves,
     ),
     "tempered": KernelSpec(
         summary="replica exchange over likelihood temperatures, Grid-Walk moves",
@@ -148,6 +186,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=True,
         default_warmup=0,
         hmc=False,
+        solves=_replica_solves,
     ),
     "multiflip": KernelSpec(
         summary="informed multi-bit flips (each bit from its scaled Gibbs probability) and prior penalty jumps",
@@ -155,6 +194,7 @@ KERNELS: dict[str, KernelSpec] = {
         vectorized=True,
         default_warmup=0,
         hmc=False,
+        solves=_neighbourhood_solves,
     ),
 }
 """Name -> :class:`KernelSpec` of every kernel ``bicrl infer --sampler`` accepts."""
@@ -254,39 +294,32 @@ def recorded_settings(name: str, settings: dict) -> dict:
 def log_likelihood_evaluations(
     name: str, n_states: int, settings: dict, mean_num_steps: float = 0.0, beta_prior: bool = False
 ) -> float:
-    """Value-iteration solves (log-likelihood evaluations) per iteration of the kernel.
+    """Value-iteration solves (log-likelihood evaluations) per iteration of the kernel: its ``solves``.
 
-    ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its ``n`` neighbours);
-    ``tempered`` one per replica; ``gibbs`` ``n`` bit visits, ``pair_moves`` pair visits,
-    ``grid_size`` grid points, ``penalty_moves`` penalty draws and ``grid_size + 1`` per
-    joint move per sweep (one more with a Beta prior); ``dhmcgibbs`` ``n``
-    (the Gibbs sweep) plus the NUTS
-    leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default) plus
-    its leapfrog steps (a lower bound: a refracted bit update costs one more). With a Beta
-    constraint prior, the Grid-Walk-type kernels re-evaluate each state after the Gibbs
-    step on the shared probability (one more solve per chain or replica; one sweep each).
-    A leapfrog step also solves the adjoint system for the gradient (not counted).
+    ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its
+    ``n`` neighbours); ``tempered`` one per replica; ``gibbs`` ``n`` bit visits,
+    ``pair_moves`` pair visits, ``grid_size`` grid points, ``penalty_moves`` penalty draws
+    and ``grid_size + 1`` per joint move; ``dhmcgibbs`` ``n`` (the Gibbs sweep) plus the
+    NUTS leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default)
+    plus its leapfrog steps (a lower bound: a refracted bit update costs one more). With a
+    Beta constraint prior, the Grid-Walk-type kernels and ``gibbs`` re-evaluate after the
+    Gibbs step on the shared probability (one more solve per chain or replica). A leapfrog
+    step also solves the adjoint system for the gradient (not counted).
 
     Parameters
     ----------
     mean_num_steps : float
         Mean ``num_steps`` of the run (HMC kernels).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name, or a kernel registered without a cost model.
     """
-    settings = kernel_settings(name, **settings)
-    if name == "gibbs":
-        pairs = n_states if settings["pair_moves"] is None else settings["pair_moves"]
-        grid = settings["grid_size"]
-        return n_states + pairs + grid + settings["penalty_moves"] + settings["joint_moves"] * (grid + 1) + beta_prior
-    if name == "gridwalk":
-        return 1.0 + beta_prior
-    if name in ("informed", "multiflip"):
-        return n_states + 1.0 + beta_prior
-    if name == "tempered":
-        return len(settings["temperatures"]) * (1.0 + beta_prior)
-    if name == "dhmcgibbs":
-        return n_states + mean_num_steps + 2.0
-    updates = settings["num_discrete_updates"] or n_states
-    return updates + mean_num_steps
+    spec = _spec(name)
+    if spec.solves is None:
+        raise ValueError(f"sampler {name!r} has no cost model (KernelSpec.solves): it cannot be compared per solve")
+    return float(spec.solves(n_states, kernel_settings(name, **settings), mean_num_steps, beta_prior))
 
 
 def run_sampler(
