@@ -173,7 +173,7 @@ class GibbsSweep(ChainBatchedKernel):
         start overdispersed, so that their disagreement can show.
     anneal : float
         Share in [0, 1] of the warm-up spent annealing the likelihood (see :meth:`_temperature`).
-        Default 0.75.
+        Default 1: the whole warm-up.
     walk_step_size : float
         Standard deviation of the random-walk penalty move, used only for penalty priors
         without ``cdf``/``icdf`` (the command line has no flag for it).
@@ -192,7 +192,7 @@ class GibbsSweep(ChainBatchedKernel):
         pair_moves: int | None = None,
         joint_moves: int = 4,
         init: str = "prior",
-        anneal: float = 0.75,
+        anneal: float = 1.0,
         walk_step_size: float = 1.0,
     ):
         # flip_ratio is Grid Walk's: a sweep visits every bit, so it keeps the frame's default unused.
