@@ -1,7 +1,7 @@
 """``bicrl active``: active constraint learning (Algorithm 2) from the command line.
 
 :mod:`bicrl.cli` parses the options and the priors and hands over here. Files written
-into ``--out DIR``, all-or-nothing (:func:`bicrl.output_safety.atomic_write_all`) and only
+into ``--out DIR``, all-or-nothing (:func:`bicrl.io.atomic_writes.atomic_write_all`) and only
 once every round has run, so a failed or interrupted run leaves earlier outputs as they
 were:
 
@@ -64,7 +64,7 @@ def _csv_text(rows) -> str:
 
 def _write_text(path: Path, text: str) -> Path:
     from bicrl.io import atomic_write
-    from bicrl.output_safety import text_writer
+    from bicrl.io.atomic_writes import text_writer
 
     return atomic_write(path, text_writer(text))
 
@@ -132,7 +132,7 @@ def read_queries(path, environment):
         out of range or rounds out of order.
     """
     from bicrl.analysis.active_learning import QueryRecord
-    from bicrl.model.text_files import read_utf8_text
+    from bicrl.io.bounded_reads import read_utf8_text
 
     path = Path(path)
     lines = [line for line in csv.reader(io.StringIO(read_utf8_text(path), newline=""))]
@@ -226,7 +226,7 @@ def run_active_command(args, penalty_prior, constraint_prior) -> int:
         replay_expert,
     )
     from bicrl.io import demonstrations_text, posterior_attributes, posterior_writer
-    from bicrl.output_safety import atomic_write_all, text_writer
+    from bicrl.io.atomic_writes import atomic_write_all, text_writer
 
     expert_beta = args.beta if args.expert_beta is None else args.expert_beta
     if args.replay is not None:

@@ -43,7 +43,7 @@ import numpy as np
 
 from bicrl.checkpoint_checks import ExpectedRun, validate_checkpoint
 from bicrl.io import atomic_write
-from bicrl.model.file_limits import check_declared_bytes, npy_header, open_input
+from bicrl.io.bounded_reads import check_declared_bytes, npy_header, open_input
 from bicrl.samplers.chunked import ChunkProgress, run_hooks
 
 __all__ = [

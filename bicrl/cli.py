@@ -5,7 +5,7 @@ before JAX compiles anything; bad input exits with status 2 and one line on stde
 ``bicrl: error: <file or option>: <what is wrong>``. An output that is an input (through
 symlinks and hard links too), a directory or a special file is refused first
 (``_FILES_OF_COMMAND``). Outputs are written atomically, and a command's several outputs
-all-or-nothing (:mod:`bicrl.output_safety`), so a failed run never replaces an existing file.
+all-or-nothing (:mod:`bicrl.io.atomic_writes`), so a failed run never replaces an existing file.
 JAX, NumPyro and ArviZ are imported only once a command runs, so that ``--help`` and
 usage errors are instant.
 """
@@ -400,9 +400,9 @@ def _command_demo(args) -> int:
     from bicrl.analysis.plots import figure1
     from bicrl.analysis.summary import posterior_mean_constraints, summary_table
     from bicrl.io import posterior_writer
+    from bicrl.io.atomic_writes import atomic_write_all
     from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
     from bicrl.model.gridworld import paper_gridworld
-    from bicrl.output_safety import atomic_write_all
     from bicrl.samplers.registry import log_likelihood_evaluations, recorded_settings, run_sampler
 
     out.mkdir(parents=True, exist_ok=True)
@@ -555,8 +555,9 @@ def _command_simulate(args) -> int:
 
 def _read_positions(patterns: list[str], environment, env_path):
     """Demonstrations from ``--positions`` files (rule in :mod:`bicrl.model.positions`)."""
+    from bicrl.io.positions import position_file_paths, read_position_files
     from bicrl.model.pointmass import PointMassEnvironment
-    from bicrl.model.positions import position_file_paths, positions_to_demonstrations, read_position_files
+    from bicrl.model.positions import positions_to_demonstrations
 
     if not isinstance(environment, PointMassEnvironment):
         raise UsageError(f'--positions: needs a pointmass environment, {env_path} is not "type": "pointmass"')
@@ -593,7 +594,7 @@ def _run_identity(args, sampler) -> dict:
 def _input_files(args) -> list[str]:
     if args.positions is None:
         return [args.env, args.demos]
-    from bicrl.model.positions import position_file_paths
+    from bicrl.io.positions import position_file_paths
 
     return [args.env, *[str(path) for path in position_file_paths(args.positions)]]
 
@@ -640,8 +641,8 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
 
 def _command_infer(args) -> int:
     from bicrl.checkpoint import checkpoint_path
+    from bicrl.io.atomic_writes import remove_stale_temporaries
     from bicrl.output_lock import output_lock
-    from bicrl.output_safety import remove_stale_temporaries
 
     _check_kernel_options(args)
     _check_checkpoint_interval(args)
@@ -786,7 +787,7 @@ DEMO_OUTPUT_FILES = ("posterior.nc", "summary.csv", "figure1.png")
 
 def _environment_inputs(env) -> list:
     from bicrl.io import environment_files
-    from bicrl.output_safety import NamedPath
+    from bicrl.io.atomic_writes import NamedPath
 
     env_path, *arrays = environment_files(env)
     return [
@@ -796,22 +797,22 @@ def _environment_inputs(env) -> list:
 
 
 def _demo_files(args):
-    from bicrl.output_safety import NamedPath
+    from bicrl.io.atomic_writes import NamedPath
 
     return [NamedPath("--out", Path(args.out) / name) for name in DEMO_OUTPUT_FILES], []
 
 
 def _simulate_files(args):
-    from bicrl.output_safety import NamedPath
+    from bicrl.io.atomic_writes import NamedPath
 
     return [NamedPath("--out", Path(args.out))], _environment_inputs(args.env)
 
 
 def _infer_files(args):
     from bicrl.checkpoint import checkpoint_path
-    from bicrl.model.positions import position_file_paths
+    from bicrl.io.atomic_writes import NamedPath
+    from bicrl.io.positions import position_file_paths
     from bicrl.output_lock import lock_path
-    from bicrl.output_safety import NamedPath
 
     out = Path(args.out)
     # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
@@ -832,7 +833,7 @@ def _infer_files(args):
 
 
 def _compare_files(args):
-    from bicrl.output_safety import NamedPath
+    from bicrl.io.atomic_writes import NamedPath
 
     inputs = [*_environment_inputs(args.env), NamedPath("--demos", Path(args.demos))]
     if args.out is None:
@@ -846,7 +847,7 @@ def _compare_files(args):
 
 def _active_files(args):
     from bicrl.active_cli import OUTPUT_FILES
-    from bicrl.output_safety import NamedPath
+    from bicrl.io.atomic_writes import NamedPath
 
     inputs = [*_environment_inputs(args.env), NamedPath("--demos", Path(args.demos))]
     if args.replay is not None:
@@ -862,13 +863,13 @@ _FILES_OF_COMMAND = {
     "active": _active_files,
     "summarize": lambda args: ([], []),  # it only prints
 }
-"""``files(args) -> (outputs, inputs)`` of every command, as :class:`bicrl.output_safety.NamedPath` lists:
+"""``files(args) -> (outputs, inputs)`` of every command, as :class:`bicrl.io.atomic_writes.NamedPath` lists:
 every file it writes (derived ones included) and every file it reads. :func:`main` refuses, before the
 command runs, an output that is an input, a directory or a special file."""
 
 
 def _check_files(args) -> None:
-    from bicrl.output_safety import check_outputs
+    from bicrl.io.atomic_writes import check_outputs
 
     check_outputs(*_FILES_OF_COMMAND[args.command](args))
 

@@ -373,7 +373,7 @@ def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prio
 def run_compare_command(args, penalty_prior, constraint_prior) -> int:
     """``bicrl compare``: validated options in ``args`` (see :mod:`bicrl.cli`); prints and writes the table."""
     from bicrl.io import read_demonstrations, read_environment
-    from bicrl.output_safety import atomic_write_all, text_writer
+    from bicrl.io.atomic_writes import atomic_write_all, text_writer
 
     environment = read_environment(args.env)
     demonstrations = read_demonstrations(args.demos, environment)

@@ -3,7 +3,7 @@
 A scheduler's SIGTERM raises :class:`Terminated`, a :class:`KeyboardInterrupt`, at the
 point where Ctrl-C's would be raised, so that every handler of Ctrl-C (the chunked
 sampler keeping its draws, the checkpoint written on interruption, the deferred renames
-of :mod:`bicrl.output_safety`) handles it too; only the exit status differs
+of :mod:`bicrl.io.atomic_writes`) handles it too; only the exit status differs
 (:data:`EXIT_TERMINATED`, 128 + 15, as a shell reports a process ended by SIGTERM).
 """
 

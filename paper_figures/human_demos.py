@@ -39,8 +39,8 @@ from matplotlib.patches import Circle
 
 from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
 from bicrl.analysis.summary import map_constraints, posterior_mean_constraints, summary_table
-from bicrl.io import atomic_write
-from bicrl.model import pointmass, positions_to_demonstrations, read_position_files
+from bicrl.io import atomic_write, read_position_files
+from bicrl.model import pointmass, positions_to_demonstrations
 from bicrl.model.demonstrations import state_visitation_counts
 from bicrl.model.pointmass import nearest_grid_states
 from bicrl.samplers.run import run_grid_walk

@@ -40,7 +40,7 @@ from bicrl.analysis.convergence import convergence  # noqa: E402
 from bicrl.analysis.convert import mcmc_to_datatree  # noqa: E402
 from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints  # noqa: E402
 from bicrl.compilation_cache import enable_compilation_cache  # noqa: E402
-from bicrl.output_safety import atomic_write_all  # noqa: E402
+from bicrl.io.atomic_writes import atomic_write_all  # noqa: E402
 from bicrl.samplers.registry import KERNELS, run_sampler  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "output"

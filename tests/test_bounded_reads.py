@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 
 from bicrl.io import read_environment
-from bicrl.model.file_limits import MAX_TEXT_BYTES, load_npy, read_bounded_bytes
-from bicrl.model.text_files import read_utf8_text
+from bicrl.io.bounded_reads import MAX_TEXT_BYTES, load_npy, read_bounded_bytes, read_utf8_text
 from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
 
 

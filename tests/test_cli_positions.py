@@ -11,7 +11,8 @@ import pytest
 
 from bicrl import cli
 from bicrl.io import read_environment, read_posterior
-from bicrl.model.positions import positions_to_demonstrations, read_position_files
+from bicrl.io.positions import read_position_files
+from bicrl.model.positions import positions_to_demonstrations
 from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run
 
 HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"

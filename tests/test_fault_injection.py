@@ -26,8 +26,8 @@ import pytest
 import xarray as xr
 
 from bicrl.checkpoint import checkpoint_path
+from bicrl.io.atomic_writes import atomic_write, remove_stale_temporaries
 from bicrl.output_lock import lock_path, output_lock
-from bicrl.output_safety import atomic_write, remove_stale_temporaries
 from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
 
@@ -168,7 +168,7 @@ _WRITER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    import bicrl.output_safety as safety
+    import bicrl.io.atomic_writes as safety
 
     folder, stop_at = Path(sys.argv[1]), sys.argv[2]
     real_commit = safety._commit

@@ -48,10 +48,10 @@ from bicrl.io import (
     write_demonstrations,
     write_environment_spec,
 )
+from bicrl.io.positions import read_position_files
 from bicrl.model import gridworld, make_demonstrations, mdp_from_dense, mdp_from_successors
 from bicrl.model.likelihood import validate_beta
 from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE
-from bicrl.model.positions import read_position_files
 from bicrl.model.priors import parse_distribution, validate_constraint_prior, validate_penalty_prior
 from bicrl.samplers.run import run_kernel
 from tests.cli_helpers import PAPER_RUN

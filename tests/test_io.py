@@ -23,10 +23,10 @@ from bicrl.io import (
     write_environment_spec,
     write_posterior,
 )
+from bicrl.io.atomic_writes import WriteError
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
 from bicrl.model.gridworld import gridworld
 from bicrl.model.mdp import mdp_from_dense
-from bicrl.output_safety import WriteError
 
 GRID_SPEC = {
     "type": "gridworld",

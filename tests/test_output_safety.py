@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from bicrl import cli
-from bicrl.output_safety import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
+from bicrl.io.atomic_writes import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
 from tests.cli_helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
 
 
@@ -263,17 +263,17 @@ def test_a_failing_rename_puts_back_the_files_already_renamed(old_outputs, monke
 
 
 def test_a_failing_backup_leaves_no_backup_behind(old_outputs, monkeypatch):
-    from bicrl import output_safety
+    from bicrl.io import atomic_writes
 
     before = snapshot(old_outputs)
-    backup = output_safety._backup
+    backup = atomic_writes._backup
 
     def backup_failing_on_c(path):
         if path.name == "c.txt":
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         return backup(path)
 
-    monkeypatch.setattr(output_safety, "_backup", backup_failing_on_c)
+    monkeypatch.setattr(atomic_writes, "_backup", backup_failing_on_c)
     with pytest.raises(OSError):
         atomic_write_all([(old_outputs / name, text_writer("new")) for name in ("a.txt", "b.txt", "c.txt")])
     assert snapshot(old_outputs) == before

@@ -25,7 +25,7 @@ from bicrl.model.planning import (
     value_iteration,
 )
 from bicrl.model.pointmass import PointMassEnvironment, pointmass, pointmass_from_json_dict
-from bicrl.model.positions import positions_to_demonstrations, read_position_files
+from bicrl.model.positions import positions_to_demonstrations
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
@@ -61,7 +61,6 @@ __all__ = [
     "pointmass",
     "pointmass_from_json_dict",
     "positions_to_demonstrations",
-    "read_position_files",
     "parse_distribution",
     "simulate_boltzmann_demonstrations",
     "state_visitation_counts",

@@ -5,8 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bicrl.io.positions import position_file_paths, read_position_files
 from bicrl.model.pointmass import nearest_grid_states, pointmass
-from bicrl.model.positions import position_file_paths, positions_to_demonstrations, read_position_files
+from bicrl.model.positions import positions_to_demonstrations
 
 HUMAN_DATA = Path(__file__).resolve().parents[2] / "paper_figures" / "data" / "human_navigation"
 HUMAN_SPEEDS = (0.04, 0.08, 0.12, 0.16)

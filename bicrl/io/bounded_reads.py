@@ -1,4 +1,4 @@
-"""Bounded reads of users' files: what kind of file an input may be, and how big.
+"""Bounded reads of users' files: what kind of file an input may be, how big, and its UTF-8 text.
 
 A crafted or mistaken input must fail with one line, never exhaust memory:
 
@@ -8,7 +8,8 @@ A crafted or mistaken input must fail with one line, never exhaust memory:
 - binary inputs (``.npy`` transitions, checkpoints, posteriors) must be regular files,
   and the sizes their headers declare are checked, before anything is allocated, against
   the bytes the file holds (an uncompressed format) or against this machine's memory
-  (a compressed one, netCDF).
+  (a compressed one, netCDF);
+- text is decoded as UTF-8 by :func:`read_utf8_text`, whose errors name the file and the line.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ __all__ = [
     "npy_header",
     "open_input",
     "read_bounded_bytes",
+    "read_utf8_text",
 ]
 
 MAX_TEXT_BYTES = 256 * 2**20
@@ -196,3 +198,26 @@ def load_npy(path) -> np.ndarray:
             return np.load(handle, allow_pickle=False)
         except (ValueError, OSError, EOFError) as error:
             raise ValueError(f"{path}: not a readable .npy array ({error})") from error
+
+
+def read_utf8_text(path, limit: int = MAX_TEXT_BYTES) -> str:
+    """The text of ``path`` decoded as UTF-8 (a leading byte-order mark is dropped).
+
+    ``path`` must be a regular file or a pipe, of at most ``limit`` bytes
+    (:func:`read_bounded_bytes`): ``--demos /dev/zero`` is refused at once instead of
+    filling memory.
+
+    Raises
+    ------
+    ValueError
+        ``"<path>: cannot read: ..."`` when the file cannot be read, ``"<path>: not a
+        regular file or a pipe ..."``, ``"<path>: larger than ..."``, or
+        ``"<path>: line <n>: not valid UTF-8 (byte 0x..)"`` naming the first bad line.
+    """
+    path = Path(path)
+    data = read_bounded_bytes(path, limit)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        line = data.count(b"\n", 0, error.start) + 1
+        raise ValueError(f"{path}: line {line}: not valid UTF-8 (byte {data[error.start]:#04x})") from error

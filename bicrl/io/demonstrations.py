@@ -1,0 +1,163 @@
+"""DEMOS.csv: state-action pairs, read with errors that name the file and the line (format in :mod:`bicrl.io`)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+
+from bicrl.io.atomic_writes import atomic_write, text_writer
+from bicrl.io.bounded_reads import read_utf8_text
+from bicrl.io.values import MAX_INT32
+from bicrl.model.demonstrations import Demonstrations, make_demonstrations, validate_demonstrations
+from bicrl.model.environment import Environment
+
+__all__ = ["demonstrations_text", "read_demonstrations", "write_demonstrations"]
+
+_INTEGER_CELL = re.compile(r"[+-]?[0-9]+")
+
+
+def _parse_header(fields: list[str], source: str, grid_shape) -> tuple[list[str], bool]:
+    names = [field.strip() for field in fields]
+    duplicated = sorted({name for name in names if names.count(name) > 1})
+    if duplicated:
+        raise ValueError(f"{source}: line 1: column {duplicated[0]!r} appears twice")
+    columns = set(names) - {"trajectory"}
+    if columns == {"state", "action"}:
+        grid_form = False
+    elif columns == {"row", "col", "action"}:
+        grid_form = True
+        if grid_shape is None:
+            raise ValueError(
+                f"{source}: line 1: row,col columns need a gridworld environment; "
+                "this one is tabular (use state,action)"
+            )
+    else:
+        raise ValueError(
+            f"{source}: line 1: header must be 'state,action' or 'row,col,action' (optionally with 'trajectory'), "
+            f"got {','.join(names)!r:.120}"
+        )
+    return names, grid_form
+
+
+def _cell_integer(text: str, column: str, source: str, line: int) -> int:
+    text = text.strip()
+    if not _INTEGER_CELL.fullmatch(text):
+        raise ValueError(f"{source}: line {line}: {column} must be an integer, got {text!r:.40}")
+    # int() refuses more than 4300 digits; every column's range ends below 2**31 anyway.
+    digits = text.lstrip("+-").lstrip("0") or "0"
+    if len(digits) > 18:
+        raise ValueError(f"{source}: line {line}: {column} {text:.40} out of range (more than 18 digits)")
+    return -int(digits) if text.startswith("-") else int(digits)
+
+
+def read_demonstrations(path, environment: Environment) -> Demonstrations:
+    """Read DEMOS.csv as :class:`~bicrl.model.demonstrations.Demonstrations` for ``environment``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A CSV file with a header ``state,action`` or (gridworlds only) ``row,col,action``,
+        optionally with a ``trajectory`` column (default: all pairs in trajectory 0).
+        Blank lines are ignored.
+    environment : Environment
+        The environment the pairs belong to (ids are checked against it).
+
+    Raises
+    ------
+    ValueError
+        ``"<path>: line <n>: <what is wrong>"`` on an unreadable or empty file, non-UTF-8
+        bytes, a wrong header, a wrong number of cells, a non-integer cell or an id out
+        of range.
+    """
+    path = Path(path)
+    source = str(path)
+    text = read_utf8_text(path)
+
+    mdp = environment.mdp
+    grid_shape = environment.grid_shape
+    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+    names = None
+    grid_form = False
+    columns: dict[str, list[int]] = {}
+    try:
+        for fields in reader:
+            line = reader.line_num
+            if not fields or all(not field.strip() for field in fields):
+                continue  # blank line
+            if names is None:
+                if line != 1:
+                    raise ValueError(f"{source}: line {line}: the header must be on line 1")
+                names, grid_form = _parse_header(fields, source, grid_shape)
+                columns = {name: [] for name in names}
+                continue
+            if len(fields) != len(names):
+                raise ValueError(
+                    f"{source}: line {line}: expected {len(names)} cells ({','.join(names)}), got {len(fields)}"
+                )
+            values = {name: _cell_integer(field, name, source, line) for name, field in zip(names, fields, strict=True)}
+            bounds = {"state": mdp.n_states, "action": mdp.n_actions, "trajectory": MAX_INT32 + 1}
+            if grid_form:
+                bounds["row"], bounds["col"] = grid_shape
+            for name in names:
+                if not 0 <= values[name] < bounds[name]:
+                    raise ValueError(f"{source}: line {line}: {name} {values[name]} out of range [0, {bounds[name]})")
+                columns[name].append(values[name])
+    except csv.Error as error:
+        raise ValueError(f"{source}: line {reader.line_num}: malformed CSV: {error}") from error
+    if names is None:
+        raise ValueError(f"{source}: line 1: the file is empty (expected a header such as 'state,action')")
+    if not columns["action"]:
+        raise ValueError(f"{source}: line 2: no state-action pairs after the header")
+    if grid_form:
+        state = np.asarray(columns["row"]) * grid_shape[1] + np.asarray(columns["col"])
+    else:
+        state = np.asarray(columns["state"])
+    try:
+        return make_demonstrations(
+            state,
+            np.asarray(columns["action"]),
+            np.asarray(columns["trajectory"]) if "trajectory" in columns else None,
+            n_states=mdp.n_states,
+            n_actions=mdp.n_actions,
+        )
+    except ValueError as error:  # every check above should have caught it first
+        raise ValueError(f"{source}: {error}") from error
+
+
+def demonstrations_text(demonstrations: Demonstrations, environment: Environment) -> str:
+    """DEMOS.csv as text: ``row,col,action,trajectory`` for gridworlds, else ``state,action,trajectory``.
+
+    Raises
+    ------
+    ValueError
+        If the demonstrations do not fit ``environment``.
+    """
+    demonstrations = validate_demonstrations(demonstrations, environment.mdp)
+    state = np.asarray(demonstrations.state)
+    action = np.asarray(demonstrations.action)
+    trajectory = np.asarray(demonstrations.trajectory)
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer, lineterminator="\n")
+    if environment.grid_shape is not None:
+        row, col = np.divmod(state, environment.grid_shape[1])
+        writer.writerow(("row", "col", "action", "trajectory"))
+        writer.writerows(zip(row.tolist(), col.tolist(), action.tolist(), trajectory.tolist(), strict=True))
+    else:
+        writer.writerow(("state", "action", "trajectory"))
+        writer.writerows(zip(state.tolist(), action.tolist(), trajectory.tolist(), strict=True))
+    return buffer.getvalue()
+
+
+def write_demonstrations(path, demonstrations: Demonstrations, environment: Environment) -> Path:
+    """Write DEMOS.csv (:func:`demonstrations_text`) atomically.
+
+    Raises
+    ------
+    ValueError
+        If the demonstrations do not fit ``environment`` (checked before writing).
+    """
+    return atomic_write(path, text_writer(demonstrations_text(demonstrations, environment)))
