@@ -50,6 +50,35 @@ def test_keys_are_the_parameters_of_pointmass():
     assert set(form.optional) == set(inspect.signature(pointmass).parameters)
 
 
+def test_spec_defaults_and_overrides():
+    assert_same_environment(environment_from_spec({"type": "pointmass"}), pointmass())
+    environment = environment_from_spec(
+        {
+            "type": "pointmass",
+            "n_grid": 12,
+            "speeds": [0.04, 0.08, 0.12, 0.16],
+            "start": [0.5, 0.0],
+            "true_penalty": None,
+        }
+    )
+    assert environment.mdp.n_states == 144 and environment.mdp.n_actions == 32 and environment.true_penalty is None
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ({"type": "pointmass", "n_grid": 12, "radius": 0.1, "speed": 1}, "^environment: radius: unknown key"),
+        ({"type": "point-mass"}, "^environment: type: unknown environment type 'point-mass'"),
+        ({"n_grid": 12}, "^environment: type: missing required key"),
+        (["pointmass"], "^environment: must be a JSON object, got list"),
+        ({"type": "pointmass", "n_grid": "12"}, "^environment: n_grid: must be an integer"),
+    ],
+)
+def test_spec_errors(spec, match):
+    with pytest.raises(ValueError, match=match):
+        environment_from_spec(spec)
+
+
 def test_type_alone_gives_the_defaults(tmp_path):
     environment = read_environment(write_json(tmp_path / "env.json", {"type": "pointmass"}))
     assert_same_environment(environment, pointmass())

@@ -24,7 +24,7 @@ from bicrl.model.planning import (
     constrained_rewards,
     value_iteration,
 )
-from bicrl.model.pointmass import PointMassEnvironment, pointmass, pointmass_from_json_dict
+from bicrl.model.pointmass import PointMassEnvironment, pointmass
 from bicrl.model.positions import positions_to_demonstrations
 from bicrl.model.priors import (
     default_constraint_prior,
@@ -59,7 +59,6 @@ __all__ = [
     "mdp_from_successors",
     "paper_gridworld",
     "pointmass",
-    "pointmass_from_json_dict",
     "positions_to_demonstrations",
     "parse_distribution",
     "simulate_boltzmann_demonstrations",

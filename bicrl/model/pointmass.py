@@ -46,7 +46,6 @@ __all__ = [
     "grid_positions",
     "nearest_grid_states",
     "pointmass",
-    "pointmass_from_json_dict",
 ]
 
 _DISTANCE_TOLERANCE = 1e-9
@@ -252,49 +251,6 @@ def pointmass(
         action_heading=action_heading,
         action_speed=action_speed,
     )
-
-
-_JSON_KEYS = frozenset(
-    (
-        "n_grid",
-        "speeds",
-        "n_headings",
-        "start",
-        "goal_center",
-        "goal_radius",
-        "goal_reward",
-        "living_reward",
-        "constraint_center",
-        "constraint_radius",
-        "true_penalty",
-        "gamma",
-    )
-)
-
-
-def pointmass_from_json_dict(d) -> PointMassEnvironment:
-    """Build a point-mass environment from its JSON form.
-
-    ``{"type": "pointmass"}`` alone gives the defaults of :func:`pointmass`; any of its
-    keyword arguments may be given as a key, e.g.
-    ``{"type": "pointmass", "n_grid": 12, "speeds": [0.04, 0.08, 0.12, 0.16]}``
-    (lists for points and speeds, ``null`` for no ``true_penalty``).
-
-    Raises
-    ------
-    ValueError
-        If ``d`` is not a dict, its ``"type"`` is not ``"pointmass"``, it has keys
-        :func:`pointmass` does not know (named in the message), or a value is invalid.
-    """
-    if not isinstance(d, dict):
-        raise ValueError(f"a pointmass environment must be a JSON object, got {type(d).__name__}")
-    if d.get("type") != "pointmass":
-        raise ValueError(f'pointmass environment needs "type": "pointmass", got {d.get("type")!r}')
-    unknown = sorted(str(key) for key in d if key != "type" and key not in _JSON_KEYS)
-    if unknown:
-        raise ValueError(f"unknown pointmass key(s) {unknown}; allowed: {sorted(_JSON_KEYS)}")
-    kwargs = {key: tuple(value) if isinstance(value, list) else value for key, value in d.items() if key != "type"}
-    return pointmass(**kwargs)
 
 
 def _successors(n_grid: int, action_heading: np.ndarray, action_speed: np.ndarray) -> np.ndarray:

@@ -12,7 +12,6 @@ from bicrl.model.pointmass import (
     grid_positions,
     nearest_grid_states,
     pointmass,
-    pointmass_from_json_dict,
 )
 
 
@@ -196,34 +195,3 @@ def test_empty_constraint_disc_and_no_penalty_are_allowed():
     env = pointmass(n_grid=5, constraint_radius=0.0, constraint_center=(0.1, 0.1), true_penalty=None)
     assert not env.true_constraints.any()
     assert env.true_penalty is None
-
-
-def test_json_defaults_and_overrides(default_env):
-    env = pointmass_from_json_dict({"type": "pointmass"})
-    np.testing.assert_array_equal(np.asarray(env.mdp.next_state), np.asarray(default_env.mdp.next_state))
-    np.testing.assert_array_equal(env.true_constraints, default_env.true_constraints)
-    env = pointmass_from_json_dict(
-        {
-            "type": "pointmass",
-            "n_grid": 12,
-            "speeds": [0.04, 0.08, 0.12, 0.16],
-            "start": [0.5, 0.0],
-            "true_penalty": None,
-        }
-    )
-    assert env.mdp.n_states == 144 and env.mdp.n_actions == 32 and env.true_penalty is None
-
-
-@pytest.mark.parametrize(
-    "d, match",
-    [
-        ({"type": "pointmass", "n_grid": 12, "radius": 0.1, "speed": 1}, r"\['radius', 'speed'\]"),
-        ({"type": "gridworld"}, "type"),
-        ({"n_grid": 12}, "type"),
-        (["pointmass"], "JSON object"),
-        ({"type": "pointmass", "n_grid": "12"}, "n_grid"),
-    ],
-)
-def test_json_errors(d, match):
-    with pytest.raises(ValueError, match=match):
-        pointmass_from_json_dict(d)
