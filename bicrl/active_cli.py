@@ -85,7 +85,7 @@ def write_rounds(path, metrics, environment) -> Path:
 
 
 def rounds_text(metrics, environment) -> str:
-    """``rounds.csv``: one row per round of :class:`~bicrl.analysis.active_learning.RoundMetrics`."""
+    """``rounds.csv``: one row per round of :class:`~bicrl.active.RoundMetrics`."""
     names, cells = _state_columns(metrics.queried_state, environment)
     header = ["round", *(f"queried_{name}" for name in names), *_ROUND_COLUMNS]
     values = [
@@ -123,7 +123,7 @@ def queries_text(queries, environment) -> str:
 
 
 def read_queries(path, environment):
-    """Read ``queries.csv`` back as a :class:`~bicrl.analysis.active_learning.QueryRecord`.
+    """Read ``queries.csv`` back as a :class:`~bicrl.active.QueryRecord`.
 
     Raises
     ------
@@ -131,7 +131,7 @@ def read_queries(path, environment):
         ``"<path>: line <n>: <what is wrong>"`` on a wrong header, a non-integer cell, an id
         out of range or rounds out of order.
     """
-    from bicrl.analysis.active_learning import QueryRecord
+    from bicrl.active import QueryRecord
     from bicrl.io.bounded_reads import read_utf8_text
 
     path = Path(path)
@@ -219,7 +219,7 @@ def run_active_command(args, penalty_prior, constraint_prior) -> int:
 
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
-    from bicrl.analysis.active_learning import (
+    from bicrl.active import (
         active_learning,
         boltzmann_expert,
         final_posterior_datatree,

@@ -2,7 +2,7 @@
 
 ``paper_gridworld()`` (8 x 10, goal (0, 0), start (7, 9), slip 0.1, gamma 0.95, six
 constraints with reward -10); 4 Boltzmann demonstrations (beta 1); then active learning
-(:func:`bicrl.analysis.active_learning.active_learning`, paper Algorithm 2) with the
+(:func:`bicrl.active.active_learning`, paper Algorithm 2) with the
 variance strategy: 20 queries of 4 state-action pairs each from a simulated Boltzmann
 expert (beta 1) on the true constraints, every round Grid Walk for 4000 steps (library
 defaults: flip ratio 20, step size 1, priors Uniform(-30, 0) x Bernoulli(0.5); round 0
@@ -28,7 +28,7 @@ import numpy as np
 import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 from matplotlib.figure import Figure
 
-from bicrl.analysis.active_learning import active_learning, boltzmann_expert
+from bicrl.active import active_learning, boltzmann_expert
 from bicrl.analysis.plots import plot_constraint_map
 from bicrl.io import atomic_write
 from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations

@@ -9,7 +9,7 @@ data and seed (a paired comparison). Every round runs Grid Walk for 4000 steps (
 defaults: flip ratio 20, step size 1, priors Uniform(-30, 0) x Bernoulli(0.5); round 0
 starts with every bit off, later rounds from the previous MAP). The 10 experiments of a
 strategy run in lockstep as one batch
-(:func:`bicrl.analysis.active_learning.active_learning_batch`, one compilation).
+(:func:`bicrl.active.active_learning_batch`, one compilation).
 
 Run from the repository root::
 
@@ -35,7 +35,7 @@ import numpy as np
 import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 from matplotlib.figure import Figure
 
-from bicrl.analysis.active_learning import active_learning_batch, boltzmann_expert
+from bicrl.active import active_learning_batch, boltzmann_expert
 from bicrl.io import atomic_write
 from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
 

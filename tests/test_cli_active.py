@@ -133,12 +133,12 @@ def test_random_strategy_runs(files, capsys, tmp_path):
 @pytest.fixture
 def no_sampling(monkeypatch):
     """Fail the test if the command gets as far as active learning (validation must come first)."""
-    from bicrl.analysis import active_learning
+    import bicrl.active
 
     def refuse(*args, **kwargs):
         raise AssertionError("active learning started although the input was bad")
 
-    monkeypatch.setattr(active_learning, "active_learning", refuse)
+    monkeypatch.setattr(bicrl.active, "active_learning", refuse)
 
 
 BAD_OPTIONS = [

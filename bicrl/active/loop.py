@@ -1,77 +1,36 @@
-"""Active constraint learning (paper, Section 2.4, Algorithm 2).
+"""The rounds of active learning (Algorithm 2): sample, query, answer, sample again.
 
-Each round runs BICRL (Grid Walk), then asks the expert about the state whose constraint
-bit the posterior is least sure of: the largest posterior variance ``p (1 - p)`` with
-``p = P(C_s = 1 | D)`` (strategy ``"variance"``), or a uniformly drawn state (``"random"``,
-the naive baseline); only non-terminal states are asked about. The expert answers with
-``M_D`` actions at that state, the pairs join the data, and BICRL runs again, started
-from the previous round's MAP estimate (constraints and penalty): the warm start is part
-of the algorithm.
-
-The expert is any callable ``expert(state, n, rng_key) -> actions`` (``n`` action ids);
-:func:`boltzmann_expert` simulates one from known constraints, :func:`replay_expert`
-answers from a recorded run. Several independent experiments run in lockstep
-(:func:`active_learning_batch`), their chains batched by
-:func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads the data to the
-final length, so all rounds share one compilation.
-
-Randomness: experiment ``b``'s seed gives ``n_queries + 1`` round keys, each split into the
-sampler's key, the key that breaks ties or draws the random state, and the expert's key.
+Several independent experiments run in lockstep (:func:`active_learning_batch`), their
+chains batched by :func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads
+the data to the final length, so all rounds share one compilation.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicrl.active.experts import Expert, QueryRecord, checked_answer
+from bicrl.active.query import STRATEGIES, select_query_state
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.likelihood import boltzmann_policy
 from bicrl.model.mdp import TabularMDP
-from bicrl.model.planning import constrained_rewards, value_iteration
 from bicrl.samplers.batch import grid_walk_batch_sampler
 
 __all__ = [
-    "STRATEGIES",
     "ActiveLearningResult",
-    "QueryRecord",
     "RoundMetrics",
     "active_learning",
     "active_learning_batch",
-    "boltzmann_expert",
     "final_posterior_datatree",
-    "replay_expert",
-    "select_query_state",
 ]
-
-STRATEGIES = ("variance", "random")
-
-Expert = Callable[[int, int, jax.Array], np.ndarray]
-
-
-class QueryRecord(NamedTuple):
-    """The expert's answers, one entry per queried state-action pair.
-
-    Attributes
-    ----------
-    round : ndarray, shape (n,), int
-        Query round (1 = the first query).
-    state : ndarray, shape (n,), int
-        The queried state.
-    action : ndarray, shape (n,), int
-        The expert's action there.
-    """
-
-    round: np.ndarray
-    state: np.ndarray
-    action: np.ndarray
 
 
 class RoundMetrics(NamedTuple):
@@ -143,158 +102,6 @@ class ActiveLearningResult(NamedTuple):
     final_map_log_joint: float
 
 
-# --------------------------------------------------------------------------- experts
-
-
-def boltzmann_expert(mdp: TabularMDP, constraints, penalty, beta: float = 1.0) -> Expert:
-    """A simulated expert: Boltzmann-rational on the constrained MDP ``M_{C, r_p}``.
-
-    Parameters
-    ----------
-    mdp : TabularMDP
-    constraints : array_like, shape (S,), 0/1 or bool
-        The expert's true constraint states.
-    penalty : float
-        The expert's true penalty.
-    beta : float
-        Its rationality (>= 0).
-
-    Returns
-    -------
-    callable
-        ``expert(state, n, rng_key) -> ndarray (n,) of int``: ``n`` independent actions drawn
-        from ``softmax(beta Q(state, .))``.
-
-    Raises
-    ------
-    ValueError
-        On a bad argument, or if value iteration does not converge.
-    """
-    constraint_mask = np.asarray(constraints)
-    if constraint_mask.shape != (mdp.n_states,) or not np.all((constraint_mask == 0) | (constraint_mask == 1)):
-        raise ValueError(
-            f"constraints must be 0/1 values of shape ({mdp.n_states},), got shape {constraint_mask.shape}"
-        )
-    penalty = float(penalty)
-    if not np.isfinite(penalty):
-        raise ValueError(f"penalty must be finite, got {penalty}")
-    beta = float(beta)
-    if not np.isfinite(beta) or beta < 0:
-        raise ValueError(f"beta must be finite and >= 0, got {beta}")
-    rewards = constrained_rewards(mdp.rewards, jnp.asarray(constraint_mask), jnp.asarray(penalty, mdp.rewards.dtype))
-    solution = value_iteration(mdp, rewards)
-    if not bool(solution.converged):
-        raise ValueError("value iteration did not converge for the expert's MDP")
-    log_policy = jnp.log(boltzmann_policy(solution.q_values, beta))
-    n_states = mdp.n_states
-
-    def expert(state, n, rng_key):
-        state = _index(state, "state", n_states)
-        n = _index(n, "n", None, minimum=1)
-        return np.asarray(jax.random.categorical(rng_key, log_policy[state], shape=(n,)), dtype=np.int64)
-
-    return expert
-
-
-def replay_expert(queries: QueryRecord) -> Expert:
-    """An expert that gives back the answers of a recorded run, round by round.
-
-    The ``q``-th call returns the actions recorded for round ``q``. It checks that the state
-    and the number of pairs asked for are the recorded ones, so replaying a run with other
-    settings fails loudly instead of mixing answers.
-
-    Raises
-    ------
-    ValueError
-        (From the returned expert) when asked a state or count that the record does not hold.
-    """
-    rounds = np.asarray(queries.round, dtype=np.int64)
-    states = np.asarray(queries.state, dtype=np.int64)
-    actions = np.asarray(queries.action, dtype=np.int64)
-    if not (rounds.shape == states.shape == actions.shape) or rounds.ndim != 1:
-        raise ValueError("queries: round, state and action must be one-dimensional and of equal length")
-    n_calls = [0]  # an expert may keep state: this one counts the rounds it has answered
-
-    def expert(state, n, rng_key):
-        del rng_key  # the answers are recorded
-        n_calls[0] += 1
-        round_ = n_calls[0]
-        in_round = rounds == round_
-        if not np.any(in_round):
-            raise ValueError(
-                f"replay: round {round_} was asked for, but the record ends at round {rounds.max(initial=0)}"
-            )
-        recorded_states = np.unique(states[in_round])
-        if recorded_states.tolist() != [int(state)] or int(in_round.sum()) != int(n):
-            raise ValueError(
-                f"replay: round {round_} asked {int(n)} pairs at state {int(state)}, but the record holds "
-                f"{int(in_round.sum())} pairs at state(s) {recorded_states.tolist()}"
-            )
-        return actions[in_round]
-
-    return expert
-
-
-def _index(value, name: str, bound: int | None, minimum: int = 0) -> int:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, np.integer))
-        and not (
-            isinstance(value, (np.ndarray, jax.Array))
-            and np.ndim(value) == 0
-            and np.issubdtype(value.dtype, np.integer)
-        )
-    ):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    value = int(value)
-    if bound is None and value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
-    if bound is not None and not minimum <= value < bound:
-        raise ValueError(f"{name} must lie in [{minimum}, {bound}), got {value}")
-    return value
-
-
-# --------------------------------------------------------------------------- query selection
-
-
-def select_query_state(constraint_counts, n_draws: int, candidates, strategy: str, rng_key) -> int:
-    """The state to ask the expert about (Algorithm 2's query step).
-
-    Parameters
-    ----------
-    constraint_counts : array_like, shape (S,), int
-        Draws in which each state's constraint bit is on.
-    n_draws : int
-        Number of draws.
-    candidates : array_like, shape (S,), bool
-        States that may be queried (the non-terminal ones).
-    strategy : {"variance", "random"}
-        ``"variance"``: the largest posterior variance ``p (1 - p)``, compared exactly as the
-        integer ``k (n - k)``, ties drawn uniformly with ``rng_key``; ``"random"``: uniform.
-    rng_key : jax.random key
-
-    Returns
-    -------
-    int
-    """
-    if strategy not in STRATEGIES:
-        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
-    counts = np.asarray(constraint_counts, dtype=np.int64)
-    candidates = np.asarray(candidates, dtype=bool)
-    if candidates.shape != counts.shape or not np.any(candidates):
-        raise ValueError(f"candidates must be a boolean mask of shape {counts.shape} with at least one state")
-    if np.any((counts < 0) | (counts > n_draws)):
-        raise ValueError(f"constraint_counts must lie in [0, n_draws = {n_draws}]")
-    pool = np.flatnonzero(candidates)
-    if strategy == "variance":
-        score = counts[pool] * (n_draws - counts[pool])
-        pool = pool[score == score.max()]
-    return int(pool[int(jax.random.randint(rng_key, (), 0, pool.size))])
-
-
-# --------------------------------------------------------------------------- the loop
-
-
 def _validate_count(value, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -325,21 +132,6 @@ def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajector
         action=jnp.concatenate([demonstrations.action, jnp.asarray(actions, jnp.int32)]),
         trajectory=jnp.concatenate([demonstrations.trajectory, jnp.full(n, trajectory, jnp.int32)]),
     )
-
-
-def _checked_answer(answer, n: int, n_actions: int, state: int) -> np.ndarray:
-    try:
-        actions = np.asarray(answer)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"expert: returned {answer!r:.60} for state {state}, not an array of action ids") from error
-    if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
-        raise ValueError(
-            f"expert: must return {n} integer action ids for state {state}, "
-            f"got {actions.dtype} of shape {actions.shape}"
-        )
-    if np.any((actions < 0) | (actions >= n_actions)):
-        raise ValueError(f"expert: returned an action outside [0, {n_actions}) for state {state}")
-    return actions.astype(np.int64)
 
 
 def _rates(predicted, truth) -> tuple[float, float, float]:
@@ -460,7 +252,7 @@ def active_learning_batch(
             counts = np.asarray(jnp.sum(run.samples[CONSTRAINTS_SITE], axis=1))
             for b in range(n_experiments):
                 state = select_query_state(counts[b], num_samples, candidates, strategy, keys[b][1])
-                answer = _checked_answer(
+                answer = checked_answer(
                     experts[b](state, pairs_per_query, keys[b][2]), pairs_per_query, mdp.n_actions, state
                 )
                 data[b] = _append_pairs(data[b], state, answer, trajectory_base[b] + round_)

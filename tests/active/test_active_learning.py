@@ -6,7 +6,7 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from bicrl.analysis.active_learning import (
+from bicrl.active import (
     active_learning,
     active_learning_batch,
     boltzmann_expert,
@@ -334,15 +334,15 @@ def test_bad_arguments_are_value_errors(change, message):
 
 
 def test_answers_must_be_the_requested_number_of_action_ids():
-    from bicrl.analysis.active_learning import _checked_answer
+    from bicrl.active.experts import checked_answer
 
-    np.testing.assert_array_equal(_checked_answer([1, 3], 2, 4, state=5), [1, 3])
+    np.testing.assert_array_equal(checked_answer([1, 3], 2, 4, state=5), [1, 3])
     with pytest.raises(ValueError, match="expert: must return 2 integer"):
-        _checked_answer(np.zeros(2), 2, 4, state=5)
+        checked_answer(np.zeros(2), 2, 4, state=5)
     with pytest.raises(ValueError, match="expert: must return 2 integer"):
-        _checked_answer([[1, 2]], 2, 4, state=5)
+        checked_answer([[1, 2]], 2, 4, state=5)
     with pytest.raises(ValueError, match="expert: returned an action outside"):
-        _checked_answer([0, 4], 2, 4, state=5)
+        checked_answer([0, 4], 2, 4, state=5)
 
 
 def test_batch_argument_counts_must_agree():
