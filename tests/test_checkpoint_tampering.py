@@ -18,6 +18,9 @@ import pytest
 
 from bicrl import cli
 from bicrl.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
+from bicrl.cli.infer import run_identity
+from bicrl.cli.options import check_kernel_options
+from bicrl.samplers import registry
 from bicrl.samplers.chunked import ChunkProgress
 from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
@@ -55,13 +58,13 @@ def files(tmp_path, monkeypatch):
     ]
     argv = [str(value) for value in argv]
     args = cli.build_parser().parse_args(argv)
-    cli._check_kernel_options(args)
-    identity = cli._run_identity(args, cli.SAMPLERS["gridwalk"])
+    check_kernel_options(args)
+    identity = run_identity(args)
 
-    def must_not_sample(*arguments):
+    def must_not_sample(*arguments, **keywords):
         raise AssertionError("the sampler ran on a checkpoint that should have been refused")
 
-    monkeypatch.setitem(cli.SAMPLERS, "gridwalk", cli.Sampler(must_not_sample, cli.SAMPLERS["gridwalk"].settings))
+    monkeypatch.setattr(registry, "run_sampler", must_not_sample)
     return {"argv": argv, "identity": identity, "checkpoint": checkpoint_path(out)}
 
 

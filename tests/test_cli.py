@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from bicrl import cli
+from bicrl.cli import demo
+from bicrl.cli.options import DEFAULT_SAMPLER
+from bicrl.cli.report import format_grid
 from bicrl.io import read_posterior
+from bicrl.samplers import registry
+from bicrl.samplers.registry import KERNELS
 from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
 
 STEPS = "300"
@@ -110,7 +115,7 @@ def no_sampling(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("sampling started although the input was bad")
 
-    monkeypatch.setitem(cli.SAMPLERS, "gridwalk", cli.Sampler(run=refuse, settings=lambda args: {}))
+    monkeypatch.setattr(registry, "run_sampler", refuse)
 
 
 BAD_INFER = [
@@ -262,9 +267,9 @@ def _check_demo_output(out, text, steps):
 
 def test_demo_writes_the_figure1_outputs(capsys, tmp_path, monkeypatch):
     # The output's form, on a short run (the full demo is test_demo_converges, slow).
-    spec = cli.KERNELS[cli.DEFAULT_SAMPLER]
-    monkeypatch.setitem(cli.KERNELS, cli.DEFAULT_SAMPLER, spec._replace(default_samples=30, default_warmup=10))
-    monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 100)
+    spec = KERNELS[DEFAULT_SAMPLER]
+    monkeypatch.setitem(KERNELS, DEFAULT_SAMPLER, spec._replace(default_samples=30, default_warmup=10))
+    monkeypatch.setattr(demo, "DEMO_PAPER_MAX_STEPS", 100)
     out = tmp_path / "demo"
     status, text, err = run(capsys, "demo", "--out", out)
     assert status == 0, err
@@ -277,7 +282,7 @@ def test_demo_converges(capsys, tmp_path):
     out = tmp_path / "demo"
     status, text, err = run(capsys, "demo", "--out", out)
     assert status == 0, err
-    tree = _check_demo_output(out, text, cli.KERNELS[cli.DEFAULT_SAMPLER].default_samples)
+    tree = _check_demo_output(out, text, KERNELS[DEFAULT_SAMPLER].default_samples)
     assert "Verdict: converged" in text
     assert tree.attrs["convergence"] == "converged"
     assert tree.attrs["convergence_max_rhat"] <= 1.01 and tree.attrs["convergence_min_ess_bulk"] >= 400
@@ -318,5 +323,5 @@ def test_simulate_tabular_writes_state_action_form(capsys, tmp_path):
 
 
 def test_tabular_probabilities_print_one_state_a_line():
-    assert cli._format_grid([0.25, 1.0], None).splitlines() == ["  state 0: 0.25", "  state 1: 1.00"]
-    assert cli._format_grid([0.0, 0.5, 1.0, 0.125], (2, 2)).splitlines() == ["  0.00 0.50", "  1.00 0.12"]
+    assert format_grid([0.25, 1.0], None).splitlines() == ["  state 0: 0.25", "  state 1: 1.00"]
+    assert format_grid([0.0, 0.5, 1.0, 0.125], (2, 2)).splitlines() == ["  0.00 0.50", "  1.00 0.12"]

@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from bicrl import active_cli, cli
-from bicrl.io import read_demonstrations, read_environment, read_posterior
+from bicrl import cli
+from bicrl.cli.active import OUTPUT_FILES
+from bicrl.io import read_demonstrations, read_environment, read_posterior, read_queries
 from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
 
 STEPS = "150"
@@ -66,7 +67,7 @@ def variance_run(files):
 def test_active_writes_rounds_queries_demonstrations_and_posterior(files, variance_run):
     status, out = variance_run
     assert status == 0
-    assert sorted(path.name for path in out.iterdir()) == sorted(active_cli.OUTPUT_FILES)
+    assert sorted(path.name for path in out.iterdir()) == sorted(OUTPUT_FILES)
     environment = read_environment(files["env"])
     initial = read_demonstrations(files["demos"], environment)
 
@@ -87,7 +88,7 @@ def test_active_writes_rounds_queries_demonstrations_and_posterior(files, varian
         assert (row["row"], row["col"]) == (rounds[round_]["queried_row"], rounds[round_]["queried_col"])
         assert (row["row"], row["col"]) != ("0", "0")  # never the goal
 
-    record = active_cli.read_queries(out / "queries.csv", environment)
+    record = read_queries(out / "queries.csv", environment)
     demonstrations = read_demonstrations(out / "demonstrations.csv", environment)
     assert demonstrations.n_pairs == initial.n_pairs + QUERIES * PER_QUERY
     np.testing.assert_array_equal(np.asarray(demonstrations.state[initial.n_pairs :]), record.state)
@@ -179,7 +180,7 @@ def test_an_environment_without_truth_needs_replay(files, capsys, tmp_path, no_s
 def test_bad_files_are_one_line_errors_and_never_clobber(files, capsys, tmp_path, no_sampling):
     out = tmp_path / "out"
     out.mkdir()
-    for name in active_cli.OUTPUT_FILES:
+    for name in OUTPUT_FILES:
         (out / name).write_text("earlier result")
     bad_demos = tmp_path / "bad.csv"
     bad_demos.write_text("row,col,action\n5,0,1\n")
@@ -187,7 +188,7 @@ def test_bad_files_are_one_line_errors_and_never_clobber(files, capsys, tmp_path
     arguments[arguments.index("--demos") + 1] = bad_demos
     status, _, err = run(capsys, *arguments)
     assert_one_line_error(status, err, "bad.csv: line 2")
-    assert all((out / name).read_text() == "earlier result" for name in active_cli.OUTPUT_FILES)
+    assert all((out / name).read_text() == "earlier result" for name in OUTPUT_FILES)
 
     bad_replay = tmp_path / "queries.csv"
     bad_replay.write_text("round,state,action\n1,2,0\n")

@@ -18,6 +18,7 @@ import pytest
 
 from bicrl import cli
 from bicrl.checkpoint import checkpoint_path
+from bicrl.cli.infer import run_identity
 from bicrl.io import read_posterior
 from tests.cli_helpers import ENV_SPEC, PAPER_RUN
 
@@ -196,7 +197,7 @@ def test_resume_with_different_options_is_refused(inputs, tmp_path, capsys):
 
     out = tmp_path / "posterior.nc"
     argv = _infer_argv(inputs["env"], inputs["demos"], out)
-    identity = cli._run_identity(cli.build_parser().parse_args(argv), cli.SAMPLERS["gridwalk"])
+    identity = run_identity(cli.build_parser().parse_args(argv))
     write_checkpoint(checkpoint_path(out), ChunkProgress(0, 1, 0, [np.zeros(1)], {}), identity)
     changed = [value if value != "11" else "12" for value in argv]  # another seed
     assert cli.main([*changed, "--resume"]) == 2

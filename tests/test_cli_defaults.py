@@ -65,7 +65,8 @@ def test_the_chains_get_one_cpu_device_per_core_before_jax_starts(monkeypatch):
     import argparse
     import os
 
-    from bicrl.cli import DEFAULT_CHAINS, _spread_chains_over_cores
+    from bicrl.cli import _spread_chains_over_cores
+    from bicrl.cli.options import DEFAULT_CHAINS
 
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)

@@ -15,7 +15,9 @@ import pytest
 
 from bicrl import cli
 from bicrl.analysis.exact import exact_posterior
+from bicrl.cli.options import KERNEL_OPTIONS
 from bicrl.io import read_demonstrations, read_environment, read_posterior
+from bicrl.samplers import registry
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
 from tests.cli_helpers import PAPER_RUN
 from tests.samplers.test_kernels_exact import assert_close_to_exact
@@ -68,8 +70,7 @@ def no_sampling(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("sampling started although the input was bad")
 
-    for name in cli.SAMPLERS:
-        monkeypatch.setitem(cli.SAMPLERS, name, cli.Sampler(run=refuse, settings=lambda args: {}))
+    monkeypatch.setattr(registry, "run_sampler", refuse)
 
 
 def test_the_cli_offers_every_registered_kernel():
@@ -77,7 +78,7 @@ def test_the_cli_offers_every_registered_kernel():
     (sampler,) = [action for action in infer._actions if action.dest == "sampler"]
     assert tuple(sampler.choices) == KERNEL_NAMES
     # Every kernel option of the CLI is a setting of some kernel (else it could never apply).
-    for key in cli._KERNEL_OPTIONS:
+    for key in KERNEL_OPTIONS:
         assert any(key in spec.defaults for spec in KERNELS.values()), key
 
 

@@ -13,6 +13,7 @@ from bicrl import cli
 from bicrl.io import read_environment, read_posterior
 from bicrl.io.positions import read_position_files
 from bicrl.model.positions import positions_to_demonstrations
+from bicrl.samplers import registry
 from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run
 
 HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"
@@ -81,11 +82,11 @@ def recorded(monkeypatch):
     """Replace the sampler by one that records its data and stops the command."""
     calls = []
 
-    def record(mdp, demonstrations, args, penalty_prior, constraint_prior):
+    def record(name, mdp, demonstrations, **settings):
         calls.append(demonstrations)
         raise StopBeforeSamplingError
 
-    monkeypatch.setitem(cli.SAMPLERS, "gridwalk", cli.Sampler(run=record, settings=lambda args: {}))
+    monkeypatch.setattr(registry, "run_sampler", record)
     return calls
 
 
@@ -122,7 +123,7 @@ def no_sampling(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("sampling started although the input was bad")
 
-    monkeypatch.setitem(cli.SAMPLERS, "gridwalk", cli.Sampler(run=refuse, settings=lambda args: {}))
+    monkeypatch.setattr(registry, "run_sampler", refuse)
 
 
 BAD_POSITION_FILES = [

@@ -53,6 +53,7 @@ from bicrl.model import gridworld, make_demonstrations, mdp_from_dense, mdp_from
 from bicrl.model.likelihood import validate_beta
 from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE
 from bicrl.model.priors import parse_distribution, validate_constraint_prior, validate_penalty_prior
+from bicrl.samplers import registry
 from bicrl.samplers.run import run_kernel
 from tests.cli_helpers import PAPER_RUN
 
@@ -811,7 +812,7 @@ def no_work():
     import bicrl.model.demonstrations as demonstrations_module
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setitem(cli.SAMPLERS, "gridwalk", cli.Sampler(run=refuse, settings=lambda args: {}))
+        patch.setattr(registry, "run_sampler", refuse)
         patch.setattr(demonstrations_module, "simulate_boltzmann_demonstrations", refuse)
         yield
 

@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 
 from bicrl import cli
+from bicrl.cli import demo
+from bicrl.cli.options import DEFAULT_SAMPLER
 from bicrl.io.atomic_writes import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
+from bicrl.samplers.registry import KERNELS
 from tests.cli_helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
 
 
@@ -158,7 +161,7 @@ def test_active_refuses_an_output_folder_holding_its_inputs(files, capsys, which
 
 def test_every_command_declares_what_it_reads_and_writes():
     commands = next(action for action in cli.build_parser()._actions if action.dest == "command").choices
-    assert set(cli._FILES_OF_COMMAND) == set(commands)
+    assert set(cli.COMMANDS) == set(commands) and all(callable(module.files) for module in cli.COMMANDS.values())
 
 
 def test_check_outputs_allows_distinct_and_absent_files(tmp_path):
@@ -299,11 +302,12 @@ def failing_write_text(fragment: str):
 
 def test_compare_writes_its_table_and_csv_all_or_nothing(files, capsys, monkeypatch):
     from bicrl import compare
+    from bicrl.cli import compare as compare_command
 
     # The table's content does not matter here, only how it is written: one canned row, no sampling.
     row = compare.KernelComparison("gridwalk", "", 2, 0, 10, *[0.5] * (len(compare.COLUMNS) - 5))
     monkeypatch.setattr(compare, "compare_kernels", lambda *args, **kwargs: [row])
-    monkeypatch.setattr(compare, "_exact_in_float64", lambda *args: None)
+    monkeypatch.setattr(compare_command, "_exact_in_float64", lambda *args: None)
     table = files["folder"] / "table.md"
     table.write_text("old table")
     (files["folder"] / "table.csv").write_text("old csv")
@@ -322,9 +326,9 @@ def test_demo_writes_its_three_files_all_or_nothing(tmp_path, capsys, monkeypatc
         raise RuntimeError("no PNG today")
 
     # Few draws are enough to test the writes (the verdict on them warns, which is not what is tested here).
-    spec = cli.KERNELS[cli.DEFAULT_SAMPLER]
-    monkeypatch.setitem(cli.KERNELS, cli.DEFAULT_SAMPLER, spec._replace(default_samples=20, default_warmup=5))
-    monkeypatch.setattr(cli, "DEMO_PAPER_MAX_STEPS", 20)
+    spec = KERNELS[DEFAULT_SAMPLER]
+    monkeypatch.setitem(KERNELS, DEFAULT_SAMPLER, spec._replace(default_samples=20, default_warmup=5))
+    monkeypatch.setattr(demo, "DEMO_PAPER_MAX_STEPS", 20)
     monkeypatch.setattr(Figure, "savefig", broken)
     out = tmp_path / "demo"
     out.mkdir()

@@ -32,6 +32,8 @@ Position files (:mod:`bicrl.io.positions`)
 POSTERIOR.nc (:mod:`bicrl.io.posterior`)
     The ArviZ DataTree of :func:`bicrl.analysis.convert.mcmc_to_datatree`, its root
     attributes recording how it was made (see :func:`posterior_attributes`).
+queries.csv, rounds.csv (:mod:`bicrl.io.queries`)
+    The expert's answers and the per-round metrics of ``bicrl active``.
 
 Every text input is read through :mod:`bicrl.io.bounded_reads` (regular files or pipes,
 bounded size, UTF-8 errors naming the line), and every writer goes through
@@ -60,6 +62,7 @@ from bicrl.io.posterior import (
     read_posterior,
     write_posterior,
 )
+from bicrl.io.queries import queries_text, read_queries, rounds_text, write_queries, write_rounds
 
 __all__ = [
     "ENVIRONMENT_FORMATS",
@@ -77,13 +80,18 @@ __all__ = [
     "position_file_paths",
     "posterior_attributes",
     "posterior_writer",
+    "queries_text",
     "read_demonstrations",
     "read_environment",
     "read_position_files",
     "read_posterior",
+    "read_queries",
+    "rounds_text",
     "read_utf8_text",
     "text_writer",
     "write_demonstrations",
     "write_environment_spec",
     "write_posterior",
+    "write_queries",
+    "write_rounds",
 ]

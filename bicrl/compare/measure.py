@@ -18,35 +18,20 @@ points (prior draws of one seed) with the same number of chains:
   with the true constraints, TPR and FPR of the top-m states by posterior mean (m = the
   number of true constraints).
 
-``bicrl compare --env ENV.json --demos DEMOS.csv [--out TABLE.md]`` runs this on a user's
-problem (:func:`run_compare_command`); ``benchmarks/compare_kernels.py`` adds the ridge
-escape and the paper's grid.
+``bicrl compare --env ENV.json --demos DEMOS.csv [--out TABLE.md]`` (:mod:`bicrl.cli.compare`)
+runs this on a user's problem; ``benchmarks/compare_kernels.py`` adds the ridge escape and
+the paper's grid.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 import time
 import warnings
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-__all__ = [
-    "COLUMNS",
-    "KernelComparison",
-    "compare_kernels",
-    "csv_text",
-    "markdown_table",
-    "measure_kernel",
-    "run_compare_command",
-]
-
-EXACT_MAX_STATES = 10
-"""``bicrl compare`` enumerates the exact posterior up to this many states (2^S solves per penalty node)."""
+__all__ = ["COLUMNS", "KernelComparison", "compare_kernels", "measure_kernel"]
 
 
 class KernelComparison(NamedTuple):
@@ -74,23 +59,6 @@ class KernelComparison(NamedTuple):
 
 
 COLUMNS = KernelComparison._fields
-
-# (column, header, format) of the Markdown table.
-_MARKDOWN = (
-    ("sampler", "sampler", "{}"),
-    ("draws", "draws x chains", None),
-    ("wall_s", "wall s", "{:.3g}"),
-    ("ess_bulk_penalty", "ESS bulk r_p", "{:.0f}"),
-    ("ess_tail_penalty", "ESS tail r_p", "{:.0f}"),
-    ("min_ess_constraints", "min ESS C", "{:.0f}"),
-    ("min_ess_per_s", "min ESS/s", "{:.3g}"),
-    ("evaluations_per_draw", "evals/draw", "{:.0f}"),
-    ("min_ess_per_1k_evaluations", "min ESS/1k evals", "{:.3g}"),
-    ("max_rhat", "max R-hat", "{:.3g}"),
-    ("max_marginal_error", "max marg. err", "{:.3f}"),
-    ("top_m_tpr", "top-m TPR", "{:.2f}"),
-    ("top_m_fpr", "top-m FPR", "{:.2f}"),
-)
 
 
 def _settings_text(name: str, settings: dict) -> str:
@@ -309,118 +277,3 @@ def compare_kernels(
         if progress is not None:
             progress(row)
     return rows
-
-
-def _cell(row: KernelComparison, column: str, fmt) -> str:
-    if column == "draws":
-        return f"{row.warmup}+{row.draws} x {row.chains}" if row.warmup else f"{row.draws} x {row.chains}"
-    value = getattr(row, column)
-    if isinstance(value, float) and math.isinf(value):
-        return "inf"
-    if isinstance(value, float) and not math.isfinite(value):
-        return "-"
-    text = fmt.format(value)
-    if column == "min_ess_constraints" and row.stuck_bits:
-        text += f" ({row.stuck_bits} stuck)"
-    if column == "sampler" and row.settings:
-        text += f" ({row.settings})"
-    return text
-
-
-def markdown_table(rows) -> str:
-    """The comparison as a Markdown table (``-``: does not apply; R-hat ``inf``: the chains never overlap)."""
-    lines = [
-        "| " + " | ".join(header for _, header, _ in _MARKDOWN) + " |",
-        "|" + "|".join("---" for _ in _MARKDOWN) + "|",
-    ]
-    for row in rows:
-        lines.append("| " + " | ".join(_cell(row, column, fmt) for column, _, fmt in _MARKDOWN) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def csv_text(rows) -> str:
-    """The comparison as CSV, one column per :data:`COLUMNS` field."""
-    buffer = io.StringIO(newline="")
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    for row in rows:
-        writer.writerow([f"{value:.6g}" if isinstance(value, float) else value for value in row])
-    return buffer.getvalue()
-
-
-# --------------------------------------------------------------------------- bicrl compare
-
-
-def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prior):
-    """The exact posterior of a small problem, re-read and enumerated in float64."""
-    import jax
-
-    from bicrl.analysis.exact import exact_posterior
-    from bicrl.io import read_demonstrations, read_environment
-
-    with jax.enable_x64(True):
-        environment = read_environment(env_path)
-        demonstrations = read_demonstrations(demos_path, environment)
-        return exact_posterior(
-            environment.mdp,
-            demonstrations,
-            beta=beta,
-            penalty_prior=penalty_prior,
-            constraint_prior=constraint_prior,
-        )
-
-
-def run_compare_command(args, penalty_prior, constraint_prior) -> int:
-    """``bicrl compare``: validated options in ``args`` (see :mod:`bicrl.cli`); prints and writes the table."""
-    from bicrl.io import read_demonstrations, read_environment
-    from bicrl.io.atomic_writes import atomic_write_all, text_writer
-
-    environment = read_environment(args.env)
-    demonstrations = read_demonstrations(args.demos, environment)
-    n_states = environment.mdp.n_states
-    exact = None
-    if n_states <= EXACT_MAX_STATES:
-        exact = _exact_in_float64(args.env, args.demos, args.beta, penalty_prior, constraint_prior)
-    truth = environment.true_constraints
-
-    def report(row):
-        print(f"  {row.sampler}: {row.wall_s:.1f} s, min ESS {row.min_ess_constraints:.0f}", flush=True)
-
-    print(
-        f"Comparing {', '.join(args.samplers)} on {args.env} ({n_states} states, {demonstrations.n_pairs} pairs): "
-        f"{args.chains} chains x {args.steps} draws from {args.init} starts, seed {args.seed}"
-    )
-    rows = compare_kernels(
-        environment.mdp,
-        demonstrations,
-        samplers=args.samplers,
-        num_samples=args.steps,
-        num_warmup=args.warmup,
-        num_chains=args.chains,
-        seed=args.seed,
-        beta=args.beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-        init=args.init,
-        exact=exact,
-        truth=truth,
-        grid_shape=environment.grid_shape,
-        progress=report,
-    )
-    table = markdown_table(rows)
-    notes = []
-    if exact is None:
-        notes.append(f"no exact posterior (more than {EXACT_MAX_STATES} states): accuracy columns empty")
-    if truth is None:
-        notes.append("no true_constraints in the environment: TPR/FPR columns empty")
-    print()
-    print(table, end="")
-    for note in notes:
-        print(f"({note})")
-    if args.out is not None:
-        out = Path(args.out)
-        csv_path = out.with_suffix(".csv")
-        # Both or neither: a failed CSV must not leave a new table beside an old CSV.
-        atomic_write_all([(out, text_writer(table)), (csv_path, text_writer(csv_text(rows)))])
-        print(f"Wrote {out} and {csv_path}")
-    return 0

@@ -1,0 +1,382 @@
+"""``bicrl infer``: sample the posterior over constraints and penalty into POSTERIOR.nc, with checkpoints.
+
+The sampler is any kernel of :mod:`bicrl.samplers.registry`; the kernel options given
+must apply to it (:func:`bicrl.cli.options.check_kernel_options`). One writer per output
+(:mod:`bicrl.output_lock`); Ctrl-C or SIGTERM writes what has been drawn and a
+checkpoint that ``--resume`` continues (:mod:`bicrl.checkpoint`).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from bicrl import __version__
+from bicrl.cli.files import check_memory, check_output_file, environment_inputs
+from bicrl.cli.options import (
+    DEFAULT_CHAINS,
+    DEFAULT_SAMPLER,
+    HelpFormatter,
+    UsageError,
+    add_prior_options,
+    check_kernel_options,
+    finite_float,
+    fraction,
+    integer_at_least,
+    kernel_settings,
+    parse_priors,
+    probability,
+    seed,
+    temperature_ladder,
+)
+from bicrl.cli.report import judge_convergence, posterior_tree
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
+from bicrl.termination import exit_status_of
+
+__all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
+
+# Every checkpoint rewrites all draws so far, so that N checkpoints of a run cost ~N/2 full writes
+# (benchmarks/README.md).
+MAX_CHECKPOINTS_PER_RUN = 100
+
+
+def add_parser(commands) -> None:
+    """Add ``infer`` to the sub-parsers ``commands``."""
+    infer = commands.add_parser(
+        "infer", help="sample the posterior over constraints and penalty", formatter_class=HelpFormatter
+    )
+    infer.add_argument("--env", required=True, metavar="ENV.json", help="the environment")
+    data = infer.add_mutually_exclusive_group(required=True)
+    data.add_argument("--demos", metavar="DEMOS.csv", help="the demonstrations (state-action pairs)")
+    data.add_argument(
+        "--positions",
+        nargs="+",
+        metavar="'DIR/*.csv'",
+        help="continuous trajectories instead of --demos (pointmass ENV.json only): CSV files or quoted globs, "
+        "one trajectory a file, rows x,y in [0, 1]^2, optional header x,y. Each position maps to its nearest grid "
+        "state; each step to the action whose successor lies nearest the next position, among the actions that "
+        "leave the cell (a step longer than the fastest action gives that one best action; a step within one "
+        "cell gives no pair); a trajectory ends at its first goal state",
+    )
+    infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
+    infer.add_argument(
+        "--sampler",
+        choices=KERNEL_NAMES,
+        default=DEFAULT_SAMPLER,
+        help="MCMC kernel (compare them with bicrl compare; gridwalk is the paper's)",
+    )
+    infer.add_argument(
+        "--steps",
+        type=integer_at_least(1),
+        default=None,
+        help=(
+            f"kept draws per chain (default {KERNELS['gibbs'].default_samples} sweeps for gibbs, "
+            f"{KERNELS['gridwalk'].default_samples} steps otherwise)"
+        ),
+    )
+    infer.add_argument(
+        "--warmup",
+        type=integer_at_least(0),
+        default=None,
+        help="discarded draws per chain (default 200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise)",
+    )
+    infer.add_argument(
+        "--chains",
+        type=integer_at_least(1),
+        default=DEFAULT_CHAINS,
+        help="chains, started apart so that R-hat can tell whether they agree: batched by the kernel "
+        "(gibbs, gridwalk, informed, tempered, multiflip) or under jax.vmap (dhmcgibbs, mixedhmc)",
+    )
+    infer.add_argument("--seed", type=seed, default=0, help="seed of jax.random.key")
+    infer.add_argument("--beta", type=finite_float(positive=False), default=1.0, help="demonstrator rationality")
+    add_prior_options(infer)
+    infer.add_argument(
+        "--flip-ratio",
+        type=finite_float(positive=True),
+        default=None,
+        help="bit flips per penalty move (gridwalk, tempered: default 20; informed, multiflip: default 4)",
+    )
+    infer.add_argument(
+        "--step-size",
+        type=finite_float(positive=True),
+        default=None,
+        help="sd of the penalty proposal (gridwalk, informed, tempered, multiflip: default 1)",
+    )
+    infer.add_argument(
+        "--flip-scale",
+        type=fraction,
+        default=None,
+        help="multiflip only: scale in (0, 1] of every bit's flip probability (default 0.5)",
+    )
+    infer.add_argument(
+        "--penalty-jump",
+        type=probability,
+        default=None,
+        metavar="P",
+        help="informed, tempered, multiflip: share of penalty moves drawn from the prior (default 0; multiflip 0.5)",
+    )
+    infer.add_argument(
+        "--modified", action="store_true", help="dhmcgibbs only: the Metropolised (modified) Gibbs proposal"
+    )
+    infer.add_argument(
+        "--temperatures",
+        type=temperature_ladder,
+        default=None,
+        metavar="1,T1,...,0",
+        help="tempered only: likelihood temperatures 1 = t0 > t1 > ... >= 0 (default 1,0.3,0.1,0)",
+    )
+    # bicrl.samplers.INIT_STRATEGIES, spelt out so that --help need not import JAX.
+    infer.add_argument(
+        "--init",
+        choices=("all_off", "prior"),
+        default=None,
+        help="start of each chain (default: prior draws for gibbs, all bits off otherwise)",
+    )
+    infer.add_argument(
+        "--checkpoint-every",
+        type=integer_at_least(1),
+        default=None,
+        metavar="N",
+        help="every N steps, save the draws and the sampler state atomically to POSTERIOR.nc.checkpoint.npz",
+    )
+    infer.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run saved in POSTERIOR.nc.checkpoint.npz (same options and input files required)",
+    )
+
+
+def files(args):
+    """``(outputs, inputs)`` of the command (see :mod:`bicrl.cli.files`)."""
+    from bicrl.checkpoint import checkpoint_path
+    from bicrl.io import NamedPath, position_file_paths
+    from bicrl.output_lock import lock_path
+
+    out = Path(args.out)
+    # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
+    outputs = [
+        NamedPath("--out", out),
+        NamedPath("--out", checkpoint_path(out), f"the checkpoint of {out}"),
+        NamedPath("--out", lock_path(out), f"the lock file of {out}"),
+    ]
+    inputs = environment_inputs(args.env)
+    if args.positions is None:
+        inputs.append(NamedPath("--demos", Path(args.demos)))
+    else:
+        try:
+            inputs += [NamedPath("--positions", path) for path in position_file_paths(args.positions)]
+        except ValueError:
+            pass  # reading the positions reports it, naming --positions
+    return outputs, inputs
+
+
+def _sampler_settings(args) -> dict:
+    """The sampler's settings as POSTERIOR.nc records them (the registry's, with the options given)."""
+    from bicrl.samplers.registry import recorded_settings
+
+    return recorded_settings(args.sampler, kernel_settings(args.sampler, args))
+
+
+def _sample(args, environment, demonstrations, penalty_prior, constraint_prior):
+    """Run the chosen sampler on the problem; the NumPyro MCMC it ran."""
+    from bicrl.samplers.registry import run_sampler
+
+    return run_sampler(
+        args.sampler,
+        environment.mdp,
+        demonstrations,
+        seed=args.seed,
+        num_samples=args.steps,
+        num_warmup=args.warmup,
+        num_chains=args.chains,
+        beta=args.beta,
+        penalty_prior=penalty_prior,
+        constraint_prior=constraint_prior,
+        **kernel_settings(args.sampler, args),
+    )
+
+
+def _check_checkpoint_interval(args) -> None:
+    """Refuse a ``--checkpoint-every`` that would write more than :data:`MAX_CHECKPOINTS_PER_RUN` checkpoints."""
+    if args.checkpoint_every is None:
+        return
+    total = args.steps + args.warmup
+    count = math.ceil(total / args.checkpoint_every)
+    if count > MAX_CHECKPOINTS_PER_RUN:
+        minimum = math.ceil(total / MAX_CHECKPOINTS_PER_RUN)
+        raise UsageError(
+            f"--checkpoint-every: {args.checkpoint_every} would write {count} checkpoints of this "
+            f"{total}-step run, each rewriting every draw so far (the cost grows as the square of their "
+            f"number); at most {MAX_CHECKPOINTS_PER_RUN} a run: use --checkpoint-every {minimum} or more"
+        )
+
+
+def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
+    """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`)."""
+    import numpyro.distributions as dist
+
+    from bicrl.checkpoint_checks import ExpectedRun, SiteSupport
+
+    sites = {
+        "constraints": SiteSupport(True, (n_states,), lambda bits: (bits == 0) | (bits == 1), "0 or 1"),
+        "penalty": SiteSupport(
+            False, (), lambda values: penalty_prior.support(values), f"the support of {args.penalty_prior}"
+        ),
+    }
+    if isinstance(constraint_prior, dist.Beta):
+        sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
+    # HMC kernels keep the continuous sites unconstrained in their state: only the bits can be checked there.
+    state_sites = {"constraints": sites["constraints"]} if KERNELS[args.sampler].hmc else None
+    return ExpectedRun(
+        total_steps=args.warmup + args.steps,
+        first_kept_step=args.warmup,
+        num_chains=args.chains,
+        sites=sites,
+        state_sites=state_sites,
+    )
+
+
+def _read_positions(patterns: list[str], environment, env_path):
+    """Demonstrations from ``--positions`` files (rule in :mod:`bicrl.model.positions`)."""
+    from bicrl.io import position_file_paths, read_position_files
+    from bicrl.model.pointmass import PointMassEnvironment
+    from bicrl.model.positions import positions_to_demonstrations
+
+    if not isinstance(environment, PointMassEnvironment):
+        raise UsageError(f'--positions: needs a pointmass environment, {env_path} is not "type": "pointmass"')
+    try:
+        paths = position_file_paths(patterns)
+    except ValueError as error:
+        raise UsageError(f"--positions: {error}") from error
+    trajectories = read_position_files(paths)  # errors name the file and the line
+    try:
+        return positions_to_demonstrations(trajectories, environment)
+    except ValueError as error:
+        raise UsageError(f"--positions: {error}") from error
+
+
+def run_identity(args) -> dict:
+    """What makes two ``infer`` runs the same Markov chain (a resume must match it)."""
+    from bicrl.checkpoint import file_digest
+
+    return {
+        "bicrl": __version__,
+        "sampler": args.sampler,
+        "sampler_settings": _sampler_settings(args),
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "chains": args.chains,
+        "seed": args.seed,
+        "beta": args.beta,
+        "penalty_prior": args.penalty_prior,
+        "constraint_prior": args.constraint_prior,
+        "input_sha256": [file_digest(path) for path in _input_files(args)],
+    }
+
+
+def _input_files(args) -> list[str]:
+    if args.positions is None:
+        return [args.env, args.demos]
+    from bicrl.io import position_file_paths
+
+    return [args.env, *[str(path) for path in position_file_paths(args.positions)]]
+
+
+def _compiling_message(n_states: int) -> str:
+    """The notice printed while the sampler compiles (see :mod:`bicrl.compile_notice`)."""
+    from bicrl.compilation_cache import active_cache_dir
+
+    folder = active_cache_dir()
+    kept = f"kept in {folder} for later runs" if folder is not None else "not kept: the cache is off"
+    return (
+        f"bicrl: compiling the sampler for {n_states} states (once per problem size and settings, "
+        f"typically 20-60 s; {kept})..."
+    )
+
+
+def run(args) -> int:
+    """Run ``bicrl infer``; return the exit status."""
+    from bicrl.checkpoint import checkpoint_path
+    from bicrl.io.atomic_writes import remove_stale_temporaries
+    from bicrl.output_lock import output_lock
+
+    check_kernel_options(args)
+    _check_checkpoint_interval(args)
+    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
+    out = check_output_file(Path(args.out), "--out")
+    # One writer per output: a second run of the same --out is refused here, before it reads anything.
+    with output_lock(out):
+        # Temporaries a killed run (kill -9) left behind; none is a live writer's, since we hold the lock.
+        for path in (out, checkpoint_path(out)):
+            remove_stale_temporaries(path)
+        return _infer_holding_the_lock(args, out, penalty_prior, constraint_prior)
+
+
+def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) -> int:
+    from bicrl.io import read_demonstrations, read_environment, write_posterior
+
+    environment = read_environment(args.env)
+    if args.positions is not None:
+        demonstrations = _read_positions(args.positions, environment, args.env)
+    else:
+        demonstrations = read_demonstrations(args.demos, environment)
+    # Every kept draw holds S constraint bits and a few float32 scalars; the posterior file is built from copies.
+    n_states = environment.mdp.n_states
+    check_memory(
+        "--steps",
+        f"{args.steps} draws x {args.chains} chain(s) x {n_states} states",
+        3 * 4 * args.steps * args.chains * (n_states + 4),
+    )
+
+    identity = run_identity(args)
+    import numpyro  # noqa: F401  # before arviz (see the project's API notes)
+
+    from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
+    from bicrl.compile_notice import compiling_notice
+
+    started = time.perf_counter()
+    with compiling_notice(_compiling_message(n_states)):
+        outcome = run_with_checkpoints(
+            lambda: _sample(args, environment, demonstrations, penalty_prior, constraint_prior),
+            out,
+            identity,
+            checkpoint_every=args.checkpoint_every,
+            resume=args.resume,
+            progress_bar=sys.stderr.isatty(),
+            expected=_expected_run(args, n_states, penalty_prior, constraint_prior),
+        )
+    mcmc = outcome.mcmc
+    elapsed = time.perf_counter() - started
+    if outcome.interrupted and not mcmc.get_samples(group_by_chain=True):
+        print("bicrl: interrupted before the first kept draw; resume with --resume", file=sys.stderr)
+        return exit_status_of(outcome.interrupt)
+    settings = {
+        **_sampler_settings(args),
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "chains": args.chains,
+        "beta": args.beta,
+        "penalty_prior": args.penalty_prior,
+        "constraint_prior": args.constraint_prior,
+    }
+    source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
+    extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
+    if outcome.interrupted:
+        extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
+    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra)
+    verdict_text = judge_convergence(tree, str(out))
+    write_posterior(out, tree)
+    if outcome.interrupted:
+        kept = mcmc.get_samples(group_by_chain=True)["penalty"].shape[1]
+        print(f"bicrl: interrupted: wrote {out} with {kept} draws per chain; resume with --resume", file=sys.stderr)
+        return exit_status_of(outcome.interrupt)
+    remove_checkpoint(out)
+    chains = "chain" if args.chains == 1 else "chains"
+    print(
+        f"Wrote {out}: {args.sampler}, {args.chains} {chains} x {args.steps} draws "
+        f"from {demonstrations.n_pairs} pairs in {elapsed:.2f} s"
+    )
+    print(verdict_text)
+    return 0

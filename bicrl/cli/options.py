@@ -1,0 +1,240 @@
+"""What the commands' options share: the usage error, argparse types, defaults, priors and kernel options.
+
+Nothing here imports JAX (``--help`` and usage errors stay instant): a type that needs the
+library imports it only when its option is given. Kernel names, defaults and settings come
+from :mod:`bicrl.samplers.registry`, the one registry.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting
+
+__all__ = [
+    "DEFAULT_CHAINS",
+    "DEFAULT_CONSTRAINT_PRIOR",
+    "DEFAULT_PENALTY_PRIOR",
+    "DEFAULT_SAMPLER",
+    "HelpFormatter",
+    "KERNEL_OPTIONS",
+    "PAPER_CONSTRAINT_PRIOR",
+    "PAPER_FLIP_RATIO",
+    "PAPER_STEP_SIZE",
+    "Parser",
+    "UsageError",
+    "add_prior_options",
+    "check_kernel_options",
+    "finite_float",
+    "fraction",
+    "integer_at_least",
+    "kernel_settings",
+    "parse_priors",
+    "probability",
+    "sampler_list",
+    "seed",
+    "temperature_ladder",
+]
+
+DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
+# Hierarchical: the share p of constrained states is learnt, with prior mean 0.1 (see the README's
+# "Defaults" section: under Bernoulli(0.5) or Beta(1, 1) chains freeze in modes with dozens of bits on).
+DEFAULT_CONSTRAINT_PRIOR = "Beta(1, 9)"
+PAPER_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+DEFAULT_SAMPLER = "gibbs"
+DEFAULT_CHAINS = 4
+# The paper's Grid Walk (Section 4.1): bit flips per penalty move and the penalty proposal's sd.
+PAPER_FLIP_RATIO = 20.0
+PAPER_STEP_SIZE = 1.0
+# jax.random.key silently truncates seeds outside uint32 (without x64, 2**40 gives key(0)).
+_MAX_SEED = 2**32 - 1
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
+class UsageError(Exception):
+    """Bad input: reported as one line on stderr, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors become :class:`UsageError` (one line, no usage dump)."""
+
+    def error(self, message):
+        raise UsageError(message.removeprefix("argument "))
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show defaults in ``--help``, except for required options and those without one."""
+
+    def _get_help_string(self, action):
+        if action.required or action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
+
+# --------------------------------------------------------------------------- option types
+
+
+def integer_at_least(minimum: int, maximum: int | None = None):
+    """The argparse type of an integer in ``[minimum, maximum]`` (no upper bound by default)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r:.40}") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            bound = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {text.strip():.40}")
+        return value
+
+    return parse
+
+
+def finite_float(positive: bool):
+    """The argparse type of a finite number ``>= 0`` (``> 0`` if ``positive``) that float32 can hold."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r:.40}") from None
+        # Beyond float32's largest number a value is inf inside JAX (a beta of 1e39 makes the likelihood NaN).
+        if not math.isfinite(value) or value > _FLOAT32_MAX or value < 0 or (positive and value == 0):
+            bound = "> 0" if positive else ">= 0"
+            raise argparse.ArgumentTypeError(f"must be finite (at most 3.4e38) and {bound}, got {text!r:.40}")
+        return value
+
+    return parse
+
+
+seed = integer_at_least(0, _MAX_SEED)
+
+
+def temperature_ladder(text: str) -> tuple[float, ...]:
+    """``"1,0.3,0.1,0"`` -> a validated ladder ``1 = t_0 > t_1 > ... >= 0``."""
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be comma-separated numbers such as 1,0.3,0.1,0, got {text!r:.40}"
+        ) from None
+    from bicrl.samplers.tempered import validate_temperatures  # only when the option is given: it imports JAX
+
+    try:
+        return validate_temperatures(values)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("temperatures ")) from None
+
+
+def fraction(text: str) -> float:
+    """A number in (0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r:.40}") from None
+    if not 0.0 < value <= 1.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1], got {text!r:.40}")
+    return value
+
+
+def probability(text: str) -> float:
+    """A number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r:.40}") from None
+    if not 0.0 <= value <= 1.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {text!r:.40}")
+    return value
+
+
+def sampler_list(text: str) -> tuple[str, ...]:
+    """``"gridwalk,informed"`` -> the named samplers, in that order."""
+    names = tuple(part.strip() for part in text.split(","))
+    unknown = [name for name in names if name not in KERNEL_NAMES]
+    if unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"must be distinct names among {','.join(KERNEL_NAMES)}, got {text!r:.60}")
+    return names
+
+
+# --------------------------------------------------------------------------- priors
+
+
+def add_prior_options(parser: argparse.ArgumentParser) -> None:
+    """``--penalty-prior`` and ``--constraint-prior``, as every sampling command has them."""
+    parser.add_argument(
+        "--penalty-prior", default=DEFAULT_PENALTY_PRIOR, metavar="DIST", help="numpyro distribution with support <= 0"
+    )
+    parser.add_argument(
+        "--constraint-prior", default=DEFAULT_CONSTRAINT_PRIOR, metavar="DIST", help="Bernoulli(p) or Beta(a, b)"
+    )
+
+
+def _parse_prior(text: str, option: str, validate):
+    """Parse and validate a prior option; errors read ``"<option>: <what is wrong>"``."""
+    from bicrl.model.priors import parse_distribution
+
+    try:
+        return validate(parse_distribution(text, option), option)
+    except ValueError as error:
+        message = str(error)
+        # The validators say "<option> must ..."; keep the "<option>: ..." form of every error.
+        if message.startswith(f"{option} "):
+            message = f"{option}: {message.removeprefix(option + ' ')}"
+        raise UsageError(message) from error
+
+
+def parse_priors(penalty_text: str, constraint_text: str):
+    """The penalty and constraint priors of these option texts.
+
+    Raises
+    ------
+    UsageError
+        ``"--penalty-prior: ..."`` or ``"--constraint-prior: ..."``.
+    """
+    from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
+
+    penalty_prior = _parse_prior(penalty_text, "--penalty-prior", validate_penalty_prior)
+    constraint_prior = _parse_prior(constraint_text, "--constraint-prior", validate_constraint_prior)
+    return penalty_prior, constraint_prior
+
+
+# --------------------------------------------------------------------------- kernel options
+
+# Kernel options of `infer` by registry setting; the samplers each applies to are those
+# with that setting (bicrl.samplers.registry.kernels_with_setting, read when a command runs).
+KERNEL_OPTIONS = {
+    "flip_ratio": "--flip-ratio",
+    "step_size": "--step-size",
+    "modified": "--modified",
+    "temperatures": "--temperatures",
+    "flip_scale": "--flip-scale",
+    "penalty_jump": "--penalty-jump",
+}
+
+
+def kernel_settings(name: str, args) -> dict:
+    """The registry settings of sampler ``name`` given on the command line (unset ones keep its defaults)."""
+    settings = {} if getattr(args, "init", None) is None else {"init": args.init}
+    for key in KERNEL_OPTIONS:
+        value = getattr(args, key, None)
+        if value is not None and name in kernels_with_setting(key):
+            settings[key] = value
+    return settings
+
+
+def check_kernel_options(args) -> None:
+    """Refuse a kernel option given for a sampler it does not apply to; fill in the sampler's warm-up."""
+    for key, option in KERNEL_OPTIONS.items():
+        value = getattr(args, key, None)
+        if value is None or value is False:  # not given (0 is given: no `in (None, False)`)
+            continue
+        samplers = kernels_with_setting(key)
+        if args.sampler not in samplers:
+            raise UsageError(f"{option}: applies to --sampler {' or '.join(samplers)} only, not {args.sampler}")
+    if args.warmup is None:
+        # HMC adapts its step size in the warm-up; gibbs anneals in it.
+        args.warmup = KERNELS[args.sampler].default_warmup
+    if args.steps is None:
+        args.steps = KERNELS[args.sampler].default_samples

@@ -1,0 +1,57 @@
+"""``bicrl summarize``: the summary, posterior-mean map, metrics and verdict of a POSTERIOR.nc."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bicrl.cli.options import HelpFormatter, UsageError
+from bicrl.cli.report import judge_convergence, report
+
+__all__ = ["add_parser", "files", "run"]
+
+
+def add_parser(commands) -> None:
+    """Add ``summarize`` to the sub-parsers ``commands``."""
+    summarize = commands.add_parser(
+        "summarize", help="summary, posterior-mean map and metrics of a posterior", formatter_class=HelpFormatter
+    )
+    summarize.add_argument("posterior", metavar="POSTERIOR.nc", help="written by bicrl infer or bicrl demo")
+    summarize.add_argument("--env", default=None, metavar="ENV.json", help="adds metrics when it has true constraints")
+
+
+def files(args):
+    """``(outputs, inputs)`` of the command: it only prints."""
+    return [], []
+
+
+def run(args) -> int:
+    """Run ``bicrl summarize``; return the exit status."""
+    from bicrl.io import grid_shape_of_posterior, read_environment, read_posterior
+
+    environment = read_environment(args.env) if args.env is not None else None
+    tree = read_posterior(args.posterior)
+    grid_shape = grid_shape_of_posterior(tree)
+    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
+    truth = None
+    if environment is not None:
+        if environment.mdp.n_states != n_states or (
+            environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
+        ):
+            shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
+            raise UsageError(f"{args.env}: does not match {args.posterior} (its posterior is over a {shape})")
+        truth = environment.true_constraints
+    attrs = tree.attrs
+    posterior = tree["posterior"]
+    print(
+        f"{args.posterior}: sampler {attrs.get('sampler', '?')}, {posterior.sizes['chain']} chain(s) x "
+        f"{posterior.sizes['draw']} draws, seed {attrs.get('seed', '?')}, bicrl {attrs.get('bicrl_version', '?')}"
+    )
+    print()
+    print(report(tree, grid_shape, truth))
+    if posterior.sizes["draw"] > 0:
+        print()
+        print(judge_convergence(tree, str(args.posterior)))
+    if environment is not None and truth is None:
+        print()
+        print(f"({args.env} has no true_constraints: no metrics)")
+    return 0
