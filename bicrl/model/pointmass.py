@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl.model.environment import Environment
-from bicrl.model.mdp import MAX_STATES, TabularMDP, mdp_from_successors
+from bicrl.model.mdp import MAX_STATES, TabularMDP, mdp_from_successors, validate_value_scale
 
 __all__ = [
     "PointMassEnvironment",
@@ -216,6 +216,10 @@ def pointmass(
         raise ValueError(f"constraint_radius must be >= 0, got {constraint_radius}")
     goal_reward = _finite_float(goal_reward, "goal_reward")
     living_reward = _finite_float(living_reward, "living_reward")
+    if isinstance(gamma, (int, float, np.number)) and 0.0 < gamma < 1.0:  # else mdp_from_successors says what is wrong
+        # As gridworld(): name the reward too large for float32, not the "rewards" array the caller never gave.
+        larger = "living_reward" if abs(living_reward) >= abs(goal_reward) else "goal_reward"
+        validate_value_scale([living_reward, goal_reward], float(gamma), name=larger)
     if true_penalty is not None:
         true_penalty = _finite_float(true_penalty, "true_penalty")
         if true_penalty > 0:

@@ -178,6 +178,7 @@ def test_planning_from_the_start_reaches_the_goal(human_env):
         ({"goal_radius": 0.0}, "goal_radius"),
         ({"goal_radius": 0.001, "goal_center": (0.51, 0.99)}, "goal_radius.*no point"),
         ({"goal_reward": float("inf")}, "goal_reward"),
+        ({"goal_reward": 4.3e36}, "^goal_reward too large for float32"),  # finite, but V overflows float32
         ({"living_reward": "cheap"}, "living_reward"),
         ({"constraint_center": (1, 2, 3)}, "constraint_center"),
         ({"constraint_radius": -0.1}, "constraint_radius"),
