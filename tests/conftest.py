@@ -27,6 +27,16 @@ def float64():
         yield
 
 
+@pytest.fixture(scope="module")
+def float32():
+    """JAX's default precision for a whole module, whatever another test module did to the global flag.
+
+    A module asks for it with ``pytestmark = pytest.mark.usefixtures("float32")``.
+    """
+    with jax.enable_x64(False):
+        yield
+
+
 @pytest.fixture
 def rng_key():
     return jax.random.key(20261214)
@@ -44,3 +54,11 @@ def small_grid():
 
 def true_constraint_vector(environment):
     return np.asarray(environment.true_constraints, dtype=np.int32)
+
+
+@pytest.fixture(scope="module")
+def grid_environment():
+    """3 x 3, goal top-left, start bottom-right, slip 0.1, no true constraints (for reading files against)."""
+    from bicrl.model import gridworld
+
+    return gridworld(3, 3, goal=[(0, 0)], start=[(2, 2)], slip=0.1)
