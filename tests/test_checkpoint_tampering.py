@@ -22,7 +22,7 @@ from bicrl.cli.infer import run_identity
 from bicrl.cli.options import check_kernel_options
 from bicrl.samplers import registry
 from bicrl.samplers.chunked import ChunkProgress
-from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
+from tests.cli.helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
 STEPS, WARMUP, CHAINS, N_STATES = 20, 4, 2, 9
 

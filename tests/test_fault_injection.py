@@ -28,7 +28,7 @@ import xarray as xr
 from bicrl.checkpoint import checkpoint_path
 from bicrl.io.atomic_writes import atomic_write, remove_stale_temporaries
 from bicrl.output_lock import lock_path, output_lock
-from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run, write_problem
+from tests.cli.helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from bicrl import cli
 from bicrl.samplers import registry
-from tests.cli_helpers import PAPER_RUN
+from tests.cli.helpers import PAPER_RUN
 from tests.hostile_helpers import (
     FAST,
     FEW,

@@ -14,9 +14,9 @@ from bicrl.io import read_environment, read_posterior
 from bicrl.io.positions import read_position_files
 from bicrl.model.positions import positions_to_demonstrations
 from bicrl.samplers import registry
-from tests.cli_helpers import PAPER_RUN, assert_one_line_error, run
+from tests.cli.helpers import PAPER_RUN, assert_one_line_error, run
 
-HUMAN_DATA = Path(__file__).resolve().parents[1] / "paper_figures" / "data" / "human_navigation"
+HUMAN_DATA = Path(__file__).resolve().parents[2] / "paper_figures" / "data" / "human_navigation"
 HUMAN_GLOB = str(HUMAN_DATA / "*.csv")
 # The human experiment's discretisation (paper_figures/human_demos.py), kept small for a short run.
 POINTMASS_SPEC = {"type": "pointmass", "n_grid": 12, "speeds": [0.05, 0.1, 0.15, 0.2]}

@@ -15,7 +15,7 @@ from bicrl.cli.report import format_grid
 from bicrl.io import read_posterior
 from bicrl.samplers import registry
 from bicrl.samplers.registry import KERNELS
-from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
+from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
 
 STEPS = "300"
 SEED = "7"

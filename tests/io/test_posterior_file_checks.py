@@ -17,7 +17,7 @@ import pytest
 
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.io import posterior_attributes, read_posterior
-from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
+from tests.cli.helpers import ENV_SPEC, assert_one_line_error, run
 
 CHAINS, DRAWS, ROWS, COLS = 2, 5, 3, 3
 

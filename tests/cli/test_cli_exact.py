@@ -14,7 +14,7 @@ import pytest
 from bicrl.analysis.exact import exact_posterior
 from bicrl.cli import main
 from bicrl.io import read_demonstrations, read_environment, read_posterior
-from tests.cli_helpers import PAPER_RUN
+from tests.cli.helpers import PAPER_RUN
 from tests.samplers.posterior_checks import assert_matches_exact
 
 # A 2 x 3 gridworld, goal top-left, start bottom-right; pairs in (row, col, action) form.

@@ -19,7 +19,7 @@ from bicrl.cli.options import KERNEL_OPTIONS
 from bicrl.io import read_demonstrations, read_environment, read_posterior
 from bicrl.samplers import registry
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
-from tests.cli_helpers import PAPER_RUN
+from tests.cli.helpers import PAPER_RUN
 from tests.samplers.test_kernels_exact import assert_close_to_exact
 
 # A 2 x 3 gridworld, goal top-right, start bottom-left; pairs in (row, col, action) form.

@@ -21,7 +21,7 @@ from bicrl.cli import demo
 from bicrl.cli.options import DEFAULT_SAMPLER
 from bicrl.io.atomic_writes import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
 from bicrl.samplers.registry import KERNELS
-from tests.cli_helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
+from tests.cli.helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
 
 
 @pytest.fixture
@@ -384,7 +384,7 @@ def test_a_netcdf_library_error_names_the_posterior(tmp_path, monkeypatch):
     import xarray
 
     from bicrl.io import write_posterior
-    from tests.test_io import small_tree
+    from tests.io.test_io import small_tree
 
     def broken(self, *args, **kwargs):
         raise RuntimeError("NetCDF: HDF error")

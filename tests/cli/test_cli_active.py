@@ -11,7 +11,7 @@ import pytest
 from bicrl import cli
 from bicrl.cli.active import OUTPUT_FILES
 from bicrl.io import read_demonstrations, read_environment, read_posterior, read_queries
-from tests.cli_helpers import ENV_SPEC, assert_one_line_error, run
+from tests.cli.helpers import ENV_SPEC, assert_one_line_error, run
 
 STEPS = "150"
 QUERIES = 2

@@ -16,7 +16,7 @@ import pytest
 
 from bicrl.io import read_environment
 from bicrl.io.bounded_reads import MAX_TEXT_BYTES, load_npy, read_bounded_bytes, read_utf8_text
-from tests.cli_helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
+from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run
 
 
 def test_demos_from_a_device_are_refused_at_once(tmp_path, capsys):

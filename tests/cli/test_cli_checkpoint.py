@@ -20,7 +20,7 @@ from bicrl import cli
 from bicrl.checkpoint import checkpoint_path
 from bicrl.cli.infer import run_identity
 from bicrl.io import read_posterior
-from tests.cli_helpers import ENV_SPEC, PAPER_RUN
+from tests.cli.helpers import ENV_SPEC, PAPER_RUN
 
 STEPS = 240
 EVERY = 20

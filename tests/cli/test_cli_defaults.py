@@ -5,7 +5,7 @@ import json
 import pytest
 
 from bicrl.io import read_posterior
-from tests.cli_helpers import ENV_SPEC, run
+from tests.cli.helpers import ENV_SPEC, run
 
 
 @pytest.fixture(scope="module")
