@@ -50,14 +50,15 @@ def test_env_json_mutations_end_in_a_named_error_or_a_valid_environment(kind, da
         try:
             environment = read_environment(path)
         except ValueError as error:
-            named = named_key(str(error), str(path))
-            allowed = {"type", *form.required, *form.optional, key}
-            if isinstance(spec.get("type"), str) and spec["type"] in ENVIRONMENT_FORMATS:
-                allowed |= set(ENVIRONMENT_FORMATS[spec["type"]].optional)
-                allowed |= set(ENVIRONMENT_FORMATS[spec["type"]].required)
-            assert named in allowed, str(error)
-            if action == "add":  # an unknown key is always the one reported
-                assert named == key, str(error)
+            if action == "add":  # an unknown key is always the one reported (it may hold ':' or ' ', as in {":": 1})
+                assert str(error).startswith(f"{path}: {key}: "), str(error)
+            else:
+                named = named_key(str(error), str(path))
+                allowed = {"type", *form.required, *form.optional}
+                if isinstance(spec.get("type"), str) and spec["type"] in ENVIRONMENT_FORMATS:
+                    allowed |= set(ENVIRONMENT_FORMATS[spec["type"]].optional)
+                    allowed |= set(ENVIRONMENT_FORMATS[spec["type"]].required)
+                assert named in allowed, str(error)
             assert "\n" not in str(error)
         else:
             assert action == "replace", spec  # deleting a required key or adding an unknown one must fail
