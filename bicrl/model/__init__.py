@@ -24,8 +24,8 @@ from bicrl.model.planning import (
     constrained_rewards,
     value_iteration,
 )
-from bicrl.model.pointmass import PointMassEnvironment, pointmass, pointmass_from_json_dict
-from bicrl.model.positions import positions_to_demonstrations, read_position_files
+from bicrl.model.pointmass import PointMassEnvironment, pointmass
+from bicrl.model.positions import positions_to_demonstrations
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
@@ -59,9 +59,7 @@ __all__ = [
     "mdp_from_successors",
     "paper_gridworld",
     "pointmass",
-    "pointmass_from_json_dict",
     "positions_to_demonstrations",
-    "read_position_files",
     "parse_distribution",
     "simulate_boltzmann_demonstrations",
     "state_visitation_counts",

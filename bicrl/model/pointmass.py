@@ -39,14 +39,13 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl.model.environment import Environment
-from bicrl.model.mdp import MAX_STATES, TabularMDP, mdp_from_successors
+from bicrl.model.mdp import MAX_STATES, TabularMDP, mdp_from_successors, validate_value_scale
 
 __all__ = [
     "PointMassEnvironment",
     "grid_positions",
     "nearest_grid_states",
     "pointmass",
-    "pointmass_from_json_dict",
 ]
 
 _DISTANCE_TOLERANCE = 1e-9
@@ -217,6 +216,10 @@ def pointmass(
         raise ValueError(f"constraint_radius must be >= 0, got {constraint_radius}")
     goal_reward = _finite_float(goal_reward, "goal_reward")
     living_reward = _finite_float(living_reward, "living_reward")
+    if isinstance(gamma, (int, float, np.number)) and 0.0 < gamma < 1.0:  # else mdp_from_successors says what is wrong
+        # As gridworld(): name the reward too large for float32, not the "rewards" array the caller never gave.
+        larger = "living_reward" if abs(living_reward) >= abs(goal_reward) else "goal_reward"
+        validate_value_scale([living_reward, goal_reward], float(gamma), name=larger)
     if true_penalty is not None:
         true_penalty = _finite_float(true_penalty, "true_penalty")
         if true_penalty > 0:
@@ -252,49 +255,6 @@ def pointmass(
         action_heading=action_heading,
         action_speed=action_speed,
     )
-
-
-_JSON_KEYS = frozenset(
-    (
-        "n_grid",
-        "speeds",
-        "n_headings",
-        "start",
-        "goal_center",
-        "goal_radius",
-        "goal_reward",
-        "living_reward",
-        "constraint_center",
-        "constraint_radius",
-        "true_penalty",
-        "gamma",
-    )
-)
-
-
-def pointmass_from_json_dict(d) -> PointMassEnvironment:
-    """Build a point-mass environment from its JSON form.
-
-    ``{"type": "pointmass"}`` alone gives the defaults of :func:`pointmass`; any of its
-    keyword arguments may be given as a key, e.g.
-    ``{"type": "pointmass", "n_grid": 12, "speeds": [0.04, 0.08, 0.12, 0.16]}``
-    (lists for points and speeds, ``null`` for no ``true_penalty``).
-
-    Raises
-    ------
-    ValueError
-        If ``d`` is not a dict, its ``"type"`` is not ``"pointmass"``, it has keys
-        :func:`pointmass` does not know (named in the message), or a value is invalid.
-    """
-    if not isinstance(d, dict):
-        raise ValueError(f"a pointmass environment must be a JSON object, got {type(d).__name__}")
-    if d.get("type") != "pointmass":
-        raise ValueError(f'pointmass environment needs "type": "pointmass", got {d.get("type")!r}')
-    unknown = sorted(str(key) for key in d if key != "type" and key not in _JSON_KEYS)
-    if unknown:
-        raise ValueError(f"unknown pointmass key(s) {unknown}; allowed: {sorted(_JSON_KEYS)}")
-    kwargs = {key: tuple(value) if isinstance(value, list) else value for key, value in d.items() if key != "type"}
-    return pointmass(**kwargs)
 
 
 def _successors(n_grid: int, action_heading: np.ndarray, action_speed: np.ndarray) -> np.ndarray:
