@@ -36,7 +36,7 @@ One step of :class:`GibbsSweep` is a sweep:
    It is near 1 wherever the likelihood is flat within a cell, and it crosses the whole
    support in one move, however far apart the conditional's modes are. The grid is fixed
    given the bits, so ``penalty_moves`` draws from it cost one solve each.
-5. **Joint moves.** ``joint_moves`` times (default 4) a bit ``k`` drawn uniformly is
+5. **Joint moves** (off by default). ``joint_moves`` times a bit ``k`` drawn uniformly is
    flipped *and* the penalty redrawn from the grid built at the flipped bits (``K`` more
    solves, warm-started from the current grid), in one Metropolis-Hastings move:
 
@@ -167,13 +167,14 @@ class GibbsSweep(ChainBatchedKernel):
     joint_moves : int
         Moves per sweep that flip one bit (drawn uniformly) and redraw the penalty from its
         grid at the flipped bits, together (>= 0; 0 turns them off; each costs
-        ``grid_size + 1`` solves). Default 4.
+        ``grid_size + 1`` solves). Default 0 (off): exact, but in the runs measured they did not
+        make a chain trapped near penalty 0 rarer (benchmarks/README.md).
     init : {"all_off", "prior"}
         How to start a chain without explicit ``init_params``. Default ``"prior"``: chains
         start overdispersed, so that their disagreement can show.
     anneal : float
         Share in [0, 1] of the warm-up spent annealing the likelihood (see :meth:`_temperature`).
-        Default 1: the whole warm-up.
+        Default 0.5.
     walk_step_size : float
         Standard deviation of the random-walk penalty move, used only for penalty priors
         without ``cdf``/``icdf`` (the command line has no flag for it).
@@ -190,9 +191,9 @@ class GibbsSweep(ChainBatchedKernel):
         grid_size: int = 16,
         penalty_moves: int = 4,
         pair_moves: int | None = None,
-        joint_moves: int = 4,
+        joint_moves: int = 0,
         init: str = "prior",
-        anneal: float = 1.0,
+        anneal: float = 0.5,
         walk_step_size: float = 1.0,
     ):
         # flip_ratio is Grid Walk's: a sweep visits every bit, so it keeps the frame's default unused.

@@ -127,8 +127,9 @@ def test_log_likelihood_evaluations_per_step():
     assert log_likelihood_evaluations("dhmcgibbs", 80, {}, mean_num_steps=7.0) == 89
     assert log_likelihood_evaluations("mixedhmc", 80, {}, mean_num_steps=12.0) == 92
     assert log_likelihood_evaluations("mixedhmc", 80, {"num_discrete_updates": 20}, mean_num_steps=12.0) == 32
-    # 80 bits, 80 pairs, 16 grid points, 4 penalty draws, 4 joint moves of 17 solves; one more with Beta.
-    assert log_likelihood_evaluations("gibbs", 80, {}) == 80 + 80 + 16 + 4 + 4 * 17
+    # 80 bits, 80 pairs, 16 grid points, 4 penalty draws (joint moves off); 17 solves per joint move; Beta: one more.
+    assert log_likelihood_evaluations("gibbs", 80, {}) == 80 + 80 + 16 + 4
+    assert log_likelihood_evaluations("gibbs", 80, {"joint_moves": 4}) == 80 + 80 + 16 + 4 + 4 * 17
     assert log_likelihood_evaluations("gibbs", 80, {"pair_moves": 0, "joint_moves": 0}, beta_prior=True) == 101
 
 
