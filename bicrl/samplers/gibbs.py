@@ -416,6 +416,7 @@ class GibbsSweep(ChainBatchedKernel):
                 finite_ll = jnp.where(jnp.isnan(new_log_likelihood), -jnp.inf, new_log_likelihood)
                 grid_ll = jnp.where(is_grid, grid_ll.at[:, grid_index].set(finite_ll), grid_ll)
                 grid_values = jnp.where(is_grid, grid_values.at[:, grid_index].set(new_values), grid_values)
+            if n_joint:  # (C, K, S) selects in every move otherwise, for moves that never come
                 joint_ll = jnp.where(is_joint_grid, joint_ll.at[:, grid_index].set(finite_ll), joint_ll)
                 joint_values = jnp.where(is_joint_grid, joint_values.at[:, grid_index].set(new_values), joint_values)
                 # An accepted joint move changes the bits: its grid becomes the current one.
