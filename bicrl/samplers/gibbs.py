@@ -127,26 +127,14 @@ class _SweepCounts(NamedTuple):
     penalty_accept: jnp.ndarray
 
 
-def _count(value, name: str, minimum: int) -> int:
-    """``value`` as an int if it is an integer >= ``minimum``, else a ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def validate_pair_moves(pair_moves) -> int | None:
-    """Check the number of pair visits per sweep (``None``: one per bit); return it.
-
-    Raises
-    ------
-    ValueError
-        Unless it is ``None`` or an integer >= 0.
-    """
-    if pair_moves is None:
+def _count(value, name: str, minimum: int, allow_none: bool = False) -> int | None:
+    """``value`` as an int if an integer >= ``minimum`` (or None if allowed), else a ValueError naming ``name``."""
+    if allow_none and value is None:
         return None
-    if isinstance(pair_moves, bool) or not isinstance(pair_moves, (int, np.integer)) or pair_moves < 0:
-        raise ValueError(f"pair_moves must be None or an integer >= 0, got {pair_moves!r}")
-    return int(pair_moves)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        either = "None or " if allow_none else ""
+        raise ValueError(f"{name} must be {either}an integer >= {minimum}, got {value!r}")
+    return int(value)
 
 
 class GibbsSweep(ChainBatchedKernel):
@@ -200,7 +188,7 @@ class GibbsSweep(ChainBatchedKernel):
         self._configure(model, step_size=walk_step_size, init=init)
         self.grid_size = penalty_grid.validate_grid_size(grid_size)
         self.penalty_moves = _count(penalty_moves, "penalty_moves", 1)
-        self.pair_moves = validate_pair_moves(pair_moves)
+        self.pair_moves = _count(pair_moves, "pair_moves", 0, allow_none=True)
         self.joint_moves = _count(joint_moves, "joint_moves", 0)
         anneal = float(anneal)
         if not 0.0 <= anneal <= 1.0:  # also refuses nan
