@@ -27,7 +27,7 @@ import arviz_stats as az
 import numpy as np
 import xarray as xr
 
-from bicrl.analysis.convert import CONDITIONAL_FIELD
+from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, RESTARTS_ATTRIBUTE
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE
 
 __all__ = [
@@ -67,6 +67,11 @@ class Convergence(NamedTuple):
         What to try ('' when converged).
     chain_penalty_means : tuple of float
         E[penalty] per chain (chains in different modes show here).
+    restarted_chains : tuple of int
+        Chains the kernel restarted from other chains in its warm-up (``GibbsSweep``), from the
+        tree's attribute ``warmup_restarts``; empty when none was or the kernel does not.
+    restart_log_mass_bounds : tuple of float
+        For each of them, the log of the bound on the posterior mass its region held.
     """
 
     converged: bool
@@ -80,6 +85,8 @@ class Convergence(NamedTuple):
     cause: str
     remedy: str
     chain_penalty_means: tuple
+    restarted_chains: tuple = ()
+    restart_log_mass_bounds: tuple = ()
 
     def as_attributes(self) -> dict:
         """The verdict as netCDF attributes of a posterior file."""
@@ -235,7 +242,21 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
         cause=cause,
         remedy=remedy,
         chain_penalty_means=chain_means,
+        **_restarts(tree.attrs),
     )
+
+
+def _restarts(attrs) -> dict:
+    """``restarted_chains`` and their bounds from a tree's warm-up attributes (none if absent)."""
+    restarts = np.atleast_1d(np.asarray(attrs.get(RESTARTS_ATTRIBUTE, []), dtype=float))
+    bounds = np.atleast_1d(np.asarray(attrs.get(MASS_BOUND_ATTRIBUTE, [np.nan] * restarts.size), dtype=float))
+    if bounds.shape != restarts.shape:  # a file written by something else: report no restarts
+        return {}
+    chains = np.flatnonzero(restarts > 0)
+    return {
+        "restarted_chains": tuple(int(chain) for chain in chains),
+        "restart_log_mass_bounds": tuple(float(bounds[chain]) for chain in chains),
+    }
 
 
 def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, worst, penalty, max_rhat, min_ess):
@@ -268,12 +289,18 @@ def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, wor
 
 
 def format_convergence(verdict: Convergence) -> str:
-    """The verdict as two or three lines of text for the terminal."""
+    """The verdict as two to four lines of text for the terminal."""
     head = (
         f"Convergence: worst split R-hat {verdict.max_rhat:.3f}, smallest bulk ESS {verdict.min_ess_bulk:.0f}, "
         f"tail ESS {verdict.min_ess_tail:.0f} (penalty and every bit; {verdict.n_chains} chain(s) x "
         f"{verdict.n_draws} draws)"
     )
+    if verdict.restarted_chains:
+        bounds = ", ".join(f"e^{bound:.0f}" for bound in verdict.restart_log_mass_bounds)
+        head += (
+            f"\nWarm-up: chain(s) {', '.join(map(str, verdict.restarted_chains))} restarted from another chain; "
+            f"the region each left held at most {bounds} of the posterior mass"
+        )
     if verdict.converged:
         return f"{head}\nVerdict: converged (R-hat <= {MAX_RHAT}, ESS >= {MIN_ESS:.0f})"
     return f"{head}\nVerdict: NOT converged: {verdict.cause}.\nRemedy: {verdict.remedy}."

@@ -31,8 +31,13 @@ import xarray as xr
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 
 CONDITIONAL_FIELD = "conditional_probability"
+# Attributes of a run whose kernel restarted trapped chains in its warm-up (one entry per chain).
+RESTARTS_ATTRIBUTE = "warmup_restarts"
+MASS_BOUND_ATTRIBUTE = "warmup_log_mass_bound"
 
 __all__ = [
+    "MASS_BOUND_ATTRIBUTE",
+    "RESTARTS_ATTRIBUTE",
     "constraint_dims",
     "environment_state_coords",
     "flat_constraints",
@@ -164,7 +169,9 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
     ``accept_prob`` when they were collected; ``map_estimate`` from the kernel's last
     state when it tracks one (``GridWalk`` does). ``grid_shape``, ``attrs`` and
     ``state_coords`` are as in :func:`samples_to_datatree` (for a point mass,
-    ``state_coords=environment_state_coords(environment)`` adds ``x`` and ``y``).
+    ``state_coords=environment_state_coords(environment)`` adds ``x`` and ``y``). A kernel
+    that restarts chains in its warm-up (``GibbsSweep``) adds the attributes
+    ``warmup_restarts`` and ``warmup_log_mass_bound``, one entry per chain.
     """
     samples = {name: np.asarray(value) for name, value in mcmc.get_samples(group_by_chain=True).items()}
     extra = mcmc.get_extra_fields(group_by_chain=True)
@@ -186,6 +193,14 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
             for name, value in last_state.map_estimate.z.items()
         }
         map_estimate["lp"] = -np.asarray(last_state.map_estimate.potential_energy).reshape(n_chains)
+    if hasattr(last_state, "restarts"):
+        # GibbsSweep's warm-up restarts, per chain: part of the convergence report.
+        n_chains = samples[CONSTRAINTS_SITE].shape[0]
+        attrs = {
+            **(attrs or {}),
+            RESTARTS_ATTRIBUTE: np.asarray(last_state.restarts).reshape(n_chains).astype(np.int64).tolist(),
+            MASS_BOUND_ATTRIBUTE: np.asarray(last_state.log_mass_bound).reshape(n_chains).astype(float).tolist(),
+        }
     return samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs, state_coords)
 
 

@@ -290,9 +290,10 @@ class ChunkedMCMC(MCMC):
         chunk_size = self.chunk_size or max(1, math.ceil(upper / DEFAULT_PROGRESS_UPDATES))
         chunk_size = max(1, min(chunk_size, upper))
         function = self._chunk_function(args, kwargs, collect_fields, remove_sites, chunk_size)
-        join = lambda state: state  # noqa: E731
+        join = split = lambda state: state  # noqa: E731
         if isinstance(function, ChainDispatch):
-            state, join = function.split(state), function.join
+            state, join, split = function.split(state), function.join, function.split
+        check_steps = self._chain_check_steps(upper)
         bar = self._progress_bar(upper, steps_done)
         committed = (state, draws, steps_done)
         # The previous run's draws are replaced at the end; released now, they do not add
@@ -301,7 +302,7 @@ class ChunkedMCMC(MCMC):
 
         def dispatch(state, done):
             # A numpy trip count: a jnp scalar would cost an eager dispatch per chunk.
-            n_steps = min(chunk_size, upper - done)
+            n_steps = min([chunk_size, upper - done] + [step - done for step in check_steps if step > done])
             return function(state, np.asarray(n_steps, np.int32)), n_steps
 
         try:
@@ -312,7 +313,8 @@ class ChunkedMCMC(MCMC):
                 # host's work between chunks overlaps the device's (dispatch is asynchronous);
                 # an interrupted run drops the queued chunk.
                 finished = steps_done + n_steps
-                in_flight = dispatch(new_state, finished) if finished < upper else None
+                at_check = finished in check_steps
+                in_flight = dispatch(new_state, finished) if finished < upper and not at_check else None
                 kept_from = max(lower - steps_done, 0)
                 new_draws = draws
                 if kept_from < n_steps:
@@ -321,6 +323,10 @@ class ChunkedMCMC(MCMC):
                     block = jax.tree.map(lambda leaf, a=kept_from, b=n_steps: leaf[:, a:b], block)
                     new_draws = draws + [block]
                 jax.block_until_ready(new_state)
+                if at_check:
+                    # Across chains, so between chunks: the next chunk starts from the checked states.
+                    new_state = split(self.sampler.check_chains(join(new_state)))
+                    in_flight = dispatch(new_state, finished) if finished < upper else None
                 # One assignment, so that Ctrl-C leaves either the old or the new chunk, never half.
                 committed = (new_state, new_draws, finished)
                 state, draws, steps_done = committed
@@ -352,6 +358,19 @@ class ChunkedMCMC(MCMC):
             name: jax.tree.map(np.asarray, value) for name, value in (self._states or {}).items() if value is not None
         }
         return ChunkProgress(steps_done, total_steps, first_kept_step, self._last_state, draws)
+
+    def _chain_check_steps(self, upper: int) -> tuple[int, ...]:
+        """The steps after which the kernel's ``check_chains`` looks across the chains (warm-up only).
+
+        A kernel may define ``chain_check_steps(num_warmup)`` and ``check_chains(states)``
+        (:class:`~bicrl.samplers.gibbs.GibbsSweep` restarts trapped chains so). They need the
+        steps counted from the first warm-up step: not after :meth:`warmup`, whose run
+        starts at the first kept draw.
+        """
+        steps_of = getattr(self.sampler, "chain_check_steps", None)
+        if steps_of is None or self.num_chains == 1 or self._warmup_state is not None:
+            return ()
+        return tuple(step for step in steps_of(self.num_warmup) if 0 < step < upper)
 
     def _progress_bar(self, total: int, done: int):
         if not self.progress_bar:

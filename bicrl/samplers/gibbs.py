@@ -48,9 +48,23 @@ One step of :class:`GibbsSweep` is a sweep:
    out: a bit whose flip only pays once the penalty moves too (a state the demonstrations
    cross, kept on by a mild penalty that it itself holds there) can flip.
 
+6. **Restarts in warm-up.** Twice in the warm-up (when the annealing ends and halfway from
+   there to the end of the warm-up) a chain whose region provably holds less than
+   ``restart_mass`` of the posterior (:mod:`bicrl.samplers.restarts`: the largest
+   likelihood in it against one chain's bits with the penalty integrated out) is restarted
+   from the state of a chain drawn uniformly from the others; its own key goes on, so the
+   copies part during the rest of the warm-up. This is what frees a chain trapped near
+   penalty 0 with "bonus" bits on the demonstrations' path (measured: 66 nats of likelihood
+   below the others, bound e^-37). Only the warm-up changes; the kept draws are an exact
+   Markov chain from wherever it ends. ``restarts`` counts them per chain and
+   ``log_mass_bound`` keeps its smallest bound. The check looks across chains, so
+   :class:`~bicrl.samplers.chunked.ChunkedMCMC` makes it between chunks
+   (:meth:`GibbsSweep.chain_check_steps`, :meth:`GibbsSweep.check_chains`), whatever the
+   chain method; ``numpyro.infer.MCMC`` runs the kernel without restarts.
+
 Penalty priors without ``cdf``/``icdf`` get Gaussian random-walk moves with prior jumps
-instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), and no
-joint moves.
+instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), no
+joint moves and no restarts.
 
 A NaN log joint (value iteration did not converge) is never accepted, and a NaN grid
 entry gets zero proposal weight.
@@ -66,7 +80,7 @@ import numpy as np
 
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.model.mdp import sibling_states
-from bicrl.samplers import penalty_grid
+from bicrl.samplers import penalty_grid, restarts
 from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty
 from bicrl.samplers.metropolis import MapEstimate, metropolis_accept, running_mean, select, update_map
@@ -89,6 +103,9 @@ class GibbsState(NamedTuple):
     pair_flip_rate: jnp.ndarray
     joint_flip_rate: jnp.ndarray
     penalty_accept_prob: jnp.ndarray
+    grid_log_likelihood: jnp.ndarray
+    restarts: jnp.ndarray
+    log_mass_bound: jnp.ndarray
     map_estimate: MapEstimate
     rng_key: jnp.ndarray
 
@@ -111,6 +128,11 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
  - **pair_flip_rate** - fraction of pair visits of the last sweep that flipped their pair.
  - **joint_flip_rate** - fraction of joint moves of the last sweep that were taken.
  - **penalty_accept_prob** - mean acceptance probability of the last sweep's penalty moves.
+ - **grid_log_likelihood** - (K,) log likelihood at the penalty grid of the current bits
+   (from the last sweep; -inf before the first).
+ - **restarts** - int32, times the chain was restarted from another chain in the warm-up.
+ - **log_mass_bound** - the smallest, over the warm-up checks so far, log of the bound on the
+   share of the posterior mass in the chain's region (nan before the first check).
  - **map_estimate** - the highest log-joint state seen at the end of a sweep.
  - **rng_key** - the key of the next sweep.
 """
@@ -163,6 +185,11 @@ class GibbsSweep(ChainBatchedKernel):
     anneal : float
         Share in [0, 1] of the warm-up spent annealing the likelihood (see :meth:`_temperature`).
         Default 0.5.
+    restart_mass : float
+        In [0, 1): a chain whose region holds provably less than this share of the posterior
+        at a warm-up check is restarted from another chain (module docstring, item 6; 0 turns
+        restarts off). Default 1e-3, well below the Monte Carlo error of an
+        estimate from 400 effective draws.
     walk_step_size : float
         Standard deviation of the random-walk penalty move, used only for penalty priors
         without ``cdf``/``icdf`` (the command line has no flag for it).
@@ -182,6 +209,7 @@ class GibbsSweep(ChainBatchedKernel):
         joint_moves: int = 0,
         init: str = "prior",
         anneal: float = 0.5,
+        restart_mass: float = 1e-3,
         walk_step_size: float = 1.0,
     ):
         # flip_ratio is Grid Walk's: a sweep visits every bit, so it keeps the frame's default unused.
@@ -194,13 +222,19 @@ class GibbsSweep(ChainBatchedKernel):
         if not 0.0 <= anneal <= 1.0:  # also refuses nan
             raise ValueError(f"anneal must lie in [0, 1], got {anneal}")
         self.anneal = anneal
+        restart_mass = float(restart_mass)
+        if not 0.0 <= restart_mass < 1.0:  # also refuses nan
+            raise ValueError(f"restart_mass must lie in [0, 1), got {restart_mass}")
+        self.restart_mass = restart_mass
         self._anneal_sweeps = 0
+        self._check_function = None
         self._penalty_prior = None
         self._use_grid = None
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._use_grid = None  # decided for the penalty prior found by the base class
         self._anneal_sweeps = int(self.anneal * num_warmup)
+        self._check_function = None
         return super().init(rng_key, num_warmup, init_params, model_args, model_kwargs)
 
     def _uses_grid(self) -> bool:
@@ -236,6 +270,9 @@ class GibbsSweep(ChainBatchedKernel):
             pair_flip_rate=zero,
             joint_flip_rate=zero,
             penalty_accept_prob=zero,
+            grid_log_likelihood=jnp.full((n_chains, n_grid), -jnp.inf, dtype),
+            restarts=jnp.zeros(n_chains, jnp.int32),
+            log_mass_bound=jnp.full(n_chains, jnp.nan, dtype),
             map_estimate=MapEstimate(z, -log_joint),
             rng_key=key_state,
         )
@@ -438,10 +475,10 @@ class GibbsSweep(ChainBatchedKernel):
             _SweepCounts(states.conditional_probability, zero, zero, zero, zero, zero),
         )
         carry, _ = jax.lax.scan(move, carry, (jnp.arange(n_moves), move_keys))
-        z, log_prior, log_likelihood, values, (_, grid_values), _, stats = carry
+        z, log_prior, log_likelihood, values, (grid_ll, grid_values), _, stats = carry
+        i = states.i + 1
         potential = -(log_prior + log_likelihood)
         accept_prob = (stats.bit_accept + stats.penalty_accept) / (n_states + n_pairs + self.penalty_moves)
-        i = states.i + 1
         return GibbsState(
             i=i,
             z=z,
@@ -457,8 +494,60 @@ class GibbsSweep(ChainBatchedKernel):
             pair_flip_rate=stats.pair_flips / max(n_pairs, 1),
             joint_flip_rate=stats.joint_flips / max(n_joint, 1),
             penalty_accept_prob=stats.penalty_accept / self.penalty_moves,
+            grid_log_likelihood=grid_ll,
+            restarts=states.restarts,
+            log_mass_bound=states.log_mass_bound,
             map_estimate=update_map(states.map_estimate, z, potential),
             rng_key=key_next,
+        )
+
+    # ------------------------------------------------------------------ restarts (item 6)
+
+    def chain_check_steps(self, num_warmup: int) -> tuple[int, ...]:
+        """After how many sweeps :class:`~bicrl.samplers.chunked.ChunkedMCMC` calls :meth:`check_chains`.
+
+        The annealing's end, then halfway from there to the warm-up's end; none with
+        ``restart_mass=0`` or a penalty prior without a grid.
+        """
+        if not self.restart_mass or not self._uses_grid():
+            return ()
+        end_of_annealing = max(int(self.anneal * num_warmup), 1)
+        checks = {end_of_annealing, (end_of_annealing + num_warmup) // 2}
+        return tuple(sorted(step for step in checks if 0 < step < num_warmup))
+
+    def check_chains(self, states: GibbsState) -> GibbsState:
+        """Restart the chains whose region provably holds almost no posterior mass (module docstring, item 6).
+
+        Parameters
+        ----------
+        states : GibbsState
+            Every chain's state, leading chain dim C >= 2, after a sweep.
+
+        Returns
+        -------
+        GibbsState
+            A chain whose bound is below ``log(restart_mass)`` takes the state of a chain
+            drawn uniformly from the others (a key folded from its own key draws it), except
+            its key, ``map_estimate``, ``restarts`` (one more) and ``log_mass_bound`` (the
+            smaller of its old one and this check's).
+        """
+        if self._check_function is None:
+            self._check_function = jax.jit(self._check_chains)
+        return self._check_function(states)
+
+    def _check_chains(self, states):
+        z = states.z
+        bits_log_prior = restarts.log_bits_prior(
+            z[CONSTRAINTS_SITE], self._beta_prior, states.log_prior, self._penalty_prior.log_prob(z[PENALTY_SITE])
+        )
+        bound = restarts.log_mass_bounds(states.log_likelihood, states.grid_log_likelihood, bits_log_prior)
+        source, trapped = restarts.restart_sources(states.rng_key, bound, self.restart_mass)
+        moved = jax.tree.map(lambda x: x[source], states)
+        return moved._replace(
+            restarts=states.restarts + trapped,
+            log_mass_bound=jnp.fmin(states.log_mass_bound, bound),
+            map_estimate=states.map_estimate,
+            rng_key=states.rng_key,
         )
 
     def _siblings(self, model_args, model_kwargs, n_states):

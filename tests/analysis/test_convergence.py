@@ -95,3 +95,20 @@ def test_attributes_are_netcdf_scalars():
     attributes = convergence(_tree(*_independent_draws())).as_attributes()
     assert attributes["convergence"] == "converged"
     assert all(isinstance(value, (str, int, float)) for value in attributes.values())
+
+
+def test_warm_up_restarts_are_reported_with_their_bounds_and_survive_a_posterior_file(tmp_path):
+    from bicrl.io import read_posterior, write_posterior
+
+    tree = _tree(*_independent_draws())
+    assert convergence(tree).restarted_chains == ()
+    tree.attrs.update({"warmup_restarts": [0, 2, 0, 1], "warmup_log_mass_bound": [24.0, -37.2, 23.5, -9.6]})
+    path = tmp_path / "posterior.nc"
+    write_posterior(path, tree)
+    verdict = convergence(read_posterior(path))
+    assert verdict.converged
+    assert verdict.restarted_chains == (1, 3)
+    assert verdict.restart_log_mass_bounds == pytest.approx((-37.2, -9.6))
+    text = format_convergence(verdict)
+    assert "chain(s) 1, 3 restarted from another chain" in text and "e^-37, e^-10" in text
+    assert text.splitlines()[-1].startswith("Verdict: converged")

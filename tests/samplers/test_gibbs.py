@@ -25,12 +25,15 @@ from bicrl.samplers.registry import run_sampler
         ({"joint_moves": -1}, "joint_moves must be an integer >= 0"),
         ({"anneal": 1.5}, "anneal must lie in [0, 1]"),
         ({"anneal": float("nan")}, "anneal must lie in [0, 1]"),
+        ({"restart_mass": 1.0}, "restart_mass must lie in [0, 1)"),
+        ({"restart_mass": -0.1}, "restart_mass must lie in [0, 1)"),
+        ({"restart_mass": float("nan")}, "restart_mass must lie in [0, 1)"),
         ({"init": "random"}, "init must be one of"),
         ({"walk_step_size": 0.0}, "step_size must be finite and > 0"),
     ],
 )
 def test_bad_settings_are_refused(settings, fragment):
-    with pytest.raises(ValueError, match=fragment.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ValueError, match=fragment.replace("[", r"\[").replace("]", r"\]").replace(")", r"\)")):
         GibbsSweep(**settings)
 
 
@@ -65,6 +68,91 @@ def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
     assert np.all(np.ptp(conditional, axis=1) > 0.0)
     penalty = np.asarray(mcmc.get_samples()["penalty"])
     assert np.all((penalty > -30.0) & (penalty < 0.0))
+
+
+def test_warm_up_checks_come_at_the_end_of_annealing_and_halfway_to_the_end_of_warm_up():
+    environment, demonstrations = _problem()
+    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=2, num_warmup=2, num_chains=2)
+    assert mcmc.sampler.chain_check_steps(200) == (100, 150)
+    assert mcmc.sampler.chain_check_steps(3) == (1, 2)
+    assert mcmc.sampler.chain_check_steps(1) == ()
+    for settings, steps in (({"anneal": 0.0}, (1, 100)), ({"restart_mass": 0.0}, ())):
+        kernel = GibbsSweep(**settings)
+        # Whether the penalty prior has a grid is known once init has found it.
+        kernel.init(jax.random.key(0), 200, None, (environment.mdp, demonstrations), {})
+        assert kernel.chain_check_steps(200) == steps
+
+
+def _trapped(state, chain, log_likelihood):
+    """``state`` with ``chain``'s likelihood (current and on its grid) set to ``log_likelihood``."""
+    return state._replace(
+        log_likelihood=state.log_likelihood.at[chain].set(log_likelihood),
+        grid_log_likelihood=state.grid_log_likelihood.at[chain].set(log_likelihood),
+    )
+
+
+def test_a_chain_whose_region_holds_almost_no_mass_is_restarted_from_another_and_keeps_its_key():
+    environment, demonstrations = _problem()
+    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=3, num_samples=2, num_warmup=3, num_chains=3)
+    state = mcmc.last_state
+    assert np.all(np.isfinite(np.asarray(state.grid_log_likelihood)))
+    # Its region holds at most e^(lowest - best evidence) of the mass: far below 1e-3.
+    lowest = float(np.max(state.log_likelihood)) - 200.0
+    checked = mcmc.sampler.check_chains(_trapped(state, 2, lowest))
+    restarts = np.asarray(checked.restarts) - np.asarray(state.restarts)
+    np.testing.assert_array_equal(restarts, [0, 0, 1])
+    log_likelihood = np.asarray(state.log_likelihood)
+    source = int(np.flatnonzero(log_likelihood[:2] == float(checked.log_likelihood[2]))[0])
+    for name in ("constraints", "penalty"):
+        np.testing.assert_array_equal(checked.z[name][2], state.z[name][source])
+        np.testing.assert_array_equal(checked.z[name][:2], state.z[name][:2])
+    np.testing.assert_array_equal(checked.value_function[2], state.value_function[source])
+    np.testing.assert_array_equal(jax.random.key_data(checked.rng_key), jax.random.key_data(state.rng_key))
+    bound = np.asarray(checked.log_mass_bound)
+    assert bound[2] < np.log(1e-3) < min(bound[0], bound[1])
+    # A chain only a little below the others stays where it is.
+    mild = float(np.min(state.log_likelihood)) - 1.0
+    kept = mcmc.sampler.check_chains(_trapped(state, 2, mild))
+    np.testing.assert_array_equal(np.asarray(kept.restarts), np.asarray(state.restarts))
+    np.testing.assert_array_equal(kept.z["constraints"], state.z["constraints"])
+
+
+class _RecordingGibbs(GibbsSweep):
+    """GibbsSweep that records after how many sweeps each chain check came."""
+
+    def __init__(self, **settings):
+        super().__init__(**settings)
+        self.checked_at = []
+
+    def check_chains(self, states):
+        self.checked_at.append(int(np.asarray(states.i).ravel()[0]))
+        return super().check_chains(states)
+
+
+@pytest.mark.parametrize(("chain_method", "chunk_size"), [("vectorized", None), ("parallel", 3), ("vectorized", 4)])
+def test_chunked_mcmc_checks_the_chains_between_chunks_at_the_kernels_steps(chain_method, chunk_size):
+    from bicrl.samplers.chunked import ChunkedMCMC
+
+    environment, demonstrations = _problem()
+    kernel = _RecordingGibbs()
+    mcmc = ChunkedMCMC(
+        kernel,
+        num_warmup=10,
+        num_samples=6,
+        num_chains=2,
+        chain_method=chain_method,
+        progress_bar=False,
+        chunk_size=chunk_size,
+    )
+    mcmc.run(jax.random.key(0), environment.mdp, demonstrations)
+    assert kernel.checked_at == [5, 7]
+    assert np.asarray(mcmc.get_samples()["penalty"]).shape == (12,)
+    # After warmup(), a run starts at the first kept draw: no more checks.
+    kernel.checked_at.clear()
+    mcmc.warmup(jax.random.key(0), environment.mdp, demonstrations)
+    assert kernel.checked_at == [5, 7]
+    mcmc.run(jax.random.key(1), environment.mdp, demonstrations)
+    assert kernel.checked_at == [5, 7]
 
 
 @pytest.mark.slow
