@@ -1,20 +1,21 @@
-"""The expert of active learning: who answers a query, and the record of its answers.
+"""The expert of active learning: who answers a query.
 
 An expert is any callable ``expert(state, n, rng_key) -> actions`` (``n`` action ids):
 :func:`boltzmann_expert` simulates one from known constraints, :func:`replay_expert`
-answers from a recorded run (:func:`bicrl.io.read_queries` reads one back);
+answers from a recorded run (a :class:`~bicrl.io.queries.QueryRecord`, which
+:func:`bicrl.io.read_queries` reads back and which is re-exported here);
 :func:`checked_answer` is how the loop refuses a bad answer.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicrl.io.queries import QueryRecord
 from bicrl.model.likelihood import boltzmann_policy
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.planning import constrained_rewards, value_iteration
@@ -22,24 +23,6 @@ from bicrl.model.planning import constrained_rewards, value_iteration
 __all__ = ["Expert", "QueryRecord", "boltzmann_expert", "checked_answer", "replay_expert"]
 
 Expert = Callable[[int, int, jax.Array], np.ndarray]
-
-
-class QueryRecord(NamedTuple):
-    """The expert's answers, one entry per queried state-action pair.
-
-    Attributes
-    ----------
-    round : ndarray, shape (n,), int
-        Query round (1 = the first query).
-    state : ndarray, shape (n,), int
-        The queried state.
-    action : ndarray, shape (n,), int
-        The expert's action there.
-    """
-
-    round: np.ndarray
-    state: np.ndarray
-    action: np.ndarray
 
 
 def boltzmann_expert(mdp: TabularMDP, constraints, penalty, beta: float = 1.0) -> Expert:

@@ -15,10 +15,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicrl.active.experts import Expert, QueryRecord, checked_answer
+from bicrl.active.experts import Expert, checked_answer
 from bicrl.active.query import STRATEGIES, select_query_state
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
+from bicrl.io.queries import QueryRecord
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
 from bicrl.model.mdp import TabularMDP

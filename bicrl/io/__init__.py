@@ -62,12 +62,13 @@ from bicrl.io.posterior import (
     read_posterior,
     write_posterior,
 )
-from bicrl.io.queries import queries_text, read_queries, rounds_text, write_queries, write_rounds
+from bicrl.io.queries import QueryRecord, queries_text, read_queries, rounds_text, write_queries, write_rounds
 
 __all__ = [
     "ENVIRONMENT_FORMATS",
     "EnvironmentFormat",
     "NamedPath",
+    "QueryRecord",
     "WriteError",
     "atomic_write",
     "atomic_write_all",

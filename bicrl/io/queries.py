@@ -17,13 +17,22 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import read_utf8_text
 
-__all__ = ["queries_text", "read_queries", "rounds_text", "state_columns", "write_queries", "write_rounds"]
+__all__ = [
+    "QueryRecord",
+    "queries_text",
+    "read_queries",
+    "rounds_text",
+    "state_columns",
+    "write_queries",
+    "write_rounds",
+]
 
 _ROUND_COLUMNS = (
     "n_pairs",
@@ -38,6 +47,27 @@ _ROUND_COLUMNS = (
     "penalty_mean",
     "wall_time_s",
 )
+
+
+class QueryRecord(NamedTuple):
+    """The expert's answers, one entry per queried state-action pair: the rows of ``queries.csv``.
+
+    It lives with its file format so that reading the file back needs nothing from
+    :mod:`bicrl.active`; :mod:`bicrl.active` imports it from here.
+
+    Attributes
+    ----------
+    round : ndarray, shape (n,), int
+        Query round (1 = the first query).
+    state : ndarray, shape (n,), int
+        The queried state.
+    action : ndarray, shape (n,), int
+        The expert's action there.
+    """
+
+    round: np.ndarray
+    state: np.ndarray
+    action: np.ndarray
 
 
 def _csv_text(rows) -> str:
@@ -100,7 +130,7 @@ def queries_text(queries, environment) -> str:
 
 
 def read_queries(path, environment):
-    """Read ``queries.csv`` back as a :class:`~bicrl.active.QueryRecord`.
+    """Read ``queries.csv`` back as a :class:`QueryRecord`.
 
     Raises
     ------
@@ -108,8 +138,6 @@ def read_queries(path, environment):
         ``"<path>: line <n>: <what is wrong>"`` on a wrong header, a non-integer cell, an id
         out of range or rounds out of order.
     """
-    from bicrl.active.experts import QueryRecord
-
     path = Path(path)
     lines = [line for line in csv.reader(io.StringIO(read_utf8_text(path), newline=""))]
     grid = environment.grid_shape is not None
