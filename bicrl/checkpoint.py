@@ -323,7 +323,7 @@ class CheckpointedRun(NamedTuple):
     resumed_at : int or None
         Steps already done when the run resumed from a checkpoint.
     interrupt : KeyboardInterrupt or None
-        What stopped it (a :class:`bicrl.termination.Terminated` for SIGTERM), for the exit status.
+        What stopped it (a :class:`bicrl.cli.termination.Terminated` for SIGTERM), for the exit status.
     """
 
     mcmc: Any
@@ -358,7 +358,7 @@ def run_with_checkpoints(
       (:func:`bicrl.checkpoint_checks.validate_checkpoint`), all before ``run`` is called.
     - Without ``resume``, an existing checkpoint is refused (it holds an unfinished run that
       a fresh run would overwrite).
-    - Ctrl-C (or SIGTERM, see :mod:`bicrl.termination`) during sampling writes a checkpoint of
+    - Ctrl-C (or SIGTERM, see :mod:`bicrl.cli.termination`) during sampling writes a checkpoint of
       everything sampled so far and returns with ``interrupted`` set (before the first chunk
       it propagates).
 

@@ -27,7 +27,7 @@ import xarray as xr
 
 from bicrl.checkpoint import checkpoint_path
 from bicrl.io.atomic_writes import atomic_write, remove_stale_temporaries
-from bicrl.output_lock import lock_path, output_lock
+from bicrl.io.output_lock import lock_path, output_lock
 from tests.cli.helpers import PAPER_RUN, assert_one_line_error, run, write_problem
 
 
@@ -67,7 +67,7 @@ def test_a_second_writer_of_the_same_output_is_refused(files, capsys):
             sys.executable,
             "-c",
             "import sys, time\n"
-            "from bicrl.output_lock import output_lock\n"
+            "from bicrl.io.output_lock import output_lock\n"
             f"with output_lock({str(files['out'])!r}):\n"
             "    print('locked', flush=True)\n"
             "    time.sleep(60)\n",

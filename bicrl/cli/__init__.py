@@ -3,7 +3,8 @@
 One module per command (:data:`COMMANDS`), each with ``add_parser(commands)``,
 ``files(args)`` (what it reads and writes) and ``run(args)``; :mod:`~bicrl.cli.options`
 holds the shared option types and defaults, :mod:`~bicrl.cli.report` the printed report,
-:mod:`~bicrl.cli.files` the checks before any work.
+:mod:`~bicrl.cli.files` the checks before any work, :mod:`~bicrl.cli.termination` SIGTERM
+handled as Ctrl-C and :mod:`~bicrl.cli.compile_notice` the notice while JAX compiles.
 
 Every command validates all of its input (options, ENV.json, DEMOS.csv, output paths)
 before JAX compiles anything; bad input exits with status 2 and one line on stderr,
@@ -24,8 +25,8 @@ import sys
 from bicrl import __version__
 from bicrl.cli import active, compare, demo, infer, simulate, summarize
 from bicrl.cli.options import DEFAULT_CHAINS, Parser, UsageError
+from bicrl.cli.termination import EXIT_INTERRUPTED, exit_status_of, sigterm_as_interrupt
 from bicrl.compilation_cache import enable_compilation_cache
-from bicrl.termination import EXIT_INTERRUPTED, exit_status_of, sigterm_as_interrupt
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
@@ -82,7 +83,7 @@ def _check_files(args) -> None:
 def main(argv=None) -> int:
     """Run ``bicrl`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
-    SIGTERM is handled as Ctrl-C (:mod:`bicrl.termination`): ``infer`` writes what it has
+    SIGTERM is handled as Ctrl-C (:mod:`bicrl.cli.termination`): ``infer`` writes what it has
     and a checkpoint, and the exit status is 143. A reader that goes away
     (``bicrl summarize ... | head``) ends the command quietly with status 141.
 

@@ -2,7 +2,7 @@
 
 The sampler is any kernel of :mod:`bicrl.samplers.registry`; the kernel options given
 must apply to it (:func:`bicrl.cli.options.check_kernel_options`). One writer per output
-(:mod:`bicrl.output_lock`); Ctrl-C or SIGTERM writes what has been drawn and a
+(:mod:`bicrl.io.output_lock`); Ctrl-C or SIGTERM writes what has been drawn and a
 checkpoint that ``--resume`` continues (:mod:`bicrl.checkpoint`).
 """
 
@@ -32,8 +32,8 @@ from bicrl.cli.options import (
     temperature_ladder,
 )
 from bicrl.cli.report import judge_convergence, posterior_tree
+from bicrl.cli.termination import exit_status_of
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
-from bicrl.termination import exit_status_of
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
 
@@ -152,7 +152,7 @@ def files(args):
     """``(outputs, inputs)`` of the command (see :mod:`bicrl.cli.files`)."""
     from bicrl.checkpoint import checkpoint_path
     from bicrl.io import NamedPath, position_file_paths
-    from bicrl.output_lock import lock_path
+    from bicrl.io.output_lock import lock_path
 
     out = Path(args.out)
     # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
@@ -285,7 +285,7 @@ def _input_files(args) -> list[str]:
 
 
 def _compiling_message(n_states: int) -> str:
-    """The notice printed while the sampler compiles (see :mod:`bicrl.compile_notice`)."""
+    """The notice printed while the sampler compiles (see :mod:`bicrl.cli.compile_notice`)."""
     from bicrl.compilation_cache import active_cache_dir
 
     folder = active_cache_dir()
@@ -300,7 +300,7 @@ def run(args) -> int:
     """Run ``bicrl infer``; return the exit status."""
     from bicrl.checkpoint import checkpoint_path
     from bicrl.io.atomic_writes import remove_stale_temporaries
-    from bicrl.output_lock import output_lock
+    from bicrl.io.output_lock import output_lock
 
     check_kernel_options(args)
     _check_checkpoint_interval(args)
@@ -334,7 +334,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
     from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
-    from bicrl.compile_notice import compiling_notice
+    from bicrl.cli.compile_notice import compiling_notice
 
     started = time.perf_counter()
     with compiling_notice(_compiling_message(n_states)):

@@ -40,6 +40,8 @@ bounded size, UTF-8 errors naming the line), and every writer goes through
 :func:`atomic_write` (:mod:`bicrl.io.atomic_writes`): a failed write leaves any existing
 file untouched. ``demonstrations_text`` and ``posterior_writer`` give the content for a
 set of files written all-or-nothing with :func:`atomic_write_all`.
+A command holds :func:`~bicrl.io.output_lock.output_lock` on its output while it writes,
+so that two runs never write the same file.
 """
 
 from bicrl.io.atomic_writes import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer

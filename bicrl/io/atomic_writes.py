@@ -161,7 +161,7 @@ def remove_stale_temporaries(path) -> list[Path]:
 
     Only regular files named exactly as :func:`atomic_write` names ``path``'s own
     temporaries (``.t.XXXXXXXX.tmp.nc`` for ``t.nc``) are removed, never another file's.
-    Call it while holding the output's lock (:mod:`bicrl.output_lock`): a running
+    Call it while holding the output's lock (:mod:`bicrl.io.output_lock`): a running
     writer's temporary is not stale. Hidden ``.old`` backups are left alone: after a
     crash during the renames one may be the only copy of an old file.
 
@@ -226,7 +226,7 @@ def _stage(path: Path, write_fn: WriteFunction) -> Path:
 def _interrupts_deferred():
     """Hold back Ctrl-C (SIGINT) and SIGTERM while the staged files are renamed, so that they cannot split them.
 
-    A blocked signal is delivered, and raises KeyboardInterrupt (or :class:`bicrl.termination.Terminated`),
+    A blocked signal is delivered, and raises KeyboardInterrupt (or :class:`bicrl.cli.termination.Terminated`),
     once the block ends.
     """
     can_block = hasattr(signal, "pthread_sigmask")

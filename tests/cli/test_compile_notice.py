@@ -7,7 +7,7 @@ import time
 
 import jax.monitoring
 
-from bicrl.compile_notice import _ANSWERS, _REQUEST, compiling_notice
+from bicrl.cli.compile_notice import _ANSWERS, _REQUEST, compiling_notice
 
 
 def _wait_for(predicate, seconds=5.0):
