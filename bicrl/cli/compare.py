@@ -6,6 +6,7 @@ from pathlib import Path
 
 from bicrl.cli.files import check_output_file, environment_inputs
 from bicrl.cli.options import (
+    INIT_STRATEGIES,
     HelpFormatter,
     UsageError,
     add_prior_options,
@@ -46,7 +47,7 @@ def add_parser(commands) -> None:
     compare.add_argument("--seed", type=seed, default=0, help="seed of jax.random.key (the same starts for all)")
     compare.add_argument("--beta", type=finite_float(positive=False), default=1.0, help="demonstrator rationality")
     add_prior_options(compare)
-    compare.add_argument("--init", choices=("all_off", "prior"), default="prior", help="start of each chain")
+    compare.add_argument("--init", choices=INIT_STRATEGIES, default="prior", help="start of each chain")
 
 
 def files(args):

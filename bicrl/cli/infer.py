@@ -18,6 +18,7 @@ from bicrl.cli.files import check_memory, check_output_file, environment_inputs
 from bicrl.cli.options import (
     DEFAULT_CHAINS,
     DEFAULT_SAMPLER,
+    INIT_STRATEGIES,
     HelpFormatter,
     UsageError,
     add_prior_options,
@@ -25,21 +26,25 @@ from bicrl.cli.options import (
     finite_float,
     fraction,
     integer_at_least,
+    kernel_option_help,
     kernel_settings,
     parse_priors,
+    per_kernel,
     probability,
     seed,
     temperature_ladder,
 )
 from bicrl.cli.report import judge_convergence, posterior_tree
 from bicrl.cli.termination import exit_status_of
-from bicrl.samplers.registry import KERNEL_NAMES, KERNELS
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
 
 # Every checkpoint rewrites all draws so far, so that N checkpoints of a run cost ~N/2 full writes
 # (benchmarks/README.md).
 MAX_CHECKPOINTS_PER_RUN = 100
+# How --help says each start strategy (bicrl.samplers.initialization).
+_INIT_WORDS = {"prior": "prior draws", "all_off": "all bits off"}
 
 
 def add_parser(commands) -> None:
@@ -71,23 +76,25 @@ def add_parser(commands) -> None:
         "--steps",
         type=integer_at_least(1),
         default=None,
-        help=(
-            f"kept draws per chain (default {KERNELS['gibbs'].default_samples} sweeps for gibbs, "
-            f"{KERNELS['gridwalk'].default_samples} steps otherwise)"
-        ),
+        help="kept draws per chain (default "
+        + per_kernel({name: str(spec.default_samples) for name, spec in KERNELS.items()})
+        + ")",
     )
     infer.add_argument(
         "--warmup",
         type=integer_at_least(0),
         default=None,
-        help="discarded draws per chain (default 200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise)",
+        help="discarded draws per chain (default "
+        + per_kernel({name: str(spec.default_warmup) for name, spec in KERNELS.items()})
+        + ")",
     )
     infer.add_argument(
         "--chains",
         type=integer_at_least(1),
         default=DEFAULT_CHAINS,
         help="chains, started apart so that R-hat can tell whether they agree: batched by the kernel "
-        "(gibbs, gridwalk, informed, tempered, multiflip) or under jax.vmap (dhmcgibbs, mixedhmc)",
+        f"({', '.join(name for name, spec in KERNELS.items() if spec.vectorized)}) or under jax.vmap "
+        f"({', '.join(name for name, spec in KERNELS.items() if not spec.vectorized)})",
     )
     infer.add_argument("--seed", type=seed, default=0, help="seed of jax.random.key")
     infer.add_argument("--beta", type=finite_float(positive=False), default=1.0, help="demonstrator rationality")
@@ -96,43 +103,50 @@ def add_parser(commands) -> None:
         "--flip-ratio",
         type=finite_float(positive=True),
         default=None,
-        help="bit flips per penalty move (gridwalk, tempered: default 20; informed, multiflip: default 4)",
+        help=kernel_option_help("flip_ratio", "bit flips per penalty move"),
     )
     infer.add_argument(
         "--step-size",
         type=finite_float(positive=True),
         default=None,
-        help="sd of the penalty proposal (gridwalk, informed, tempered, multiflip: default 1)",
+        help=kernel_option_help("step_size", "sd of the penalty proposal"),
     )
     infer.add_argument(
         "--flip-scale",
         type=fraction,
         default=None,
-        help="multiflip only: scale in (0, 1] of every bit's flip probability (default 0.5)",
+        help=kernel_option_help("flip_scale", "scale in (0, 1] of every bit's flip probability"),
     )
     infer.add_argument(
         "--penalty-jump",
         type=probability,
         default=None,
         metavar="P",
-        help="informed, tempered, multiflip: share of penalty moves drawn from the prior (default 0; multiflip 0.5)",
+        help=kernel_option_help("penalty_jump", "share of penalty moves drawn from the prior"),
     )
     infer.add_argument(
-        "--modified", action="store_true", help="dhmcgibbs only: the Metropolised (modified) Gibbs proposal"
+        "--modified",
+        action="store_true",
+        help=kernel_option_help("modified", "the Metropolised (modified) Gibbs proposal", with_default=False),
     )
     infer.add_argument(
         "--temperatures",
         type=temperature_ladder,
         default=None,
         metavar="1,T1,...,0",
-        help="tempered only: likelihood temperatures 1 = t0 > t1 > ... >= 0 (default 1,0.3,0.1,0)",
+        help=kernel_option_help(
+            "temperatures",
+            "likelihood temperatures 1 = t0 > t1 > ... >= 0",
+            show=lambda ladder: ",".join(f"{t:g}" for t in ladder),
+        ),
     )
-    # bicrl.samplers.INIT_STRATEGIES, spelt out so that --help need not import JAX.
     infer.add_argument(
         "--init",
-        choices=("all_off", "prior"),
+        choices=INIT_STRATEGIES,
         default=None,
-        help="start of each chain (default: prior draws for gibbs, all bits off otherwise)",
+        help="start of each chain (default: "
+        + per_kernel({name: _INIT_WORDS[init] for name, init in setting_defaults("init").items()})
+        + ")",
     )
     infer.add_argument(
         "--checkpoint-every",

@@ -2,7 +2,8 @@
 
 Nothing here imports JAX (``--help`` and usage errors stay instant): a type that needs the
 library imports it only when its option is given. Kernel names, defaults and settings come
-from :mod:`bicrl.samplers.registry`, the one registry.
+from :mod:`bicrl.samplers.registry`, the one registry, and so do the help texts that name
+the kernels an option applies to (:func:`kernel_option_help`, :func:`per_kernel`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 
-from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting, setting_defaults
+from bicrl.samplers.source_signatures import module_constant
 
 __all__ = [
     "DEFAULT_CHAINS",
@@ -18,6 +20,7 @@ __all__ = [
     "DEFAULT_PENALTY_PRIOR",
     "DEFAULT_SAMPLER",
     "HelpFormatter",
+    "INIT_STRATEGIES",
     "KERNEL_OPTIONS",
     "PAPER_CONSTRAINT_PRIOR",
     "PAPER_FLIP_RATIO",
@@ -29,8 +32,10 @@ __all__ = [
     "finite_float",
     "fraction",
     "integer_at_least",
+    "kernel_option_help",
     "kernel_settings",
     "parse_priors",
+    "per_kernel",
     "probability",
     "sampler_list",
     "seed",
@@ -47,6 +52,8 @@ DEFAULT_CHAINS = 4
 # The paper's Grid Walk (Section 4.1): bit flips per penalty move and the penalty proposal's sd.
 PAPER_FLIP_RATIO = 20.0
 PAPER_STEP_SIZE = 1.0
+# bicrl.samplers.initialization.INIT_STRATEGIES, read from its source: importing it would import JAX.
+INIT_STRATEGIES = module_constant("bicrl.samplers.initialization", "INIT_STRATEGIES")
 # jax.random.key silently truncates seeds outside uint32 (without x64, 2**40 gives key(0)).
 _MAX_SEED = 2**32 - 1
 _FLOAT32_MAX = 3.4028234663852886e38
@@ -202,8 +209,8 @@ def parse_priors(penalty_text: str, constraint_text: str):
 
 # --------------------------------------------------------------------------- kernel options
 
-# Kernel options of `infer` by registry setting; the samplers each applies to are those
-# with that setting (bicrl.samplers.registry.kernels_with_setting, read when a command runs).
+# Kernel options of `infer` by registry setting; the samplers each applies to, and their
+# defaults, are those of the kernels with that setting (bicrl.samplers.registry.setting_defaults).
 KERNEL_OPTIONS = {
     "flip_ratio": "--flip-ratio",
     "step_size": "--step-size",
@@ -212,6 +219,54 @@ KERNEL_OPTIONS = {
     "flip_scale": "--flip-scale",
     "penalty_jump": "--penalty-jump",
 }
+
+
+def _number(value) -> str:
+    return f"{value:g}"
+
+
+def _grouped(values: dict) -> dict:
+    """Shown value -> the kernels with it, in registry order."""
+    groups: dict = {}
+    for name, value in values.items():
+        groups.setdefault(value, []).append(name)
+    return groups
+
+
+def kernel_option_help(setting: str, text: str, show=_number, with_default: bool = True) -> str:
+    """The help of a kernel option, naming the kernels that take ``setting`` and their defaults.
+
+    The kernels and defaults come from the registry (:func:`setting_defaults`), so that a new
+    kernel needs no help edited: ``"bit flips per penalty move (gridwalk, tempered: default
+    20; informed, multiflip: default 4)"``, or ``"multiflip only: <text> (default 0.5)"`` for
+    one kernel. ``show`` writes a default; ``with_default=False`` leaves the defaults out
+    (a flag, whose default argparse shows).
+    """
+    groups = _grouped({name: show(value) for name, value in setting_defaults(setting).items()})
+    if sum(len(names) for names in groups.values()) == 1:
+        (shown, (name,)), *_ = groups.items()
+        return f"{name} only: {text}" + (f" (default {shown})" if with_default else "")
+    if not with_default:
+        return f"{text} ({', '.join(name for names in groups.values() for name in names)})"
+    return f"{text} (" + "; ".join(f"{', '.join(names)}: default {shown}" for shown, names in groups.items()) + ")"
+
+
+def per_kernel(values: dict) -> str:
+    """``{"gibbs": "200", "gridwalk": "0", ...}`` -> ``"200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise"``.
+
+    The value most kernels share is said last, as ``otherwise``; the others in the order their
+    first kernel is registered.
+    """
+    groups = _grouped(values)
+    if len(groups) == 1:
+        return next(iter(groups))
+    common = max(groups, key=lambda shown: len(groups[shown]))  # the first of equally common ones
+    parts = []
+    for shown, names in groups.items():
+        if shown != common:
+            listed = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+            parts.append(f"{shown} for {listed}")
+    return "; ".join([*parts, f"{common} otherwise"])
 
 
 def kernel_settings(name: str, args) -> dict:

@@ -21,7 +21,10 @@ This is the one list of kernels: the command line reads its names and flags from
 A kernel's settings and their defaults are the keyword parameters of its constructor
 (after ``model``), read with :func:`inspect.signature` when first needed; the constructor
 validates them. Importing this module imports neither JAX nor any kernel (``bicrl --help``
-needs neither); a kernel's module is imported when it is built or its settings are read.
+needs neither); a kernel's module is imported when it is built or its settings' values
+are read. Which kernels have a setting, and the defaults ``--help`` shows, are read from
+the constructor's source instead (:mod:`bicrl.samplers.source_signatures`), so a default
+must be a literal or a module constant bound to one.
 Adding a kernel is its module and one entry of :data:`KERNELS` (see :mod:`bicrl.samplers`).
 """
 
@@ -32,6 +35,8 @@ import importlib
 import inspect
 from collections.abc import Callable
 from typing import NamedTuple
+
+from bicrl.samplers.source_signatures import keyword_defaults
 
 __all__ = [
     "KERNELS",
@@ -46,6 +51,7 @@ __all__ = [
     "log_likelihood_evaluations",
     "recorded_settings",
     "run_sampler",
+    "setting_defaults",
 ]
 
 BASE_FIELDS = ("potential_energy", "accept_prob")
@@ -99,6 +105,11 @@ class KernelSpec(NamedTuple):
     def defaults(self) -> dict:
         """The kernel's settings and their defaults (``init`` for every kernel, last)."""
         return _constructor_defaults(self.constructor)
+
+    @property
+    def declared_defaults(self) -> dict:
+        """:attr:`defaults` as the constructor's source declares them, read without importing its module."""
+        return keyword_defaults(self.constructor, exclude=("model",))
 
 
 @functools.cache
@@ -236,9 +247,19 @@ def kernel_defaults(name: str) -> dict:
     return dict(_spec(name).defaults)
 
 
+def setting_defaults(setting: str) -> dict:
+    """Kernel name -> its default of ``setting``, for the kernels (in registry order) that have it.
+
+    Read from the constructors' source (:attr:`KernelSpec.declared_defaults`): no kernel
+    and no JAX is imported, so that ``--help`` can show them.
+    """
+    defaults = {name: spec.declared_defaults for name, spec in KERNELS.items()}
+    return {name: declared[setting] for name, declared in defaults.items() if setting in declared}
+
+
 def kernels_with_setting(setting: str) -> tuple[str, ...]:
-    """The kernels (in registry order) that have the setting ``setting``."""
-    return tuple(name for name, spec in KERNELS.items() if setting in spec.defaults)
+    """The kernels (in registry order) that have the setting ``setting`` (no kernel imported)."""
+    return tuple(setting_defaults(setting))
 
 
 def build_kernel(name: str, model=None, **settings):

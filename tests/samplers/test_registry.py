@@ -29,6 +29,7 @@ from bicrl.samplers.registry import (
     recorded_settings,
     run_sampler,
 )
+from bicrl.samplers.source_signatures import keyword_defaults, module_constant
 from bicrl.samplers.tempered import ReplicaExchange
 
 # The kernels the README documents, in the order of --sampler's choices. A kernel added later
@@ -50,6 +51,38 @@ def test_settings_are_the_constructors_keyword_parameters():
         assert list(parameters)[0] == "model"
         assert spec.defaults == {key: parameters[key].default for key in spec.defaults}
         assert set(spec.defaults) == set(parameters) - {"model"} and list(spec.defaults)[-1] == "init"
+
+
+def test_the_settings_read_from_source_are_the_constructors():
+    # --help lists kernels and defaults from the source (no JAX); they must be what the kernels get.
+    for name, spec in KERNELS.items():
+        assert spec.declared_defaults == spec.defaults, name
+
+
+def test_source_signatures_read_literals_and_module_constants_and_refuse_code(tmp_path, monkeypatch):
+    (tmp_path / "toy_kernel_source.py").write_text(
+        "LADDER = (1.0, 0.5)\n"
+        "class Toy:\n"
+        "    def __init__(self, model=object(), ladder=LADDER, step: float = 2.0, *, init: str = 'all_off', k):\n"
+        "        pass\n"
+        "def build(model=None, n: int | None = None, scale=-1e-3):\n"
+        "    pass\n"
+        "def computed(model=None, size=len('abc')):\n"
+        "    pass\n"
+        "class Inherits(Toy):\n"
+        "    pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    toy = keyword_defaults("toy_kernel_source:Toy", exclude=("model",))
+    assert toy == {"ladder": (1.0, 0.5), "step": 2.0, "init": "all_off"}
+    assert keyword_defaults("toy_kernel_source:build") == {"model": None, "n": None, "scale": -1e-3}
+    assert module_constant("toy_kernel_source", "LADDER") == (1.0, 0.5)
+    with pytest.raises(ValueError, match="len\\('abc'\\).* is neither a literal nor a module constant"):
+        keyword_defaults("toy_kernel_source:computed", exclude=("model",))
+    with pytest.raises(ValueError, match="defines no __init__ of its own"):
+        keyword_defaults("toy_kernel_source:Inherits")
+    with pytest.raises(ValueError, match="no function or class 'Missing'"):
+        keyword_defaults("toy_kernel_source:Missing")
 
 
 def test_importing_the_registry_imports_no_jax():
