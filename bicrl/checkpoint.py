@@ -44,7 +44,8 @@ import numpy as np
 from bicrl.checkpoint_checks import ExpectedRun, validate_checkpoint
 from bicrl.io import atomic_write
 from bicrl.io.bounded_reads import check_declared_bytes, npy_header, open_input
-from bicrl.samplers.chunked import ChunkProgress, run_hooks
+from bicrl.samplers.chunked import ChunkProgress
+from bicrl.samplers.hooks import RunHooks
 from bicrl.samplers.restore import is_key
 
 __all__ = [
@@ -339,7 +340,7 @@ def _report_checkpoint(path: Path, progress: ChunkProgress) -> None:
 
 
 def run_with_checkpoints(
-    run: Callable[[], Any],
+    run: Callable[[RunHooks], Any],
     output,
     identity: dict,
     *,
@@ -349,7 +350,13 @@ def run_with_checkpoints(
     report: Callable[[Path, ChunkProgress], None] = _report_checkpoint,
     expected: ExpectedRun | None = None,
 ) -> CheckpointedRun:
-    """Call ``run()`` (which samples through a :class:`ChunkedMCMC`) with checkpoints next to ``output``.
+    """Call ``run(hooks)`` with checkpoints next to ``output``.
+
+    ``run`` samples through a :class:`~bicrl.samplers.chunked.ChunkedMCMC` and hands
+    ``hooks`` (a :class:`~bicrl.samplers.hooks.RunHooks`) to it, as
+    ``run_sampler(..., hooks=hooks)`` does; the hooks carry the chunk size, the checkpoint
+    callback, the checkpoint to resume and the progress bar, and give back the MCMC after
+    Ctrl-C.
 
     - Every ``checkpoint_every`` steps the draws so far and the sampler state are written
       atomically to :func:`checkpoint_path` ``(output)`` (and ``report`` is called).
@@ -389,16 +396,15 @@ def run_with_checkpoints(
         write_checkpoint(path, progress, identity)
         report(path, progress)
 
-    callback = save if checkpoint_every else None
-    with run_hooks(checkpoint_every, callback, progress, progress_bar) as hooks:
-        try:
-            mcmc = run()
-        except KeyboardInterrupt as interrupt:
-            mcmc = hooks.mcmc
-            if mcmc is None or mcmc._position is None:
-                raise
-            save(mcmc.progress())
-            return CheckpointedRun(mcmc, True, resumed_at, interrupt)
+    hooks = RunHooks(checkpoint_every, save if checkpoint_every else None, progress, progress_bar)
+    try:
+        mcmc = run(hooks)
+    except KeyboardInterrupt as interrupt:
+        mcmc = hooks.mcmc
+        if mcmc is None or mcmc._position is None:
+            raise
+        save(mcmc.progress())
+        return CheckpointedRun(mcmc, True, resumed_at, interrupt)
     return CheckpointedRun(mcmc, False, resumed_at)
 
 

@@ -64,7 +64,8 @@ from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.model.demonstrations import validate_demonstrations
 from bicrl.model.likelihood import pair_counts
 from bicrl.samplers.batch import grid_walk_batch_sampler
-from bicrl.samplers.chunked import DEFAULT_PROGRESS_UPDATES, run_hooks
+from bicrl.samplers.chunked import DEFAULT_PROGRESS_UPDATES
+from bicrl.samplers.hooks import RunHooks
 from bicrl.samplers.registry import KERNELS, extra_fields, log_likelihood_evaluations, run_sampler
 from bicrl.samplers.run import model_keyword_arguments
 
@@ -248,18 +249,18 @@ def default_inference(environment, demonstrations, seed: int) -> dict:
             end_of_warmup["state"] = progress.state
 
     started = time.perf_counter()
-    with run_hooks(chunk_callback=at_end_of_warmup):
-        mcmc = run_sampler(
-            "gibbs",
-            environment.mdp,
-            demonstrations,
-            seed=seed,
-            num_samples=spec.default_samples,
-            num_warmup=spec.default_warmup,
-            num_chains=DEFAULT_CHAINS,
-            beta=BETA,
-            constraint_prior=prior,
-        )
+    mcmc = run_sampler(
+        "gibbs",
+        environment.mdp,
+        demonstrations,
+        seed=seed,
+        num_samples=spec.default_samples,
+        num_warmup=spec.default_warmup,
+        num_chains=DEFAULT_CHAINS,
+        beta=BETA,
+        constraint_prior=prior,
+        hooks=RunHooks(chunk_callback=at_end_of_warmup),
+    )
     tree = mcmc_to_datatree(mcmc, grid_shape=environment.grid_shape)
     kept = np.asarray(mcmc.get_samples(group_by_chain=True)["constraints"])
     kept_energy = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"])

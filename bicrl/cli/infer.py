@@ -193,8 +193,8 @@ def _sampler_settings(args) -> dict:
     return recorded_settings(args.sampler, kernel_settings(args.sampler, args))
 
 
-def _sample(args, environment, demonstrations, penalty_prior, constraint_prior):
-    """Run the chosen sampler on the problem; the NumPyro MCMC it ran."""
+def _sample(args, environment, demonstrations, penalty_prior, constraint_prior, hooks):
+    """Run the chosen sampler on the problem, with the checkpoints' ``hooks``; the NumPyro MCMC it ran."""
     from bicrl.samplers.registry import run_sampler
 
     return run_sampler(
@@ -208,6 +208,7 @@ def _sample(args, environment, demonstrations, penalty_prior, constraint_prior):
         beta=args.beta,
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
+        hooks=hooks,
         **kernel_settings(args.sampler, args),
     )
 
@@ -353,7 +354,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     started = time.perf_counter()
     with compiling_notice(_compiling_message(n_states)):
         outcome = run_with_checkpoints(
-            lambda: _sample(args, environment, demonstrations, penalty_prior, constraint_prior),
+            lambda hooks: _sample(args, environment, demonstrations, penalty_prior, constraint_prior, hooks),
             out,
             identity,
             checkpoint_every=args.checkpoint_every,

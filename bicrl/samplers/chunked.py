@@ -36,9 +36,9 @@ Several chains (``chain_method``; how each is run: :mod:`bicrl.samplers.chain_di
   refuse ``"vectorized"``).
 
 Which one a registered kernel runs with is :func:`bicrl.samplers.registry.chain_method`;
-what each costs is benchmark 2 of ``benchmarks/README.md``. Code that builds its
-``ChunkedMCMC`` inside a callee gets checkpoints, resumption and progress from
-:func:`~bicrl.samplers.hooks.run_hooks` (importable from here as well).
+what each costs is benchmark 2 of ``benchmarks/README.md``. Code that has its
+``ChunkedMCMC`` built inside a callee gets checkpoints, resumption and progress by passing
+the callee a :class:`~bicrl.samplers.hooks.RunHooks` (``run_kernel(..., hooks=...)``).
 """
 
 from __future__ import annotations
@@ -61,10 +61,9 @@ from bicrl.samplers.chain_dispatch import (
     concatenate_blocks,
     draws_on_device,
 )
-from bicrl.samplers.hooks import RunHooks, current_run_hooks, run_hooks
 from bicrl.samplers.restore import is_key, restored_state
 
-__all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES", "RunHooks", "run_hooks"]
+__all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES"]
 
 DEFAULT_PROGRESS_UPDATES = 10
 """Chunks per run when no ``chunk_size`` is given (the progress bar's resolution)."""
@@ -257,15 +256,6 @@ class ChunkedMCMC(MCMC):
         KeyboardInterrupt
             After Ctrl-C, once the draws made so far are stored (``interrupted`` is set).
         """
-        hooks = current_run_hooks()
-        if hooks is not None:
-            hooks.mcmc = self
-            self.chunk_size = hooks.chunk_size or self.chunk_size
-            self.chunk_callback = hooks.chunk_callback or self.chunk_callback
-            if hooks.progress_bar is not None:
-                self.progress_bar = hooks.progress_bar
-            if hooks.resume is not None:
-                self._resume, hooks.resume = hooks.resume, None
         self._args, self._kwargs = args, kwargs
         self.interrupted = False
         lower = self._collection_params["lower"]

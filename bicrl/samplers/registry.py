@@ -34,9 +34,12 @@ import functools
 import importlib
 import inspect
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from bicrl.samplers.source_signatures import keyword_defaults
+
+if TYPE_CHECKING:
+    from bicrl.samplers.hooks import RunHooks
 
 __all__ = [
     "KERNELS",
@@ -359,6 +362,7 @@ def run_sampler(
     progress_bar: bool = False,
     model=None,
     chain_method_override=None,
+    hooks: RunHooks | None = None,
     **settings,
 ):
     """Build the kernel ``name`` and sample with :func:`~bicrl.samplers.run.run_kernel`.
@@ -378,6 +382,8 @@ def run_sampler(
         A ``chain_method`` of :class:`~bicrl.samplers.chunked.ChunkedMCMC` to use instead of
         :func:`chain_method`'s (the draws are the same; the log densities may differ in the
         last bits, since a batch of solves stops when its slowest member converges).
+    hooks : RunHooks, optional
+        Handed to :func:`~bicrl.samplers.run.run_kernel` (checkpoints, resumption, progress).
     **settings
         The kernel's settings (see :data:`KERNELS`).
     Other parameters as in :func:`~bicrl.samplers.run.run_kernel`.
@@ -412,4 +418,5 @@ def run_sampler(
         init_params=init_params,
         progress_bar=progress_bar,
         extra_fields=extra_fields(name),
+        hooks=hooks,
     )

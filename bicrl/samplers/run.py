@@ -12,6 +12,7 @@ from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
 from bicrl.samplers.chunked import ChunkedMCMC
 from bicrl.samplers.grid_walk import GridWalk
+from bicrl.samplers.hooks import RunHooks
 
 __all__ = ["run_grid_walk", "run_kernel", "model_keyword_arguments", "EXTRA_FIELDS"]
 
@@ -63,6 +64,7 @@ def run_kernel(
     progress_bar: bool = False,
     extra_fields=EXTRA_FIELDS,
     chunk_size: int | None = None,
+    hooks: RunHooks | None = None,
 ) -> ChunkedMCMC:
     """Validate the inputs on the host, then sample the BICRL posterior with any NumPyro kernel.
 
@@ -88,6 +90,10 @@ def run_kernel(
     chunk_size : int, optional
         Kernel steps per jitted chunk (see :class:`~bicrl.samplers.chunked.ChunkedMCMC`);
         the draws do not depend on it.
+    hooks : RunHooks, optional
+        Checkpoints, resumption and progress of the caller, attached to the MCMC before it
+        runs (:meth:`~bicrl.samplers.hooks.RunHooks.attach`); its ``mcmc`` is then this run's,
+        also after Ctrl-C.
 
     Returns
     -------
@@ -114,6 +120,8 @@ def run_kernel(
         progress_bar=progress_bar,
         chunk_size=chunk_size,
     )
+    if hooks is not None:
+        hooks.attach(mcmc)
     mcmc.run(
         jax.random.key(seed),
         mdp,

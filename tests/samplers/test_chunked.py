@@ -12,6 +12,8 @@ from bicrl.model import bicrl_model, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
 from bicrl.samplers.chain_dispatch import StatePacking, aligned_empty
 from bicrl.samplers.chunked import ChunkedMCMC
+from bicrl.samplers.hooks import RunHooks
+from bicrl.samplers.run import run_kernel
 
 from ..conftest import true_constraint_vector
 
@@ -123,6 +125,30 @@ def test_ctrl_c_keeps_the_draws_made_so_far(problem):
     assert mcmc.interrupted
     assert mcmc.get_samples(group_by_chain=True)["penalty"].shape == (1, 20)
     assert int(mcmc.last_state.i) == 20
+
+
+def test_run_hooks_passed_to_run_kernel_checkpoint_resume_and_hand_back_the_mcmc(problem):
+    mdp, demonstrations = problem
+    settings = {"seed": 4, "num_warmup": 5, "num_samples": 40, "num_chains": 2, "extra_fields": ("potential_energy",)}
+    uninterrupted = run_kernel(GridWalk(), mdp, demonstrations, **settings)
+    progress = []
+    hooks = RunHooks(chunk_size=9, chunk_callback=progress.append, progress_bar=False)
+    first = run_kernel(GridWalk(), mdp, demonstrations, hooks=hooks, **settings)
+    assert hooks.mcmc is first and first.chunk_size == 9
+    assert [p.steps_done for p in progress] == [9, 18, 27, 36, 45]
+    resume = RunHooks(chunk_size=9, resume=progress[2])
+    resumed = run_kernel(GridWalk(), mdp, demonstrations, hooks=resume, **{**settings, "seed": 999})
+    assert resume.resume is None  # taken by the run
+    _assert_same(_draws(uninterrupted), _draws(resumed))
+
+    def interrupt(progress):
+        if progress.steps_done == 18:
+            raise KeyboardInterrupt
+
+    stopped = RunHooks(chunk_size=9, chunk_callback=interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_kernel(GridWalk(), mdp, demonstrations, hooks=stopped, **settings)
+    assert stopped.mcmc.interrupted and stopped.mcmc.progress().steps_done == 18
 
 
 @pytest.mark.slow
