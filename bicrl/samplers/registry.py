@@ -48,7 +48,6 @@ __all__ = [
     "build_kernel",
     "chain_method",
     "extra_fields",
-    "kernel_defaults",
     "kernel_settings",
     "kernels_with_setting",
     "log_likelihood_evaluations",
@@ -237,17 +236,6 @@ def kernel_settings(name: str, **settings) -> dict:
             f"{name} has no setting {', '.join(map(repr, unknown))}; its settings are {', '.join(spec.defaults)}"
         )
     return {**spec.defaults, **settings}
-
-
-def kernel_defaults(name: str) -> dict:
-    """The settings of kernel ``name`` and their defaults, from its constructor's signature.
-
-    Raises
-    ------
-    ValueError
-        If the sampler is unknown.
-    """
-    return dict(_spec(name).defaults)
 
 
 def setting_defaults(setting: str) -> dict:
