@@ -16,13 +16,8 @@ import numpy as np
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, bicrl_model
 from bicrl.samplers.density import bit_log_priors
-from bicrl.samplers.informed import (
-    FlipOutcome,
-    FlipProposal,
-    InformedFlip,
-    informed_log_weights,
-    neighbour_log_weights,
-)
+from bicrl.samplers.informed import InformedFlip
+from bicrl.samplers.informed_proposals import FlipOutcome, FlipProposal, informed_log_weights, neighbour_log_weights
 
 __all__ = ["InformedMultiFlip", "product_flip_outcome", "product_flip_proposal", "product_log_proposal"]
 
