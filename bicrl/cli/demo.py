@@ -120,7 +120,7 @@ def run(args) -> int:
         "environment": "paper_gridworld()",
         "demonstrations": f"{DEMO_TRAJECTORIES} simulated Boltzmann trajectories, beta {DEMO_BETA}",
     }
-    tree = posterior_tree(mcmc, environment, DEFAULT_SAMPLER, settings, args.seed, extra)
+    tree = posterior_tree(mcmc, environment, DEFAULT_SAMPLER, settings, args.seed, extra, demonstrations)
     verdict_text = judge_convergence(tree, str(out / "posterior.nc"))
     print()
     print(report(tree, environment.grid_shape, environment.true_constraints))

@@ -380,7 +380,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
-    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra)
+    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations)
     verdict_text = judge_convergence(tree, str(out))
     write_posterior(out, tree)
     if outcome.interrupted:

@@ -61,8 +61,12 @@ def report(tree, grid_shape, truth) -> str:
     return "\n".join(parts)
 
 
-def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict):
-    """The DataTree of a run, its attributes saying how it was made (:func:`bicrl.io.posterior_attributes`)."""
+def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict, demonstrations=None):
+    """The DataTree of a run, its attributes saying how it was made (:func:`bicrl.io.posterior_attributes`).
+
+    With ``demonstrations``, also the groups of :func:`bicrl.analysis.model_groups.add_model_groups`
+    (prior, observed data, pointwise log-likelihood, the environment), the prior drawn with ``seed``.
+    """
     from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
     from bicrl.io import posterior_attributes
 
@@ -75,7 +79,12 @@ def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, e
         extra=extra,
     )
     # A point mass's posterior carries each state's (x, y) as coordinates x and y.
-    return mcmc_to_datatree(mcmc, environment.grid_shape, attrs, environment_state_coords(environment))
+    tree = mcmc_to_datatree(mcmc, environment.grid_shape, attrs, environment_state_coords(environment))
+    if demonstrations is not None:
+        from bicrl.analysis.model_groups import add_model_groups
+
+        add_model_groups(tree, environment, demonstrations, mcmc._kwargs, seed=seed)
+    return tree
 
 
 def judge_convergence(tree, out_label: str):

@@ -16,7 +16,12 @@ def add_parser(commands) -> None:
         "summarize", help="summary, posterior-mean map and metrics of a posterior", formatter_class=HelpFormatter
     )
     summarize.add_argument("posterior", metavar="POSTERIOR.nc", help="written by bicrl infer or bicrl demo")
-    summarize.add_argument("--env", default=None, metavar="ENV.json", help="adds metrics when it has true constraints")
+    summarize.add_argument(
+        "--env",
+        default=None,
+        metavar="ENV.json",
+        help="adds metrics when it has true constraints (default: those stored in the posterior, if any)",
+    )
 
 
 def files(args):
@@ -40,6 +45,9 @@ def run(args) -> int:
             shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
             raise UsageError(f"{args.env}: does not match {args.posterior} (its posterior is over a {shape})")
         truth = environment.true_constraints
+    elif "constant_data" in tree.children and "true_constraints" in tree["constant_data"].data_vars:
+        # The environment stored with the posterior (checked on reading: 0/1 of the constraints' shape).
+        truth = np.asarray(tree["constant_data"]["true_constraints"].values).reshape(-1).astype(bool)
     attrs = tree.attrs
     posterior = tree["posterior"]
     print(

@@ -87,7 +87,8 @@ def validate_posterior_tree(tree, source) -> None:
     ``(chain, draw)``, finite and <= 0 (the penalty prior's support); at least one chain
     and one draw; ``constraint_probability`` in [0, 1] where present; ``sample_stats``
     variables with the posterior's chain and draw sizes and ``lp`` finite; a
-    ``map_estimate`` group of the same sites per chain where present; one of
+    ``map_estimate`` group of the same sites per chain where present; ``constant_data``'s
+    ``true_constraints`` 0/1 bits of the constraints' dims where present; one of
     ``sample_stats.lp`` and ``map_estimate`` (the MAP estimate needs it); and integer
     ``grid_rows``, ``grid_cols``, ``n_states`` attributes that agree with the dims.
 
@@ -152,4 +153,11 @@ def validate_posterior_tree(tree, source) -> None:
         has_lp = True
     if not has_lp:
         _fail(source, "sample_stats/lp", "missing, and there is no map_estimate group (the MAP estimate needs one)")
+    if "constant_data" in tree.children and "true_constraints" in tree["constant_data"].data_vars:
+        truth = tree["constant_data"]["true_constraints"]
+        _check_dims(source, "constant_data/true_constraints", truth, (), state_dims)
+        expected = tuple(sizes[dim] for dim in state_dims)
+        if truth.shape != expected:
+            _fail(source, "constant_data/true_constraints", f"shape {truth.shape}, but the posterior's is {expected}")
+        _check_bits(source, "constant_data/true_constraints", truth)
     _check_attributes(source, tree.attrs, sizes)

@@ -5,6 +5,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINTS_SITE,
     PENALTY_SITE,
     bicrl_model,
+    bicrl_prior,
 )
 from bicrl.model.demonstrations import (
     Demonstrations,
@@ -47,6 +48,7 @@ __all__ = [
     "ValueIterationResult",
     "bellman_q_values",
     "bicrl_model",
+    "bicrl_prior",
     "boltzmann_log_likelihood",
     "boltzmann_policy",
     "constrained_rewards",

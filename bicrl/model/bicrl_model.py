@@ -35,6 +35,7 @@ from bicrl.model.priors import (
 
 __all__ = [
     "bicrl_model",
+    "bicrl_prior",
     "constraint_log_likelihood",
     "CONSTRAINTS_SITE",
     "PENALTY_SITE",
@@ -124,6 +125,34 @@ def bicrl_model(
     ValueError
         If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
     """
+    constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+    log_likelihood, solution = constraint_log_likelihood(
+        mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
+    )
+    numpyro.factor(LOG_LIKELIHOOD_SITE, log_likelihood)
+    if warm_start is not None:
+        numpyro.deterministic(VALUE_FUNCTION_SITE, solution.values)
+
+
+def bicrl_prior(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations | None = None,
+    beta=1.0,
+    penalty_prior: dist.Distribution | None = None,
+    constraint_prior: dist.Distribution | None = None,
+    **solver_options,
+):
+    """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
+
+    It takes :func:`bicrl_model`'s arguments (and ignores all but the MDP and the priors),
+    so that ``Predictive(bicrl_prior, num_samples=n)(key, *model_args, **model_kwargs)``
+    draws from the prior of a run without solving an MDP per draw.
+    """
+    _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+
+
+def _latent_sites(n_states: int, penalty_prior, constraint_prior):
+    """Sample ``constraint_probability`` (Beta prior only), ``constraints`` and ``penalty``; return the last two."""
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
     constraint_prior = validate_constraint_prior(
         default_constraint_prior() if constraint_prior is None else constraint_prior
@@ -132,13 +161,7 @@ def bicrl_model(
         probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, constraint_prior)
     else:
         probability = constraint_prior.probs
-    with numpyro.plate("state", mdp.n_states):
+    with numpyro.plate("state", n_states):
         constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
     penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
-
-    log_likelihood, solution = constraint_log_likelihood(
-        mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
-    )
-    numpyro.factor(LOG_LIKELIHOOD_SITE, log_likelihood)
-    if warm_start is not None:
-        numpyro.deterministic(VALUE_FUNCTION_SITE, solution.values)
+    return constraints, penalty

@@ -13,6 +13,7 @@ from jax.scipy.special import logsumexp
 __all__ = [
     "PairCounts",
     "boltzmann_log_likelihood",
+    "boltzmann_log_policy",
     "boltzmann_policy",
     "pair_counts",
     "state_action_counts",
@@ -139,11 +140,19 @@ def boltzmann_log_likelihood(q_values, demonstrations, beta):
     -------
     Array, shape ()
     """
-    logits = _shifted_logits(q_values, beta)
-    log_policy = logits - logsumexp(logits, axis=-1, keepdims=True)
+    log_policy = boltzmann_log_policy(q_values, beta)
     counts = state_action_counts(demonstrations, *q_values.shape, dtype=log_policy.dtype)
     # Pairs never demonstrated contribute nothing, even where log_policy is -inf.
     return jnp.sum(jnp.where(counts > 0, counts * log_policy, 0.0))
+
+
+def boltzmann_log_policy(q_values, beta):
+    """``log pi(a | s) = beta Q(s, a) - logsumexp_a' beta Q(s, a')``, shape (S, A) (finite for finite ``beta * Q``).
+
+    The pointwise log-likelihood of a pair ``(s_i, a_i)`` is ``log_policy[s_i, a_i]``.
+    """
+    logits = _shifted_logits(q_values, beta)
+    return logits - logsumexp(logits, axis=-1, keepdims=True)
 
 
 def _shifted_logits(q_values, beta):

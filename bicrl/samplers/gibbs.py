@@ -54,8 +54,8 @@ One step of :class:`GibbsSweep` is a sweep:
    likelihood in it against one chain's bits with the penalty integrated out) is restarted
    from the state of a chain drawn uniformly from the others; its own key goes on, so the
    copies part during the rest of the warm-up. This is what frees a chain trapped near
-   penalty 0 with "bonus" bits on the demonstrations' path (measured: 66 nats of likelihood
-   below the others, bound e^-37). Only the warm-up changes; the kept draws are an exact
+   penalty 0 with "bonus" bits on the demonstrations' path (benchmarks/README.md, "Warm-up
+   restarts"). Only the warm-up changes; the kept draws are an exact
    Markov chain from wherever it ends. ``restarts`` counts them per chain and
    ``log_mass_bound`` keeps its smallest bound. The check looks across chains, so
    :class:`~bicrl.samplers.chunked.ChunkedMCMC` makes it between chunks

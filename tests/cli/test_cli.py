@@ -77,8 +77,30 @@ def test_simulate_then_infer_then_summarize(pipeline, capsys):
     assert all(len(line.split()) == 3 for line in map_lines)
 
 
-def test_summarize_without_env_prints_no_metrics(pipeline, capsys):
-    status, out, _ = run(capsys, "summarize", pipeline["posterior"])
+def test_the_posterior_file_holds_the_model_groups_and_summarize_needs_no_env(pipeline, capsys, tmp_path):
+    tree = read_posterior(pipeline["posterior"])
+    for group in ("prior", "observed_data", "log_likelihood", "pair_log_likelihood", "constant_data"):
+        assert group in tree.children, group
+    n_pairs = tree["observed_data"].sizes["pair"]
+    assert tree["log_likelihood"]["demonstrations"].shape == (1, int(STEPS), 10)
+    assert tree["pair_log_likelihood"]["demonstrations"].shape == (1, int(STEPS), n_pairs)
+    truth = np.zeros((3, 3), dtype=int)
+    for row, col in ENV_SPEC["true_constraints"]:
+        truth[row, col] = 1
+    np.testing.assert_array_equal(tree["constant_data"]["true_constraints"].values, truth)
+
+    _, with_env, _ = run(capsys, "summarize", pipeline["posterior"], "--env", pipeline["env"])
+    status, without_env, err = run(capsys, "summarize", pipeline["posterior"])
+    assert status == 0, err
+    assert "TPR" in without_env
+    assert without_env == with_env  # the stored environment's truth, the same metrics
+
+    # A posterior without a stored truth (written before it was stored) prints no metrics.
+    from bicrl.io import write_posterior
+
+    bare = tmp_path / "bare.nc"
+    write_posterior(bare, tree.drop_nodes("constant_data"))
+    status, out, _ = run(capsys, "summarize", bare)
     assert status == 0
     assert "penalty" in out
     assert "TPR" not in out

@@ -1,0 +1,253 @@
+"""The DataTree groups that come from the model and the data, beside the draws.
+
+:func:`add_model_groups` adds to a posterior DataTree (:mod:`bicrl.analysis.convert`):
+
+``prior``
+    Draws of the latent sites from their priors (NumPyro's ``Predictive`` on
+    :func:`~bicrl.model.bicrl_model.bicrl_prior`), dims as in ``posterior``, one chain:
+    ``az.plot_prior_posterior`` and prior-sensitivity checks.
+``observed_data``
+    The demonstrations: ``state``, ``action`` and ``trajectory`` (the file's id) per pair
+    (dim ``pair``), and ``visits``, the states' visit counts (dims of ``constraints``).
+``log_likelihood``
+    ``demonstrations`` (chain, draw, trajectory): the Boltzmann log-likelihood of each
+    trajectory's pairs at every kept draw, so that ``az.loo(tree)`` leaves one trajectory
+    out and ``az.compare`` ranks models fitted to the same data.
+``pair_log_likelihood``
+    ``demonstrations`` (chain, draw, pair): ``log pi(a_i | s_i)`` of every pair;
+    ``az.loo(pair_loo_view(tree))`` leaves single pairs out. (ArviZ reads the one group
+    ``log_likelihood``; with two variables in it ``az.loo(tree)`` would need ``var_name``.)
+
+Every kept draw's ``Q`` is solved again (value iteration, batched): one cold solve per draw.
+``constant_data``
+    The environment: ``rewards``, ``terminal`` (dim ``state``), ``next_state`` and
+    ``transition_probability`` (``state, action, successor``), ``gamma``, ``start_states``,
+    a point mass's state positions ``x`` and ``y``, and, when known, ``true_constraints``
+    (dims of ``constraints``) and ``true_penalty``: a posterior file says what it was
+    inferred on, and ``bicrl summarize`` scores it against the truth without ``--env``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from bicrl.analysis.convert import constraint_dims
+from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
+from bicrl.model.likelihood import boltzmann_log_policy
+from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
+
+__all__ = [
+    "DEFAULT_PRIOR_DRAWS",
+    "MAX_POINTWISE_VALUES",
+    "OBSERVED_VARIABLE",
+    "PAIR_GROUP",
+    "add_model_groups",
+    "constant_data_group",
+    "observed_data_group",
+    "pair_loo_view",
+    "pointwise_log_likelihood",
+    "prior_group",
+]
+
+DEFAULT_PRIOR_DRAWS = 1000
+# Pointwise values kept per variable (float32: 4 bytes each); beyond it the draws are thinned evenly.
+MAX_POINTWISE_VALUES = 25_000_000
+_SOLVE_BATCH = 64
+# The name of the log-likelihood variables, as ArviZ pairs observed data with them.
+OBSERVED_VARIABLE = "demonstrations"
+PAIR_GROUP = "pair_log_likelihood"
+
+
+def _grid(values, grid_shape):
+    values = np.asarray(values)
+    return values if grid_shape is None else values.reshape(*values.shape[:-1], *grid_shape)
+
+
+def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PRIOR_DRAWS, seed: int = 0):
+    """``prior``: ``num_draws`` prior draws of every latent site as one chain (an ``xarray.Dataset``).
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+    model_kwargs : dict
+        The run's model keywords (``penalty_prior``, ``constraint_prior``; the rest is ignored).
+    grid_shape : (rows, cols) or None
+    num_draws : int
+    seed : int
+    """
+    from numpyro.infer import Predictive
+
+    draws = Predictive(bicrl_prior, num_samples=num_draws)(jax.random.key(seed), mdp, **model_kwargs)
+    dims, coords = constraint_dims(grid_shape)
+    data = {}
+    for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE):
+        if name in draws:
+            value = np.asarray(draws[name])[None]
+            site_dims = dims if name == CONSTRAINTS_SITE else []
+            data[name] = (["chain", "draw", *site_dims], _grid(value, grid_shape) if site_dims else value)
+    return xr.Dataset(data, coords={"chain": [0], "draw": np.arange(num_draws), **coords})
+
+
+def observed_data_group(demonstrations, n_states: int, grid_shape) -> xr.Dataset:
+    """``observed_data``: the pairs (dim ``pair``) and the states' visit counts."""
+    state = np.asarray(demonstrations.state)
+    dims, coords = constraint_dims(grid_shape)
+    visits = np.bincount(state, minlength=n_states).astype(np.int64)
+    return xr.Dataset(
+        {
+            "state": (["pair"], state),
+            "action": (["pair"], np.asarray(demonstrations.action)),
+            "trajectory": (["pair"], np.asarray(demonstrations.trajectory)),
+            "visits": (dims, _grid(visits, grid_shape)),
+        },
+        coords={"pair": np.arange(state.size), **coords},
+    )
+
+
+def constant_data_group(environment) -> xr.Dataset:
+    """``constant_data``: the environment's MDP, starts and (when known) true constraints."""
+    mdp = environment.mdp
+    dims, coords = constraint_dims(environment.grid_shape)
+    data = {
+        "rewards": (["state"], np.asarray(mdp.rewards)),
+        "terminal": (["state"], np.asarray(mdp.terminal)),
+        "next_state": (["state", "action", "successor"], np.asarray(mdp.next_state)),
+        "transition_probability": (["state", "action", "successor"], np.asarray(mdp.prob)),
+        "gamma": ((), np.asarray(mdp.gamma)),
+        "start_states": (["start"], np.asarray(environment.start_states)),
+    }
+    if environment.true_constraints is not None:
+        truth = np.asarray(environment.true_constraints).astype(np.int8)
+        data["true_constraints"] = (dims, _grid(truth, environment.grid_shape))
+    positions = getattr(environment, "positions", None)
+    if positions is not None:  # a point mass: each state's place
+        data["x"] = (["state"], np.asarray(positions)[:, 0])
+        data["y"] = (["state"], np.asarray(positions)[:, 1])
+    if environment.true_penalty is not None:
+        data["true_penalty"] = ((), np.asarray(float(environment.true_penalty)))
+    return xr.Dataset(data, coords=coords)
+
+
+def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
+    """``log pi(a_i | s_i)`` of every pair at every draw, and its sum per trajectory.
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+    demonstrations : Demonstrations
+    constraints : Array, shape (D, S)
+    penalty : Array, shape (D,)
+    beta : float
+
+    Returns
+    -------
+    per_pair : numpy.ndarray, shape (D, N)
+    per_trajectory : numpy.ndarray, shape (D, T)
+        In the order of ``numpy.unique`` of the trajectory ids.
+    converged : numpy.ndarray, shape (D,) bool
+        Whether value iteration converged at each draw (where not, its values are NaN).
+    """
+    table = transition_table(mdp)
+    state = jnp.asarray(demonstrations.state)
+    action = jnp.asarray(demonstrations.action)
+    _, trajectory_index = np.unique(np.asarray(demonstrations.trajectory), return_inverse=True)
+    n_trajectories = int(trajectory_index.max()) + 1 if trajectory_index.size else 0
+    trajectory_index = jnp.asarray(trajectory_index)
+
+    def one_draw(point):
+        bits, value = point
+        rewards = constrained_rewards(mdp.rewards, bits, value)
+        solution = value_iteration(mdp, rewards, table=table)
+        per_pair = boltzmann_log_policy(solution.q_values, beta)[state, action]
+        per_pair = jnp.where(solution.converged, per_pair, jnp.nan)
+        per_trajectory = jax.ops.segment_sum(per_pair, trajectory_index, num_segments=n_trajectories)
+        return per_pair, per_trajectory, solution.converged
+
+    points = (jnp.asarray(constraints), jnp.asarray(penalty, mdp.rewards.dtype))
+    per_pair, per_trajectory, converged = jax.jit(lambda p: jax.lax.map(one_draw, p, batch_size=_SOLVE_BATCH))(points)
+    return np.asarray(per_pair), np.asarray(per_trajectory), np.asarray(converged)
+
+
+def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> xr.Dataset:
+    posterior = tree["posterior"]
+    n_chains, n_draws = posterior.sizes["chain"], posterior.sizes["draw"]
+    n_pairs = int(np.asarray(demonstrations.state).size)
+    # Thin the draws evenly (every chain alike) when the pairs' values would not fit.
+    kept_at_most = max(1, max_values // (n_chains * max(n_pairs, 1)))
+    step = max(1, int(np.ceil(n_draws / kept_at_most)))
+    kept = np.arange(0, n_draws, step)
+    constraints = np.asarray(posterior[CONSTRAINTS_SITE].values)[:, kept].reshape(n_chains * kept.size, -1)
+    penalty = np.asarray(posterior[PENALTY_SITE].values)[:, kept].reshape(-1)
+    per_pair, per_trajectory, _ = pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta)
+    trajectory_ids = np.unique(np.asarray(demonstrations.trajectory))
+    draw = np.asarray(posterior["draw"].values)[kept]
+    chains = posterior["chain"].values
+    by_trajectory = xr.Dataset(
+        {OBSERVED_VARIABLE: (["chain", "draw", "trajectory"], per_trajectory.reshape(n_chains, kept.size, -1))},
+        coords={"chain": chains, "draw": draw, "trajectory": trajectory_ids},
+        attrs={"thinned_by": step},
+    )
+    by_pair = xr.Dataset(
+        {OBSERVED_VARIABLE: (["chain", "draw", "pair"], per_pair.reshape(n_chains, kept.size, -1))},
+        coords={"chain": chains, "draw": draw, "pair": np.arange(n_pairs)},
+        attrs={"thinned_by": step},
+    )
+    return by_trajectory, by_pair
+
+
+def pair_loo_view(tree: xr.DataTree) -> xr.DataTree:
+    """A shallow copy of ``tree`` whose ``log_likelihood`` is the per-pair one (for ``az.loo`` over pairs)."""
+    view = tree.copy(deep=False)
+    view["log_likelihood"] = tree[PAIR_GROUP].to_dataset()
+    return view
+
+
+def add_model_groups(
+    tree: xr.DataTree,
+    environment,
+    demonstrations,
+    model_kwargs: dict,
+    *,
+    prior_draws: int = DEFAULT_PRIOR_DRAWS,
+    seed: int = 0,
+    max_pointwise_values: int = MAX_POINTWISE_VALUES,
+) -> xr.DataTree:
+    """Add ``prior``, ``observed_data``, ``log_likelihood``, ``pair_log_likelihood`` and ``constant_data`` to ``tree``.
+
+    See the module docstring.
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        With a ``posterior`` group (:func:`~bicrl.analysis.convert.samples_to_datatree`).
+    environment : Environment
+        The run's environment (its MDP, starts, grid shape and true constraints if known).
+    demonstrations : Demonstrations
+        The run's pairs, with their trajectory ids.
+    model_kwargs : dict
+        The run's model keywords (``beta``, ``penalty_prior``, ``constraint_prior``).
+    prior_draws : int
+    seed : int
+        Of the prior draws.
+    max_pointwise_values : int
+        Above ``chains x draws x pairs`` values the log likelihoods are kept at evenly
+        thinned draws (``log_likelihood.attrs["thinned_by"]``).
+
+    Returns
+    -------
+    xarray.DataTree
+        ``tree``, changed in place.
+    """
+    beta = float(model_kwargs.get("beta", 1.0))
+    mdp = environment.mdp
+    grid_shape = environment.grid_shape
+    tree["prior"] = prior_group(mdp, model_kwargs, grid_shape, prior_draws, seed)
+    tree["observed_data"] = observed_data_group(demonstrations, mdp.n_states, grid_shape)
+    if tree["posterior"].sizes["draw"] > 0:
+        by_trajectory, by_pair = _log_likelihood_groups(tree, mdp, demonstrations, beta, max_pointwise_values)
+        tree["log_likelihood"], tree[PAIR_GROUP] = by_trajectory, by_pair
+    tree["constant_data"] = constant_data_group(environment)
+    return tree
