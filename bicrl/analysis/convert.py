@@ -9,7 +9,9 @@ Layout of the DataTree
 ``sample_stats``
     ``lp`` (the log joint, NumPyro's ``-potential_energy``) and ``acceptance_rate``; with
     :class:`~bicrl.samplers.gibbs.GibbsSweep`, ``conditional_probability`` (dims of
-    ``constraints``): each bit's ``P(C_k = 1 | rest)`` at its visit.
+    ``constraints``): each bit's ``P(C_k = 1 | rest)`` at its visit, and per move type the
+    share of a sweep's moves taken (``flip_rate``, ``pair_flip_rate``,
+    ``penalty_accept_prob``; ``joint_flip_rate`` when collected).
 ``map_estimate``
     Per chain, the highest log-joint state the chain visited (``lp`` and the sites).
 
@@ -31,12 +33,15 @@ import xarray as xr
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 
 CONDITIONAL_FIELD = "conditional_probability"
+# Per-draw acceptance rates of each move type (GibbsSweep's), kept in sample_stats under these names.
+MOVE_RATE_FIELDS = ("flip_rate", "pair_flip_rate", "joint_flip_rate", "penalty_accept_prob")
 # Attributes of a run whose kernel restarted trapped chains in its warm-up (one entry per chain).
 RESTARTS_ATTRIBUTE = "warmup_restarts"
 MASS_BOUND_ATTRIBUTE = "warmup_log_mass_bound"
 
 __all__ = [
     "MASS_BOUND_ATTRIBUTE",
+    "MOVE_RATE_FIELDS",
     "RESTARTS_ATTRIBUTE",
     "constraint_dims",
     "environment_state_coords",
@@ -162,8 +167,22 @@ def samples_to_datatree(
     return tree
 
 
-def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coords: dict | None = None) -> xr.DataTree:
+def mcmc_to_datatree(
+    mcmc,
+    grid_shape=None,
+    attrs: dict | None = None,
+    state_coords: dict | None = None,
+    *,
+    environment=None,
+    demonstrations=None,
+    prior_seed: int = 0,
+) -> xr.DataTree:
     """Convert a finished :class:`numpyro.infer.MCMC` run of a BICRL kernel.
+
+    With the run's ``environment`` and ``demonstrations`` (the pairs: the samplers see only
+    their counts), the tree also gets the model's groups (prior, observed data, pointwise
+    log-likelihood, the environment: :func:`bicrl.analysis.model_groups.add_model_groups`,
+    the prior drawn with ``prior_seed``, the priors and ``beta`` those the run was given).
 
     ``sample_stats`` is filled from the extra fields ``potential_energy`` and
     ``accept_prob`` when they were collected; ``map_estimate`` from the kernel's last
@@ -183,6 +202,9 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
     if CONDITIONAL_FIELD in extra:
         # GibbsSweep's P(C_k = 1 | rest) per draw: the Rao-Blackwellised marginals.
         sample_stats[CONDITIONAL_FIELD] = np.asarray(extra[CONDITIONAL_FIELD])
+    for name in MOVE_RATE_FIELDS:
+        if name in extra:
+            sample_stats[name] = np.asarray(extra[name])
     map_estimate = None
     last_state = mcmc.last_state
     if hasattr(last_state, "map_estimate"):
@@ -201,7 +223,14 @@ def mcmc_to_datatree(mcmc, grid_shape=None, attrs: dict | None = None, state_coo
             RESTARTS_ATTRIBUTE: np.asarray(last_state.restarts).reshape(n_chains).astype(np.int64).tolist(),
             MASS_BOUND_ATTRIBUTE: np.asarray(last_state.log_mass_bound).reshape(n_chains).astype(float).tolist(),
         }
-    return samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs, state_coords)
+    tree = samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs, state_coords)
+    if (environment is None) != (demonstrations is None):
+        raise ValueError("mcmc_to_datatree: the model's groups need both environment= and demonstrations=")
+    if environment is not None:
+        from bicrl.analysis.model_groups import add_model_groups
+
+        add_model_groups(tree, environment, demonstrations, getattr(mcmc, "_kwargs", None) or {}, seed=prior_seed)
+    return tree
 
 
 def flat_constraints(values, grid_shape=None) -> np.ndarray:

@@ -19,6 +19,11 @@
     ``log_likelihood``; with two variables in it ``az.loo(tree)`` would need ``var_name``.)
 
 Every kept draw's ``Q`` is solved again (value iteration, batched): one cold solve per draw.
+``posterior_predictive``
+    ``visits`` (chain, draw, dims of ``constraints``): the visit counts of as many
+    trajectories as were observed, rolled out from the observed starts at about 200 evenly
+    thinned draws (``attrs["thinned_by"]``), against ``observed_data.visits``:
+    ``az.plot_ppc_dist(tree, var_names=["visits"])``.
 ``constant_data``
     The environment: ``rewards``, ``terminal`` (dim ``state``), ``next_state`` and
     ``transition_probability`` (``state, action, successor``), ``gamma``, ``start_states``,
@@ -40,6 +45,7 @@ from bicrl.model.likelihood import boltzmann_log_policy
 from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
 
 __all__ = [
+    "DEFAULT_PREDICTIVE_DRAWS",
     "DEFAULT_PRIOR_DRAWS",
     "MAX_POINTWISE_VALUES",
     "OBSERVED_VARIABLE",
@@ -49,10 +55,12 @@ __all__ = [
     "observed_data_group",
     "pair_loo_view",
     "pointwise_log_likelihood",
+    "posterior_predictive_group",
     "prior_group",
 ]
 
 DEFAULT_PRIOR_DRAWS = 1000
+DEFAULT_PREDICTIVE_DRAWS = 200
 # Pointwise values kept per variable (float32: 4 bytes each); beyond it the draws are thinned evenly.
 MAX_POINTWISE_VALUES = 25_000_000
 _SOLVE_BATCH = 64
@@ -205,6 +213,38 @@ def pair_loo_view(tree: xr.DataTree) -> xr.DataTree:
     return view
 
 
+def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws: int, seed: int) -> xr.Dataset:
+    """``posterior_predictive``: visit counts of as many trajectories as observed, at thinned draws.
+
+    About ``n_draws`` kept draws, evenly spaced and the same in every chain, each roll out
+    the observed number of trajectories from the observed trajectories' first states; the
+    counts have the dims of ``observed_data.visits``, so that ``az.plot_ppc_dist`` and
+    posterior predictive p-values compare them.
+    """
+    from bicrl.model.demonstrations import simulated_visit_counts
+
+    posterior = tree["posterior"]
+    n_chains, n_kept = posterior.sizes["chain"], posterior.sizes["draw"]
+    step = max(1, int(np.ceil(n_chains * n_kept / max(n_draws, 1))))
+    kept = np.arange(0, n_kept, step)
+    constraints = np.asarray(posterior[CONSTRAINTS_SITE].values)[:, kept].reshape(n_chains * kept.size, -1)
+    penalty = np.asarray(posterior[PENALTY_SITE].values)[:, kept].reshape(-1)
+    trajectory = np.asarray(demonstrations.trajectory)
+    _, first = np.unique(trajectory, return_index=True)
+    starts = np.asarray(demonstrations.state)[first]
+    counts, converged = simulated_visit_counts(
+        jax.random.key(seed), environment.mdp, constraints, penalty, beta, starts, int(first.size)
+    )
+    counts = np.where(converged[:, None], counts, -1)  # -1: no rollout (value iteration failed)
+    dims, coords = constraint_dims(environment.grid_shape)
+    visits = _grid(counts.reshape(n_chains, kept.size, -1), environment.grid_shape)
+    return xr.Dataset(
+        {"visits": (["chain", "draw", *dims], visits)},
+        coords={"chain": posterior["chain"].values, "draw": np.asarray(posterior["draw"].values)[kept], **coords},
+        attrs={"thinned_by": step},
+    )
+
+
 def add_model_groups(
     tree: xr.DataTree,
     environment,
@@ -212,12 +252,14 @@ def add_model_groups(
     model_kwargs: dict,
     *,
     prior_draws: int = DEFAULT_PRIOR_DRAWS,
+    predictive_draws: int = DEFAULT_PREDICTIVE_DRAWS,
     seed: int = 0,
     max_pointwise_values: int = MAX_POINTWISE_VALUES,
 ) -> xr.DataTree:
-    """Add ``prior``, ``observed_data``, ``log_likelihood``, ``pair_log_likelihood`` and ``constant_data`` to ``tree``.
+    """Add the model's groups to ``tree`` (see the module docstring).
 
-    See the module docstring.
+    ``prior``, ``observed_data``, ``log_likelihood``, ``pair_log_likelihood``,
+    ``posterior_predictive`` and ``constant_data``.
 
     Parameters
     ----------
@@ -230,8 +272,10 @@ def add_model_groups(
     model_kwargs : dict
         The run's model keywords (``beta``, ``penalty_prior``, ``constraint_prior``).
     prior_draws : int
+    predictive_draws : int
+        About how many kept draws roll out trajectories for ``posterior_predictive``.
     seed : int
-        Of the prior draws.
+        Of the prior draws and the rollouts.
     max_pointwise_values : int
         Above ``chains x draws x pairs`` values the log likelihoods are kept at evenly
         thinned draws (``log_likelihood.attrs["thinned_by"]``).
@@ -249,5 +293,8 @@ def add_model_groups(
     if tree["posterior"].sizes["draw"] > 0:
         by_trajectory, by_pair = _log_likelihood_groups(tree, mdp, demonstrations, beta, max_pointwise_values)
         tree["log_likelihood"], tree[PAIR_GROUP] = by_trajectory, by_pair
+        tree["posterior_predictive"] = posterior_predictive_group(
+            tree, environment, demonstrations, beta, predictive_draws, seed
+        )
     tree["constant_data"] = constant_data_group(environment)
     return tree

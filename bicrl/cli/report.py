@@ -79,12 +79,15 @@ def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, e
         extra=extra,
     )
     # A point mass's posterior carries each state's (x, y) as coordinates x and y.
-    tree = mcmc_to_datatree(mcmc, environment.grid_shape, attrs, environment_state_coords(environment))
-    if demonstrations is not None:
-        from bicrl.analysis.model_groups import add_model_groups
-
-        add_model_groups(tree, environment, demonstrations, mcmc._kwargs, seed=seed)
-    return tree
+    return mcmc_to_datatree(
+        mcmc,
+        environment.grid_shape,
+        attrs,
+        environment_state_coords(environment),
+        environment=None if demonstrations is None else environment,
+        demonstrations=demonstrations,
+        prior_seed=seed,
+    )
 
 
 def judge_convergence(tree, out_label: str):

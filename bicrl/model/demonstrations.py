@@ -18,7 +18,13 @@ from bicrl.model.likelihood import boltzmann_policy, validate_beta
 from bicrl.model.mdp import TabularMDP, validate_value_scale
 from bicrl.model.planning import constrained_rewards, value_iteration
 
-__all__ = ["Demonstrations", "make_demonstrations", "simulate_boltzmann_demonstrations", "state_visitation_counts"]
+__all__ = [
+    "Demonstrations",
+    "make_demonstrations",
+    "simulate_boltzmann_demonstrations",
+    "simulated_visit_counts",
+    "state_visitation_counts",
+]
 
 
 class Demonstrations(NamedTuple):
@@ -236,6 +242,52 @@ def _rollout(rng_key, mdp, policy, start_states, n_trajectories, max_length):
 
     _, (states, actions, alive) = jax.lax.scan(step, (first, jnp.ones(n_trajectories, bool)), uniforms)
     return states.T, actions.T, alive.T
+
+
+def simulated_visit_counts(
+    rng_key, mdp: TabularMDP, constraints, penalty, beta: float, start_states, n_trajectories: int, max_length=None
+):
+    """Visit counts of Boltzmann rollouts under each of ``D`` draws of ``(constraints, penalty)``.
+
+    The rollouts of :func:`simulate_boltzmann_demonstrations` (without its checks: the
+    draws come from a posterior), ``n_trajectories`` per draw from ``start_states``
+    (uniformly, so that passing the observed trajectories' first states reproduces their
+    start frequencies), eight draws at a time.
+
+    Parameters
+    ----------
+    rng_key : jax.random key
+    mdp : TabularMDP
+    constraints : Array, shape (D, S), 0/1
+    penalty : Array, shape (D,)
+    beta : float
+    start_states : Array, shape (n_start,), int
+    n_trajectories : int
+    max_length : int, optional
+        Defaults to ``10 * S``.
+
+    Returns
+    -------
+    counts : numpy.ndarray, shape (D, S), int
+        Pairs in each state (the terminal state of a trajectory contributes none).
+    converged : numpy.ndarray, shape (D,), bool
+        Whether value iteration converged at each draw.
+    """
+    max_length = 10 * mdp.n_states if max_length is None else int(max_length)
+    keys = jax.random.split(rng_key, np.shape(penalty)[0])
+    starts = jnp.asarray(start_states)
+
+    def one_draw(point):
+        key, bits, value = point
+        states, _, alive, converged = _simulate(
+            key, mdp, bits, value, beta, starts, n_trajectories=int(n_trajectories), max_length=max_length
+        )
+        counts = jnp.zeros(mdp.n_states, jnp.int32).at[states.reshape(-1)].add(alive.reshape(-1).astype(jnp.int32))
+        return counts, converged
+
+    points = (keys, jnp.asarray(constraints), jnp.asarray(penalty, mdp.rewards.dtype))
+    counts, converged = jax.jit(lambda p: jax.lax.map(one_draw, p, batch_size=8))(points)
+    return np.asarray(counts), np.asarray(converged)
 
 
 def state_visitation_counts(demonstrations: Demonstrations, n_states: int) -> np.ndarray:

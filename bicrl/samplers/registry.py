@@ -158,7 +158,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=200,
         hmc=False,
         default_samples=800,
-        extra_fields=("conditional_probability",),
+        extra_fields=("conditional_probability", "flip_rate", "pair_flip_rate", "penalty_accept_prob"),
         solves=_gibbs_solves,
     ),
     "gridwalk": KernelSpec(

@@ -88,6 +88,26 @@ def test_the_groups_describe_the_data_the_environment_and_the_prior():
     )
     assert tree["log_likelihood"].attrs["thinned_by"] == 1
 
+    predictive = tree["posterior_predictive"]["visits"]
+    assert predictive.dims == ("chain", "draw", "row", "col") and predictive.shape[:2] == (2, 50)
+    assert tree["posterior_predictive"].attrs["thinned_by"] == 1
+    # Every simulated trajectory starts at the start (2, 3), which is not terminal; none visits the goal.
+    assert np.all(predictive.values[..., 2, 3] >= 12)
+    assert np.all(predictive.values[..., 0, 0] == 0)
+
+
+def test_ppc_and_prior_posterior_plots_run_on_the_groups():
+    import arviz as az
+
+    environment, demonstrations = _problem()
+    tree = samples_to_datatree(_draws(environment.mdp.n_states), {"lp": np.zeros((2, 50))}, grid_shape=(3, 4))
+    add_model_groups(tree, environment, demonstrations, {}, prior_draws=200, predictive_draws=20)
+    assert tree["posterior_predictive"].sizes["draw"] == 10
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # ArviZ suggests discrete variants for counts
+        az.plot_ppc_dist(tree, var_names=["visits"])
+        az.plot_prior_posterior(tree, var_names=["penalty"])
+
 
 def test_the_pointwise_values_are_thinned_when_they_would_not_fit():
     environment, demonstrations = _problem()
@@ -113,8 +133,11 @@ def test_loo_and_compare_prefer_the_prior_that_can_explain_the_data():
         mcmc = run_sampler(
             "gibbs", environment.mdp, demonstrations, seed=0, num_samples=400, num_warmup=200, num_chains=4, **settings
         )
-        tree = mcmc_to_datatree(mcmc, environment.grid_shape)
-        trees[name] = add_model_groups(tree, environment, demonstrations, mcmc._kwargs)
+        tree = mcmc_to_datatree(mcmc, environment.grid_shape, environment=environment, demonstrations=demonstrations)
+        trees[name] = tree
+        for rate in ("flip_rate", "pair_flip_rate", "penalty_accept_prob"):  # per move type, every draw
+            values = tree["sample_stats"][rate].values
+            assert values.shape == (4, 400) and np.all((values >= 0.0) & (values <= 1.0)), rate
         with warnings.catch_warnings():
             # ArviZ warns when a Pareto k is above 0.7: that is measured below, per model.
             warnings.simplefilter("ignore", UserWarning)
