@@ -68,6 +68,12 @@ joint moves and no restarts.
 
 A NaN log joint (value iteration did not converge) is never accepted, and a NaN grid
 entry gets zero proposal weight.
+
+The module is longer than the house's 400 lines on purpose: a sweep is one ``lax.scan``
+whose body makes every kind of move (:meth:`GibbsSweep._sample_chains`), so that the
+compiled program holds one value-iteration loop instead of one per kind of move (each
+costs seconds of compilation), and the moves share that body's carry. The pieces that
+stand alone live in :mod:`~bicrl.samplers.penalty_grid` and :mod:`~bicrl.samplers.restarts`.
 """
 
 from __future__ import annotations
