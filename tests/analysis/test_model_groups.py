@@ -3,32 +3,23 @@
 import warnings
 
 import arviz_stats as azs
-import jax
 import numpy as np
 import numpyro.distributions as dist
 import pytest
 
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.model_groups import add_model_groups, pair_loo_view, pointwise_log_likelihood
-from bicrl.model import gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers.registry import run_sampler
+from tests.problems import demonstrations_of_the_truth
 
 
 def _problem(n_trajectories=12):
     environment = gridworld(
         3, 4, goal=[(0, 0)], start=[(2, 3)], slip=0.1, gamma=0.9, true_constraints=[(1, 1), (1, 2)], true_penalty=-5.0
     )
-    demonstrations = simulate_boltzmann_demonstrations(
-        jax.random.key(1),
-        environment.mdp,
-        environment.true_constraints.astype(np.int32),
-        environment.true_penalty,
-        1.0,
-        n_trajectories,
-        environment.start_states,
-    )
-    return environment, demonstrations
+    return environment, demonstrations_of_the_truth(environment, n_trajectories)
 
 
 def _draws(n_states, n_chains=2, n_draws=50, seed=0):

@@ -6,11 +6,12 @@ import numpyro.distributions as dist
 import pytest
 
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld
 from bicrl.model.mdp import sibling_states
 from bicrl.samplers.gibbs import GibbsSweep
 from bicrl.samplers.penalty_grid import penalty_cells
 from bicrl.samplers.registry import run_sampler
+from tests.problems import demonstrations_of_the_truth
 
 
 @pytest.mark.parametrize(
@@ -46,16 +47,7 @@ def _problem():
     environment = gridworld(
         2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.2, gamma=0.9, true_constraints=[(0, 1)], true_penalty=-4.0
     )
-    demonstrations = simulate_boltzmann_demonstrations(
-        jax.random.key(1),
-        environment.mdp,
-        environment.true_constraints.astype(np.int32),
-        environment.true_penalty,
-        1.0,
-        4,
-        environment.start_states,
-    )
-    return environment, demonstrations
+    return environment, demonstrations_of_the_truth(environment, 4)
 
 
 def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():

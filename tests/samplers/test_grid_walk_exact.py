@@ -6,15 +6,15 @@ posterior, with a tolerance of 4 Monte Carlo standard errors from ArviZ's ESS ov
 moves (flip ratio 1-2, wider steps) than the paper's 20:1.
 """
 
-import jax
 import numpy as np
 import numpyro.distributions as dist
 import pytest
 
 from bicrl.analysis.convert import mcmc_to_datatree
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld, make_demonstrations, mdp_from_dense, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld, make_demonstrations, mdp_from_dense
 from bicrl.samplers.run import run_grid_walk
+from tests.problems import demonstrations_of_the_truth
 from tests.samplers.posterior_checks import assert_matches_exact
 
 
@@ -38,23 +38,11 @@ def _check(environment, demonstrations, *, seed, num_samples, beta=1.0, flip_rat
     return assert_matches_exact(tree, exact, environment.grid_shape, extra_sites=extra)
 
 
-def _demonstrations(environment, n_trajectories, beta, seed):
-    return simulate_boltzmann_demonstrations(
-        jax.random.key(seed),
-        environment.mdp,
-        environment.true_constraints.astype(np.int32),
-        environment.true_penalty,
-        beta,
-        n_trajectories,
-        environment.start_states,
-    )
-
-
 def test_two_by_three_grid(float64):
     environment = gridworld(
         2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.2, gamma=0.9, true_constraints=[(0, 1)], true_penalty=-4.0
     )
-    demonstrations = _demonstrations(environment, 4, 1.0, seed=1)
+    demonstrations = demonstrations_of_the_truth(environment, 4, seed=1, beta=1.0)
     _check(environment, demonstrations, seed=0, num_samples=6000, penalty_prior=dist.Uniform(-20.0, 0.0))
 
 
@@ -63,7 +51,7 @@ def test_strong_signal_three_by_three(float64):
     environment = gridworld(
         3, 3, goal=[(0, 0)], start=[(2, 2)], slip=0.1, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-8.0
     )
-    demonstrations = _demonstrations(environment, 8, 1.0, seed=0)
+    demonstrations = demonstrations_of_the_truth(environment, 8, seed=0, beta=1.0)
     _check(environment, demonstrations, seed=1, num_samples=25000, penalty_prior=dist.Uniform(-20.0, 0.0))
 
 
@@ -72,7 +60,7 @@ def test_weak_signal_three_by_three_sparse_prior(float64):
     environment = gridworld(
         3, 3, goal=[(0, 2)], start=[(2, 0)], slip=0.2, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-4.0
     )
-    demonstrations = _demonstrations(environment, 2, 0.5, seed=2)
+    demonstrations = demonstrations_of_the_truth(environment, 2, seed=2, beta=0.5)
     _check(
         environment,
         demonstrations,
@@ -89,7 +77,7 @@ def test_hierarchical_beta_prior_and_truncated_normal_penalty(float64):
     environment = gridworld(
         2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.1, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-5.0
     )
-    demonstrations = _demonstrations(environment, 4, 1.0, seed=3)
+    demonstrations = demonstrations_of_the_truth(environment, 4, seed=3, beta=1.0)
     _check(
         environment,
         demonstrations,

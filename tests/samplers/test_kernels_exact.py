@@ -15,15 +15,15 @@ draws); the MCSE of a marginal is therefore at least ``sqrt(p (1 - p) / ESS)`` w
 import warnings
 
 import arviz as az
-import jax
 import numpy as np
 import numpyro.distributions as dist
 import pytest
 
 from bicrl.analysis.convert import flat_constraints, mcmc_to_datatree
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld
 from bicrl.samplers.registry import run_sampler
+from tests.problems import demonstrations_of_the_truth
 
 N_MCSE = 4.0
 # A bit stuck at one value passes if exact P(other value) * ESS <= this (a miss has chance e^-5).
@@ -62,23 +62,15 @@ def assert_close_to_exact(tree, exact, grid_shape=None, n_mcse=N_MCSE, extra_sit
     return report
 
 
-def _demonstrations(environment, n_trajectories, beta, seed):
-    return simulate_boltzmann_demonstrations(
-        jax.random.key(seed),
-        environment.mdp,
-        environment.true_constraints.astype(np.int32),
-        environment.true_penalty,
-        beta,
-        n_trajectories,
-        environment.start_states,
-    )
-
-
 def _strong():
     environment = gridworld(
         2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.2, gamma=0.9, true_constraints=[(0, 1)], true_penalty=-4.0
     )
-    return environment, _demonstrations(environment, 4, 1.0, seed=1), {"penalty_prior": dist.Uniform(-20.0, 0.0)}
+    return (
+        environment,
+        demonstrations_of_the_truth(environment, 4, seed=1, beta=1.0),
+        {"penalty_prior": dist.Uniform(-20.0, 0.0)},
+    )
 
 
 def _weak():
@@ -86,7 +78,7 @@ def _weak():
         3, 3, goal=[(0, 2)], start=[(2, 0)], slip=0.2, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-4.0
     )
     priors = {"beta": 0.5, "penalty_prior": dist.Uniform(-15.0, 0.0), "constraint_prior": dist.Bernoulli(0.2)}
-    return environment, _demonstrations(environment, 2, 0.5, seed=2), priors
+    return environment, demonstrations_of_the_truth(environment, 2, seed=2, beta=0.5), priors
 
 
 def _hierarchical():
@@ -94,7 +86,7 @@ def _hierarchical():
         2, 3, goal=[(0, 0)], start=[(1, 2)], slip=0.1, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-5.0
     )
     priors = {"penalty_prior": dist.TruncatedNormal(-6.0, 4.0, high=0.0), "constraint_prior": dist.Beta(1.0, 3.0)}
-    return environment, _demonstrations(environment, 4, 1.0, seed=3), priors
+    return environment, demonstrations_of_the_truth(environment, 4, seed=3, beta=1.0), priors
 
 
 PROBLEMS = {"strong": _strong, "weak": _weak, "hierarchical": _hierarchical}
