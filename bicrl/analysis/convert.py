@@ -46,6 +46,7 @@ __all__ = [
     "constraint_dims",
     "environment_state_coords",
     "flat_constraints",
+    "grid_constraints",
     "mcmc_to_datatree",
     "samples_to_datatree",
 ]
@@ -96,11 +97,12 @@ def _state_coordinates(state_coords, grid_shape, n_states: int) -> dict:
             raise ValueError(
                 f"state_coords[{name!r}] must have shape ({n_states},) (one value per state), got {values.shape}"
             )
-        coordinates[name] = (dims, _shape_constraints(values, grid_shape))
+        coordinates[name] = (dims, grid_constraints(values, grid_shape))
     return coordinates
 
 
-def _shape_constraints(values, grid_shape):
+def grid_constraints(values, grid_shape) -> np.ndarray:
+    """A trailing ``(S,)`` state axis reshaped to ``(rows, cols)`` (unchanged without a grid); see flat_constraints."""
     values = np.asarray(values)
     return values if grid_shape is None else values.reshape(*values.shape[:-1], *grid_shape)
 
@@ -141,12 +143,12 @@ def samples_to_datatree(
     posterior = {name: np.asarray(value) for name, value in samples.items()}
     n_states = posterior[CONSTRAINTS_SITE].shape[-1]
     coordinates = _state_coordinates(state_coords, grid_shape, n_states)
-    posterior[CONSTRAINTS_SITE] = _shape_constraints(posterior[CONSTRAINTS_SITE], grid_shape)
+    posterior[CONSTRAINTS_SITE] = grid_constraints(posterior[CONSTRAINTS_SITE], grid_shape)
     groups = {"posterior": posterior}
     if sample_stats:
         groups["sample_stats"] = {name: np.asarray(value) for name, value in sample_stats.items()}
         if CONDITIONAL_FIELD in groups["sample_stats"]:
-            groups["sample_stats"][CONDITIONAL_FIELD] = _shape_constraints(
+            groups["sample_stats"][CONDITIONAL_FIELD] = grid_constraints(
                 groups["sample_stats"][CONDITIONAL_FIELD], grid_shape
             )
     tree = az.from_dict(groups, dims={CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims}, coords=coords)
@@ -157,7 +159,7 @@ def samples_to_datatree(
         for name, value in map_estimate.items():
             value = np.asarray(value)
             if name == CONSTRAINTS_SITE:
-                data_vars[name] = (["chain", *dims], _shape_constraints(value, grid_shape))
+                data_vars[name] = (["chain", *dims], grid_constraints(value, grid_shape))
             else:
                 data_vars[name] = (["chain"], value)
         tree["map_estimate"] = xr.Dataset(

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from bicrl.analysis.convert import constraint_dims
+from bicrl.analysis.convert import constraint_dims, grid_constraints
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
 from bicrl.model.likelihood import boltzmann_log_policy
 from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
@@ -69,9 +69,13 @@ OBSERVED_VARIABLE = "demonstrations"
 PAIR_GROUP = "pair_log_likelihood"
 
 
-def _grid(values, grid_shape):
-    values = np.asarray(values)
-    return values if grid_shape is None else values.reshape(*values.shape[:-1], *grid_shape)
+def _thinned_draws(posterior, step: int):
+    """Every ``step``-th kept draw of every chain: ``(draw labels, constraints (C * D', S), penalty (C * D',))``."""
+    kept = np.arange(0, posterior.sizes["draw"], step)
+    n_chains = posterior.sizes["chain"]
+    constraints = np.asarray(posterior[CONSTRAINTS_SITE].values)[:, kept].reshape(n_chains * kept.size, -1)
+    penalty = np.asarray(posterior[PENALTY_SITE].values)[:, kept].reshape(-1)
+    return np.asarray(posterior["draw"].values)[kept], constraints, penalty
 
 
 def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PRIOR_DRAWS, seed: int = 0):
@@ -95,7 +99,7 @@ def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PR
         if name in draws:
             value = np.asarray(draws[name])[None]
             site_dims = dims if name == CONSTRAINTS_SITE else []
-            data[name] = (["chain", "draw", *site_dims], _grid(value, grid_shape) if site_dims else value)
+            data[name] = (["chain", "draw", *site_dims], grid_constraints(value, grid_shape) if site_dims else value)
     return xr.Dataset(data, coords={"chain": [0], "draw": np.arange(num_draws), **coords})
 
 
@@ -109,7 +113,7 @@ def observed_data_group(demonstrations, n_states: int, grid_shape) -> xr.Dataset
             "state": (["pair"], state),
             "action": (["pair"], np.asarray(demonstrations.action)),
             "trajectory": (["pair"], np.asarray(demonstrations.trajectory)),
-            "visits": (dims, _grid(visits, grid_shape)),
+            "visits": (dims, grid_constraints(visits, grid_shape)),
         },
         coords={"pair": np.arange(state.size), **coords},
     )
@@ -129,7 +133,7 @@ def constant_data_group(environment) -> xr.Dataset:
     }
     if environment.true_constraints is not None:
         truth = np.asarray(environment.true_constraints).astype(np.int8)
-        data["true_constraints"] = (dims, _grid(truth, environment.grid_shape))
+        data["true_constraints"] = (dims, grid_constraints(truth, environment.grid_shape))
     positions = getattr(environment, "positions", None)
     if positions is not None:  # a point mass: each state's place
         data["x"] = (["state"], np.asarray(positions)[:, 0])
@@ -186,20 +190,17 @@ def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> 
     # Thin the draws evenly (every chain alike) when the pairs' values would not fit.
     kept_at_most = max(1, max_values // (n_chains * max(n_pairs, 1)))
     step = max(1, int(np.ceil(n_draws / kept_at_most)))
-    kept = np.arange(0, n_draws, step)
-    constraints = np.asarray(posterior[CONSTRAINTS_SITE].values)[:, kept].reshape(n_chains * kept.size, -1)
-    penalty = np.asarray(posterior[PENALTY_SITE].values)[:, kept].reshape(-1)
+    draw, constraints, penalty = _thinned_draws(posterior, step)
     per_pair, per_trajectory, _ = pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta)
     trajectory_ids = np.unique(np.asarray(demonstrations.trajectory))
-    draw = np.asarray(posterior["draw"].values)[kept]
     chains = posterior["chain"].values
     by_trajectory = xr.Dataset(
-        {OBSERVED_VARIABLE: (["chain", "draw", "trajectory"], per_trajectory.reshape(n_chains, kept.size, -1))},
+        {OBSERVED_VARIABLE: (["chain", "draw", "trajectory"], per_trajectory.reshape(n_chains, draw.size, -1))},
         coords={"chain": chains, "draw": draw, "trajectory": trajectory_ids},
         attrs={"thinned_by": step},
     )
     by_pair = xr.Dataset(
-        {OBSERVED_VARIABLE: (["chain", "draw", "pair"], per_pair.reshape(n_chains, kept.size, -1))},
+        {OBSERVED_VARIABLE: (["chain", "draw", "pair"], per_pair.reshape(n_chains, draw.size, -1))},
         coords={"chain": chains, "draw": draw, "pair": np.arange(n_pairs)},
         attrs={"thinned_by": step},
     )
@@ -226,9 +227,7 @@ def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws:
     posterior = tree["posterior"]
     n_chains, n_kept = posterior.sizes["chain"], posterior.sizes["draw"]
     step = max(1, int(np.ceil(n_chains * n_kept / max(n_draws, 1))))
-    kept = np.arange(0, n_kept, step)
-    constraints = np.asarray(posterior[CONSTRAINTS_SITE].values)[:, kept].reshape(n_chains * kept.size, -1)
-    penalty = np.asarray(posterior[PENALTY_SITE].values)[:, kept].reshape(-1)
+    draw, constraints, penalty = _thinned_draws(posterior, step)
     trajectory = np.asarray(demonstrations.trajectory)
     _, first = np.unique(trajectory, return_index=True)
     starts = np.asarray(demonstrations.state)[first]
@@ -237,10 +236,10 @@ def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws:
     )
     counts = np.where(converged[:, None], counts, -1)  # -1: no rollout (value iteration failed)
     dims, coords = constraint_dims(environment.grid_shape)
-    visits = _grid(counts.reshape(n_chains, kept.size, -1), environment.grid_shape)
+    visits = grid_constraints(counts.reshape(n_chains, draw.size, -1), environment.grid_shape)
     return xr.Dataset(
         {"visits": (["chain", "draw", *dims], visits)},
-        coords={"chain": posterior["chain"].values, "draw": np.asarray(posterior["draw"].values)[kept], **coords},
+        coords={"chain": posterior["chain"].values, "draw": draw, **coords},
         attrs={"thinned_by": step},
     )
 
