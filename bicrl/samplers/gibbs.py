@@ -52,7 +52,7 @@ One step of :class:`GibbsSweep` is a sweep:
    there to the end of the warm-up) a chain whose region provably holds less than
    ``restart_mass`` of the posterior (:mod:`bicrl.samplers.restarts`: the largest
    likelihood in it against one chain's bits with the penalty integrated out) is restarted
-   from the state of a chain drawn uniformly from the others; its own key goes on, so the
+   from the state of a chain drawn uniformly from those that stay; its own key goes on, so the
    copies part during the rest of the warm-up. This is what frees a chain trapped near
    penalty 0 with "bonus" bits on the demonstrations' path (benchmarks/README.md, "Warm-up
    restarts"). Only the warm-up changes; the kept draws are an exact
@@ -533,7 +533,7 @@ class GibbsSweep(ChainBatchedKernel):
         -------
         GibbsState
             A chain whose bound is below ``log(restart_mass)`` takes the state of a chain
-            drawn uniformly from the others (a key folded from its own key draws it), except
+            drawn uniformly from those that stay (a key folded from its own key draws it), except
             its key, ``map_estimate``, ``restarts`` (one more) and ``log_mass_bound`` (the
             smaller of its old one and this check's).
         """
