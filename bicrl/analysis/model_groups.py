@@ -41,6 +41,7 @@ import xarray as xr
 
 from bicrl.analysis.convert import constraint_dims, grid_constraints
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
+from bicrl.model.blocks import map_in_blocks
 from bicrl.model.likelihood import boltzmann_log_policy
 from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
 
@@ -163,24 +164,32 @@ def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
         Whether value iteration converged at each draw (where not, its values are NaN).
     """
     table = transition_table(mdp)
-    state = jnp.asarray(demonstrations.state)
-    action = jnp.asarray(demonstrations.action)
+
+    def log_policies(bits, values):
+        def one_draw(constraints_of_draw, penalty_of_draw):
+            rewards = constrained_rewards(mdp.rewards, constraints_of_draw, penalty_of_draw)
+            solution = value_iteration(mdp, rewards, table=table)
+            log_policy = boltzmann_log_policy(solution.q_values, beta)
+            return jnp.where(solution.converged, log_policy, jnp.nan), solution.converged
+
+        return jax.vmap(one_draw)(bits, values)
+
+    # Blocks of a fixed size, so that the program depends on the MDP only: not on the number of
+    # draws or of pairs (a new data set or run length would compile it again).
+    log_policy, converged = map_in_blocks(
+        jax.jit(log_policies),
+        np.asarray(constraints, np.int32),
+        np.asarray(penalty, np.asarray(mdp.rewards).dtype),
+        block=_SOLVE_BATCH,
+    )
+    state, action = np.asarray(demonstrations.state), np.asarray(demonstrations.action)
+    per_pair = log_policy[:, state, action]
+    # Sums over each trajectory's pairs: the pairs sorted by trajectory, then summed per run.
     _, trajectory_index = np.unique(np.asarray(demonstrations.trajectory), return_inverse=True)
-    n_trajectories = int(trajectory_index.max()) + 1 if trajectory_index.size else 0
-    trajectory_index = jnp.asarray(trajectory_index)
-
-    def one_draw(point):
-        bits, value = point
-        rewards = constrained_rewards(mdp.rewards, bits, value)
-        solution = value_iteration(mdp, rewards, table=table)
-        per_pair = boltzmann_log_policy(solution.q_values, beta)[state, action]
-        per_pair = jnp.where(solution.converged, per_pair, jnp.nan)
-        per_trajectory = jax.ops.segment_sum(per_pair, trajectory_index, num_segments=n_trajectories)
-        return per_pair, per_trajectory, solution.converged
-
-    points = (jnp.asarray(constraints), jnp.asarray(penalty, mdp.rewards.dtype))
-    per_pair, per_trajectory, converged = jax.jit(lambda p: jax.lax.map(one_draw, p, batch_size=_SOLVE_BATCH))(points)
-    return np.asarray(per_pair), np.asarray(per_trajectory), np.asarray(converged)
+    order = np.argsort(trajectory_index, kind="stable")
+    starts = np.searchsorted(trajectory_index[order], np.arange(int(trajectory_index.max(initial=-1)) + 1))
+    per_trajectory = np.add.reduceat(per_pair[:, order], starts, axis=1) if starts.size else per_pair[:, :0]
+    return per_pair, per_trajectory, converged
 
 
 def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> xr.Dataset:

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicrl.model.blocks import map_in_blocks
 from bicrl.model.likelihood import boltzmann_policy, validate_beta
 from bicrl.model.mdp import TabularMDP, validate_value_scale
 from bicrl.model.planning import constrained_rewards, value_iteration
@@ -252,7 +253,7 @@ def simulated_visit_counts(
     The rollouts of :func:`simulate_boltzmann_demonstrations` (without its checks: the
     draws come from a posterior), ``n_trajectories`` per draw from ``start_states``
     (uniformly, so that passing the observed trajectories' first states reproduces their
-    start frequencies), eight draws at a time.
+    start frequencies), eight draws at a time (:func:`~bicrl.model.blocks.map_in_blocks`).
 
     Parameters
     ----------
@@ -274,20 +275,41 @@ def simulated_visit_counts(
         Whether value iteration converged at each draw.
     """
     max_length = 10 * mdp.n_states if max_length is None else int(max_length)
-    keys = jax.random.split(rng_key, np.shape(penalty)[0])
+    n_trajectories = int(n_trajectories)
+    # Rolled out as a power of two of trajectories and counted over the first n_trajectories,
+    # in blocks of 8 draws: the program depends on the MDP and that power only, not on the data.
+    n_rolled = 1 << max(n_trajectories - 1, 0).bit_length()
     starts = jnp.asarray(start_states)
 
-    def one_draw(point):
-        key, bits, value = point
-        states, _, alive, converged = _simulate(
-            key, mdp, bits, value, beta, starts, n_trajectories=int(n_trajectories), max_length=max_length
-        )
-        counts = jnp.zeros(mdp.n_states, jnp.int32).at[states.reshape(-1)].add(alive.reshape(-1).astype(jnp.int32))
-        return counts, converged
+    def block_counts(keys, bits, values):
+        def one_draw(key, constraints_of_draw, penalty_of_draw):
+            states, _, alive, converged = _simulate(
+                key,
+                mdp,
+                constraints_of_draw,
+                penalty_of_draw,
+                beta,
+                starts,
+                n_trajectories=n_rolled,
+                max_length=max_length,
+            )
+            counted = alive & (jnp.arange(n_rolled)[:, None] < n_trajectories)
+            counts = (
+                jnp.zeros(mdp.n_states, jnp.int32).at[states.reshape(-1)].add(counted.reshape(-1).astype(jnp.int32))
+            )
+            return counts, converged
 
-    points = (keys, jnp.asarray(constraints), jnp.asarray(penalty, mdp.rewards.dtype))
-    counts, converged = jax.jit(lambda p: jax.lax.map(one_draw, p, batch_size=8))(points)
-    return np.asarray(counts), np.asarray(converged)
+        return jax.vmap(one_draw)(keys, bits, values)
+
+    keys = np.asarray(jax.random.key_data(jax.random.split(rng_key, np.shape(penalty)[0])))
+    counts, converged = map_in_blocks(
+        jax.jit(lambda raw, bits, values: block_counts(jax.random.wrap_key_data(raw), bits, values)),
+        keys,
+        np.asarray(constraints, np.int32),
+        np.asarray(penalty, np.asarray(mdp.rewards).dtype),
+        block=8,
+    )
+    return counts, converged
 
 
 def state_visitation_counts(demonstrations: Demonstrations, n_states: int) -> np.ndarray:
