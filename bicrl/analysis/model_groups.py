@@ -42,6 +42,7 @@ import xarray as xr
 from bicrl.analysis.convert import constraint_dims, grid_constraints
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
 from bicrl.model.blocks import map_in_blocks
+from bicrl.model.demonstrations import simulated_visit_counts, state_visitation_counts
 from bicrl.model.likelihood import boltzmann_log_policy
 from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
 
@@ -108,7 +109,7 @@ def observed_data_group(demonstrations, n_states: int, grid_shape) -> xr.Dataset
     """``observed_data``: the pairs (dim ``pair``) and the states' visit counts."""
     state = np.asarray(demonstrations.state)
     dims, coords = constraint_dims(grid_shape)
-    visits = np.bincount(state, minlength=n_states).astype(np.int64)
+    visits = state_visitation_counts(demonstrations, n_states).astype(np.int64)
     return xr.Dataset(
         {
             "state": (["pair"], state),
@@ -192,7 +193,8 @@ def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
     return per_pair, per_trajectory, converged
 
 
-def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> xr.Dataset:
+def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> tuple[xr.Dataset, xr.Dataset]:
+    """``(log_likelihood, pair_log_likelihood)``: per trajectory and per pair, at evenly thinned draws."""
     posterior = tree["posterior"]
     n_chains, n_draws = posterior.sizes["chain"], posterior.sizes["draw"]
     n_pairs = int(np.asarray(demonstrations.state).size)
@@ -231,8 +233,6 @@ def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws:
     counts have the dims of ``observed_data.visits``, so that ``az.plot_ppc_dist`` and
     posterior predictive p-values compare them.
     """
-    from bicrl.model.demonstrations import simulated_visit_counts
-
     posterior = tree["posterior"]
     n_chains, n_kept = posterior.sizes["chain"], posterior.sizes["draw"]
     step = max(1, int(np.ceil(n_chains * n_kept / max(n_draws, 1))))
