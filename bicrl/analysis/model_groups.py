@@ -35,16 +35,13 @@ Every kept draw's ``Q`` is solved again (value iteration, batched): one cold sol
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
 from bicrl.analysis.convert import constraint_dims, grid_constraints
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
-from bicrl.model.blocks import map_in_blocks
 from bicrl.model.demonstrations import simulated_visit_counts, state_visitation_counts
-from bicrl.model.likelihood import boltzmann_log_policy
-from bicrl.model.planning import constrained_rewards, transition_table, value_iteration
+from bicrl.model.draw_policies import log_policies_of_draws
 
 __all__ = [
     "DEFAULT_PREDICTIVE_DRAWS",
@@ -65,7 +62,6 @@ DEFAULT_PRIOR_DRAWS = 1000
 DEFAULT_PREDICTIVE_DRAWS = 200
 # Pointwise values kept per variable (float32: 4 bytes each); beyond it the draws are thinned evenly.
 MAX_POINTWISE_VALUES = 25_000_000
-_SOLVE_BATCH = 64
 # The name of the log-likelihood variables, as ArviZ pairs observed data with them.
 OBSERVED_VARIABLE = "demonstrations"
 PAIR_GROUP = "pair_log_likelihood"
@@ -164,25 +160,7 @@ def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
     converged : numpy.ndarray, shape (D,) bool
         Whether value iteration converged at each draw (where not, its values are NaN).
     """
-    table = transition_table(mdp)
-
-    def log_policies(bits, values):
-        def one_draw(constraints_of_draw, penalty_of_draw):
-            rewards = constrained_rewards(mdp.rewards, constraints_of_draw, penalty_of_draw)
-            solution = value_iteration(mdp, rewards, table=table)
-            log_policy = boltzmann_log_policy(solution.q_values, beta)
-            return jnp.where(solution.converged, log_policy, jnp.nan), solution.converged
-
-        return jax.vmap(one_draw)(bits, values)
-
-    # Blocks of a fixed size, so that the program depends on the MDP only: not on the number of
-    # draws or of pairs (a new data set or run length would compile it again).
-    log_policy, converged = map_in_blocks(
-        jax.jit(log_policies),
-        np.asarray(constraints, np.int32),
-        np.asarray(penalty, np.asarray(mdp.rewards).dtype),
-        block=_SOLVE_BATCH,
-    )
+    log_policy, converged = log_policies_of_draws(mdp, constraints, penalty, beta)
     state, action = np.asarray(demonstrations.state), np.asarray(demonstrations.action)
     per_pair = log_policy[:, state, action]
     # Sums over each trajectory's pairs: the pairs sorted by trajectory, then summed per run.
