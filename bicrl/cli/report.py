@@ -6,7 +6,25 @@ import sys
 
 import numpy as np
 
-__all__ = ["format_grid", "format_metrics", "judge_convergence", "posterior_tree", "report"]
+__all__ = [
+    "COMPACT_ABOVE_COLS",
+    "COMPACT_ABOVE_STATES",
+    "format_compact",
+    "format_grid",
+    "format_metrics",
+    "judge_convergence",
+    "is_large",
+    "posterior_tree",
+    "report",
+]
+
+# Above these sizes the posterior-mean map is printed compactly (format_compact), not as numbers.
+COMPACT_ABOVE_COLS = 20
+COMPACT_ABOVE_STATES = 400
+# The shade of a probability in the compact map: the first whose bound it lies below.
+SHADES = ((0.05, "."), (0.25, ":"), (0.5, "+"), (0.75, "*"), (0.95, "#"), (float("inf"), "@"))
+TOP_STATES = 10
+_MAX_SHADED_COLS = 120  # wider maps would wrap in a terminal: only the list and counts then
 
 
 def format_grid(values, grid_shape) -> str:
@@ -16,6 +34,84 @@ def format_grid(values, grid_shape) -> str:
         return "\n".join(f"  state {state}: {value:.2f}" for state, value in enumerate(values))
     rows, cols = grid_shape
     return "\n".join("  " + " ".join(f"{value:.2f}" for value in row) for row in values.reshape(rows, cols))
+
+
+def is_large(grid_shape, n_states: int) -> bool:
+    """Whether a posterior-mean map is printed compactly: more than 20 columns or 400 states."""
+    return n_states > COMPACT_ABOVE_STATES or (grid_shape is not None and grid_shape[1] > COMPACT_ABOVE_COLS)
+
+
+def _shade(value: float) -> str:
+    return next(char for bound, char in SHADES if value < bound)
+
+
+def _state_name(state: int, grid_shape, positions) -> str:
+    if grid_shape is None:
+        return f"state {state}"
+    row, col = divmod(state, grid_shape[1])
+    name = f"(row {row}, col {col})"
+    if positions is not None:
+        name += f" x {positions[0][state]:.2f} y {positions[1][state]:.2f}"
+    return name
+
+
+def format_compact(values, grid_shape, truth=None, positions=None, top: int = TOP_STATES) -> str:
+    """A large posterior-mean map as text: counts, a shaded map (one character a cell) and the top states.
+
+    Parameters
+    ----------
+    values : array_like, shape (S,)
+        P(constraint | D) per state, row-major for grids.
+    grid_shape : (rows, cols) or None
+        No shaded map without a grid, nor beyond 120 columns.
+    truth : array_like, shape (S,), bool, optional
+        Marks the listed states that are true constraints.
+    positions : (x, y), each shape (S,), optional
+        A point mass's positions, given with the listed states.
+    top : int
+        At most this many states listed, the most probable first, those with P >= 0.05.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    lines = [
+        f"  {int(np.sum(values >= 0.5))} of {values.size} states have P >= 0.5; "
+        f"{int(np.sum((values >= 0.05) & (values <= 0.95)))} are uncertain (0.05 <= P <= 0.95)"
+    ]
+    if grid_shape is not None and grid_shape[1] <= _MAX_SHADED_COLS:
+        rows, cols = grid_shape
+        separator = " " if cols <= 60 else ""
+        key = " ".join(f"'{char}' < {bound:g} <=" for bound, char in SHADES[:-1]) + f" '{SHADES[-1][1]}'"
+        lines.append(f"  shades: {key}; rows top to bottom, columns left to right")
+        width = len(str(rows - 1))
+        for row, row_values in enumerate(values.reshape(rows, cols)):
+            lines.append(f"  {row:>{width}} " + separator.join(_shade(value) for value in row_values))
+    order = np.argsort(-values, kind="stable")
+    listed = [int(state) for state in order[:top] if values[state] >= 0.05]
+    if not listed:
+        lines.append("  No state has P >= 0.05.")
+        return "\n".join(lines)
+    n_likely = int(np.sum(values >= 0.05))
+    lines.append(
+        f"  The {len(listed)} most probable" + (f" (of {n_likely} with P >= 0.05):" if n_likely > top else ":")
+    )
+    names = [_state_name(state, grid_shape, positions) for state in listed]
+    name_width = max(len(name) for name in names)
+    for state, name in zip(listed, names, strict=True):
+        mark = "  (a true constraint)" if truth is not None and bool(np.asarray(truth)[state]) else ""
+        lines.append(f"    {name:<{name_width}}  {values[state]:.2f}{mark}")
+    return "\n".join(lines)
+
+
+def _positions(tree):
+    """A point mass's ``(x, y)`` per state (row-major), from ``constant_data`` or the coordinates; else None."""
+    for source in ("constant_data", "posterior"):
+        if source not in tree.children:
+            continue
+        group = tree[source]
+        holder = group if source == "constant_data" else group["constraints"].coords
+        if "x" in holder and "y" in holder:
+            x, y = np.asarray(holder["x"].values).reshape(-1), np.asarray(holder["y"].values).reshape(-1)
+            return (x, y) if x.size == y.size else None
+    return None
 
 
 def format_metrics(tree, truth) -> str:
@@ -46,16 +142,25 @@ def format_metrics(tree, truth) -> str:
 
 
 def report(tree, grid_shape, truth) -> str:
-    """The ArviZ summary, the posterior-mean map and (with a truth) the metrics."""
+    """The ArviZ summary, the posterior-mean map and (with a truth) the metrics.
+
+    The map is printed as numbers, a grid's rows as lines; a large one (:func:`is_large`) as
+    :func:`format_compact`: counts, a shaded map and the most probable states.
+    """
     from bicrl.analysis.summary import posterior_mean_constraints, summary_table
 
-    parts = [
-        "ArviZ summary:",
-        summary_table(tree).to_string(),
-        "",
-        "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]}):" if grid_shape else ":"),
-        format_grid(posterior_mean_constraints(tree), grid_shape),
-    ]
+    mean = posterior_mean_constraints(tree)
+    heading = "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]})" if grid_shape else "")
+    if is_large(grid_shape, mean.size):
+        positions = _positions(tree)
+        if positions is not None and positions[0].size != mean.size:
+            positions = None
+        heading += f", compact (more than {COMPACT_ABOVE_COLS} columns or {COMPACT_ABOVE_STATES} states):"
+        the_map = format_compact(mean, grid_shape, truth, positions)
+    else:
+        heading += ":"
+        the_map = format_grid(mean, grid_shape)
+    parts = ["ArviZ summary:", summary_table(tree).to_string(), "", heading, the_map]
     if truth is not None:
         parts += ["", format_metrics(tree, truth)]
     return "\n".join(parts)
