@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 NOT_CONVERGED_COLOR = "darkred"
-_TITLE_WIDTH = 100  # characters a line of a figure's title holds before it is wrapped
+_TITLE_CHARACTERS_PER_INCH = 10  # of an 11-point title line, before it is wrapped
 
 
 def variable(tree, group: str, name: str):
@@ -174,6 +174,7 @@ def run_label(tree) -> str:
 def set_title(figure, tree, what: str) -> None:
     """Title ``figure`` with ``what`` and the verdict below it (dark red when not converged)."""
     verdict = verdict_text(tree)
-    lines = [what, *textwrap.wrap(verdict, _TITLE_WIDTH)]
+    width = int(figure.get_size_inches()[0] * _TITLE_CHARACTERS_PER_INCH)
+    lines = [what, *textwrap.wrap(verdict, width)]
     color = "black" if verdict.startswith("Converged") else NOT_CONVERGED_COLOR
     figure.suptitle("\n".join(lines), fontsize=11, color=color)
