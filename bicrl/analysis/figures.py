@@ -193,9 +193,11 @@ def _predictive_visits(tree, size: int):
         return None, "this file's posterior_predictive group has no visits"
     visits = predictive["visits"]
     state_dims = tuple(tree["observed_data"]["visits"].dims)
-    if tuple(visits.dims) != ("chain", "draw", *state_dims):
+    expected = ("chain", "draw", *state_dims)
+    if tuple(visits.dims) != expected or visits.shape[2:] != tree["observed_data"]["visits"].shape:
         raise ValueError(
-            f"posterior_predictive/visits: dims {tuple(visits.dims)}, expected (chain, draw, *{state_dims})"
+            f"posterior_predictive/visits: dims {dict(visits.sizes)}, expected {expected} with the observed "
+            f"visits' {dict(tree['observed_data']['visits'].sizes)}"
         )
     predicted = np.asarray(visits.values).reshape(-1, size)
     rolled_out = np.all(predicted >= 0, axis=1)  # -1: value iteration failed at that draw, no rollout
@@ -284,12 +286,15 @@ def ppc_figure(tree) -> Figure:
     mosaic = [["observed", "predicted"], ["intervals", "ecdf"]] if layout is not None else [["intervals", "ecdf"]]
     figure = Figure(figsize=(11.0, 9.5 if layout is not None else 5.0), layout="constrained")
     axes = figure.subplot_mosaic(mosaic)
-    n_trajectories = np.unique(variable(tree, "observed_data", "trajectory")).size
+    trajectory = variable(tree, "observed_data", "trajectory")
+    observed_title = "Observed visits" + (
+        f" ({np.unique(trajectory).size} trajectories)" if trajectory is not None else ""
+    )
     if layout is not None:
         rows, cols = layout.grid_shape
         top = float(max(observed.max(), predicted.mean(axis=0).max(), 1))
         for name, values, title in (
-            ("observed", observed, f"Observed visits ({n_trajectories} trajectories)"),
+            ("observed", observed, observed_title),
             ("predicted", predicted.mean(axis=0), f"Predicted visits: mean of {predicted.shape[0]} draws"),
         ):
             image = axes[name].imshow(

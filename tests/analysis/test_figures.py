@@ -261,3 +261,11 @@ def test_the_figures_are_made_without_pyplot():
     figures = [draw(tree) for draw in FIGURES.values()]
     assert all(isinstance(figure, Figure) for figure in figures)
     assert plt.get_fignums() == before
+
+
+def test_predicted_visits_of_another_shape_are_an_error_naming_them():
+    tree = _tree(_environment(), _demonstrations())
+    visits = tree["posterior_predictive"]["visits"]
+    tree["posterior_predictive"] = xr.Dataset({"visits": (visits.dims, visits.values[..., :3])})
+    with pytest.raises(ValueError, match="posterior_predictive/visits: dims"):
+        ppc_figure(tree)
