@@ -113,6 +113,7 @@ def run(args) -> int:
     from bicrl.analysis.constraint_map import constraint_map_figure
     from bicrl.analysis.figures import FIGURES, verdict_text
     from bicrl.io import atomic_write_all
+    from bicrl.io.atomic_writes import remove_stale_temporaries
     from bicrl.io.output_lock import output_lock
 
     drawers = {**FIGURES, "constraint_map.png": lambda tree: constraint_map_figure(tree, overlay=args.overlay)}
@@ -135,6 +136,8 @@ def run(args) -> int:
 
     # One writer per folder: two plots into the same folder at once cannot mix their figures.
     with output_lock(out / OUTPUT_FILES[0]):
+        for name in OUTPUT_FILES:  # what a killed run (kill -9) left; none is a live writer's: we hold the lock
+            remove_stale_temporaries(out / name)
         atomic_write_all([(out / name, writer(figures[name])) for name in OUTPUT_FILES])
     print(verdict_text(tree))
     print(f"Wrote {', '.join(str(out / name) for name in OUTPUT_FILES)}")
