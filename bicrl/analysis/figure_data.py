@@ -35,8 +35,13 @@ _TITLE_CHARACTERS_PER_INCH = 10  # of an 11-point title line, before it is wrapp
 
 
 def variable(tree, group: str, name: str):
-    """``tree[group][name]`` as a numpy array, None where the group or the variable is absent."""
-    if group not in tree.children or name not in tree[group].data_vars:
+    """``tree[group][name]`` as a numpy array, None where the group or the variable is absent.
+
+    A coordinate is found as well: in a tabular posterior's ``observed_data`` the pairs'
+    ``state`` (dim ``pair``) shares its name with the visits' dim ``state``, and xarray
+    keeps it as a coordinate, not a data variable.
+    """
+    if group not in tree.children or name not in tree[group].variables:
         return None
     return np.asarray(tree[group][name].values)
 

@@ -157,6 +157,10 @@ def test_a_tabular_posterior_gets_one_bar_per_state():
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("state", "P(constraint | D)")
     assert len(ax.patches) >= 12
     assert {"true constraint", "start", "goal (terminal)"} <= set(_legend_texts(figure))
+    # The pairs' states are a coordinate there (they share the name of the visits' dim): found all the same.
+    assert "never approached (5 states): no demonstrated state steps into it, so its value is the prior's" in (
+        _legend_texts(figure)
+    )
 
 
 def test_the_penalty_figure_has_arviz_trace_rank_and_per_chain_panels():
