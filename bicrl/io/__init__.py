@@ -58,6 +58,7 @@ from bicrl.io.environments import (
 )
 from bicrl.io.positions import position_file_paths, read_position_files
 from bicrl.io.posterior import (
+    environment_of_posterior,
     grid_shape_of_posterior,
     posterior_attributes,
     posterior_writer,
@@ -78,6 +79,7 @@ __all__ = [
     "demonstrations_text",
     "environment_files",
     "environment_from_spec",
+    "environment_of_posterior",
     "grid_shape_of_posterior",
     "load_environment_spec",
     "position_file_paths",

@@ -16,6 +16,7 @@ from bicrl.io.atomic_writes import atomic_write
 from bicrl.io.bounded_reads import check_declared_bytes, open_input
 
 __all__ = [
+    "environment_of_posterior",
     "grid_shape_of_posterior",
     "posterior_attributes",
     "posterior_writer",
@@ -141,3 +142,91 @@ def grid_shape_of_posterior(tree) -> tuple[int, int] | None:
         sizes = tree["posterior"]["constraints"].sizes
         return int(sizes["row"]), int(sizes["col"])
     return None
+
+
+# constant_data variables that rebuild the MDP, and the names mdp_from_successors gives them in its messages.
+_MDP_VARIABLES = {
+    "next_state": "next_state",
+    "prob": "transition_probability",
+    "rewards": "rewards",
+    "terminal": "terminal",
+    "gamma": "gamma",
+}
+
+
+def environment_of_posterior(tree, source):
+    """The environment a posterior was inferred on, rebuilt from its ``constant_data`` group.
+
+    The inverse of :func:`bicrl.analysis.model_groups.constant_data_group`: the MDP
+    (``rewards``, ``terminal``, ``next_state``, ``transition_probability``, ``gamma``,
+    validated as :func:`~bicrl.model.mdp.mdp_from_successors` validates any MDP), the
+    ``start_states``, the grid shape of the posterior, and ``true_constraints`` and
+    ``true_penalty`` when the file has them.
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        Read with :func:`read_posterior` (so its ``posterior`` group is valid).
+    source : str or Path
+        The file, for messages.
+
+    Returns
+    -------
+    Environment
+
+    Raises
+    ------
+    ValueError
+        ``"<source>: constant_data[/<variable>]: <what is wrong>"``: no such group or
+        variable, a shape that does not fit the posterior's states, or an invalid MDP.
+    """
+    from bicrl.model.environment import Environment
+    from bicrl.model.mdp import mdp_from_successors
+
+    if "constant_data" not in tree.children:
+        raise ValueError(f"{source}: constant_data: no such group (the environment is not stored: give --env ENV.json)")
+    data = tree["constant_data"]
+    for name in (*_MDP_VARIABLES.values(), "start_states"):
+        if name not in data.data_vars:
+            raise ValueError(f"{source}: constant_data/{name}: no such variable (give --env ENV.json)")
+    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
+    rewards = np.asarray(data["rewards"].values)
+    if rewards.shape != (n_states,):
+        raise ValueError(
+            f"{source}: constant_data/rewards: shape {rewards.shape}, but the posterior is over {n_states} states"
+        )
+    terminal = np.asarray(data["terminal"].values)
+    if terminal.shape != (n_states,) or terminal.dtype.kind not in "bui" or np.any((terminal != 0) & (terminal != 1)):
+        raise ValueError(f"{source}: constant_data/terminal: must be {n_states} booleans (one per state)")
+    gamma = np.asarray(data["gamma"].values)
+    try:
+        mdp = mdp_from_successors(
+            data["next_state"].values,
+            data["transition_probability"].values,
+            rewards,
+            terminal.astype(bool),
+            gamma.item() if gamma.size == 1 else gamma,
+        )
+    except ValueError as error:
+        message = str(error)
+        name = next((stored for given, stored in _MDP_VARIABLES.items() if message.startswith(given)), None)
+        where = f"constant_data/{name}" if name else "constant_data"
+        raise ValueError(f"{source}: {where}: {message}") from error
+    starts = np.asarray(data["start_states"].values)
+    if (
+        starts.ndim != 1
+        or starts.size == 0
+        or not np.issubdtype(starts.dtype, np.integer)
+        or np.any((starts < 0) | (starts >= n_states))
+    ):
+        raise ValueError(f"{source}: constant_data/start_states: must be 1 or more state ids in [0, {n_states})")
+    truth = None
+    if "true_constraints" in data.data_vars:  # dims and 0/1 bits checked on reading
+        truth = np.asarray(data["true_constraints"].values).reshape(-1).astype(bool)
+    true_penalty = None
+    if "true_penalty" in data.data_vars:
+        value = np.asarray(data["true_penalty"].values, dtype=np.float64)
+        if value.size != 1 or not np.isfinite(value).all() or value.item() > 0:
+            raise ValueError(f"{source}: constant_data/true_penalty: must be one finite number <= 0")
+        true_penalty = value.item()
+    return Environment(mdp, starts.astype(np.int64), grid_shape_of_posterior(tree), truth, true_penalty)
