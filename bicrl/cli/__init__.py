@@ -1,4 +1,4 @@
-"""The ``bicrl`` command line: ``demo``, ``simulate``, ``infer``, ``summarize``, ``plot``, ``active`` and ``compare``.
+"""The ``bicrl`` command line: demo, simulate, infer, summarize, plot, plan, active and compare.
 
 One module per command (:data:`COMMANDS`), each with ``add_parser(commands)``,
 ``files(args)`` (what it reads and writes) and ``run(args)``; :mod:`~bicrl.cli.options`
@@ -23,7 +23,7 @@ import os
 import sys
 
 from bicrl import __version__
-from bicrl.cli import active, compare, demo, infer, plot, simulate, summarize
+from bicrl.cli import active, compare, demo, infer, plan, plot, simulate, summarize
 from bicrl.cli.options import DEFAULT_CHAINS, Parser, UsageError
 from bicrl.cli.termination import EXIT_INTERRUPTED, exit_status_of, sigterm_as_interrupt
 from bicrl.compilation_cache import enable_compilation_cache
@@ -41,6 +41,7 @@ COMMANDS = {
     "compare": compare,
     "summarize": summarize,
     "plot": plot,
+    "plan": plan,
     "active": active,
 }
 """The command modules by name, in the order ``--help`` lists them."""
@@ -102,7 +103,7 @@ def main(argv=None) -> int:
             _spread_chains_over_cores(args)
             enable_compilation_cache()
             if args.command is None:
-                commands = ("demo", "simulate", "infer", "summarize", "plot", "active", "compare")
+                commands = ("demo", "simulate", "infer", "summarize", "plot", "plan", "active", "compare")
                 raise UsageError(f"a command is required: {', '.join(commands)}")
             _check_files(args)
             status = COMMANDS[args.command].run(args)

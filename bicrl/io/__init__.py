@@ -32,6 +32,9 @@ Position files (:mod:`bicrl.io.positions`)
 POSTERIOR.nc (:mod:`bicrl.io.posterior`)
     The ArviZ DataTree of :func:`bicrl.analysis.convert.mcmc_to_datatree`, its root
     attributes recording how it was made (see :func:`posterior_attributes`).
+POLICY.json (:mod:`bicrl.io.policy`)
+    A policy planned from a posterior by ``bicrl plan``: one action id per state, how it
+    was planned, its returns and violation probabilities, and the policies beside it.
 queries.csv, rounds.csv (:mod:`bicrl.io.queries`)
     The expert's answers and the per-round metrics of ``bicrl active``.
 
@@ -56,6 +59,7 @@ from bicrl.io.environments import (
     read_environment,
     write_environment_spec,
 )
+from bicrl.io.policy import POLICY_FORMAT, policy_document, policy_text, write_policy
 from bicrl.io.positions import position_file_paths, read_position_files
 from bicrl.io.posterior import (
     environment_of_posterior,
@@ -71,6 +75,7 @@ __all__ = [
     "ENVIRONMENT_FORMATS",
     "EnvironmentFormat",
     "NamedPath",
+    "POLICY_FORMAT",
     "QueryRecord",
     "WriteError",
     "atomic_write",
@@ -82,6 +87,8 @@ __all__ = [
     "environment_of_posterior",
     "grid_shape_of_posterior",
     "load_environment_spec",
+    "policy_document",
+    "policy_text",
     "position_file_paths",
     "posterior_attributes",
     "posterior_writer",
@@ -96,6 +103,7 @@ __all__ = [
     "text_writer",
     "write_demonstrations",
     "write_environment_spec",
+    "write_policy",
     "write_posterior",
     "write_queries",
     "write_rounds",
