@@ -2,7 +2,8 @@
 
 The policies and what is guaranteed of them: :mod:`bicrl.analysis.planning`; the file:
 :mod:`bicrl.io.policy`. The MDP, its starts and the truth come from the posterior's
-``constant_data`` group (or ``--env``).
+``constant_data`` group (or ``--env``). POLICY.json and the plot are written together or
+not at all, under the lock of POLICY.json (:mod:`bicrl.io.output_lock`).
 """
 
 from __future__ import annotations
@@ -69,8 +70,10 @@ def add_parser(commands) -> None:
 def files(args):
     """``(outputs, inputs)`` of the command (see :mod:`bicrl.cli.files`)."""
     from bicrl.io import NamedPath
+    from bicrl.io.output_lock import lock_path
 
-    outputs = [NamedPath("--out", Path(args.out))]
+    out = Path(args.out)
+    outputs = [NamedPath("--out", out), NamedPath("--out", lock_path(out), f"the lock file of {out}")]
     if args.plot is not None:
         outputs.append(NamedPath("--plot", Path(args.plot)))
     inputs = [NamedPath("--posterior", Path(args.posterior))]
@@ -114,6 +117,8 @@ def run(args) -> int:
     from bicrl.analysis.planning import comparison_table, constraint_probabilities, plan_policies, posterior_draws
     from bicrl.analysis.summary import map_constraints
     from bicrl.io import atomic_write_all, policy_document, policy_text, read_posterior, text_writer
+    from bicrl.io.atomic_writes import remove_stale_temporaries
+    from bicrl.io.output_lock import output_lock
 
     tree = read_posterior(args.posterior)
     environment, action_names = _environment(args, tree)
@@ -151,7 +156,11 @@ def run(args) -> int:
 
         figure = planning_figure(environment, policies, constraint_probabilities(draws))
         writes.append((plot, lambda temporary: figure.savefig(temporary, dpi=120)))
-    atomic_write_all(writes)
+    # One writer per POLICY.json; what a killed run (kill -9) left goes (none is a live writer's: we hold the lock).
+    with output_lock(out):
+        for path, _ in writes:
+            remove_stale_temporaries(path)
+        atomic_write_all(writes)
     multiplier = "" if chosen.lagrange_multiplier is None else f", lambda {chosen.lagrange_multiplier:.4g}"
     print()
     print(f"Wrote {out} ({chosen.method}{multiplier})" + ("" if plot is None else f" and {plot}"))

@@ -203,3 +203,17 @@ def test_plan_of_a_posterior_from_infer(tmp_path, capsys):
     assert document["draws"] == 200 and len(document["actions"]) == 9
     assert document["metrics"]["true_return"] is not None  # ENV_SPEC's truth is stored in the posterior
     assert "true constraints (oracle)" in stdout
+
+
+def test_plan_removes_what_a_killed_run_left_and_refuses_a_second_writer(risky, capsys, tmp_path):
+    from bicrl.io.output_lock import output_lock
+
+    out = tmp_path / "policy.json"
+    stale = tmp_path / ".policy.abcd1234.tmp.json"  # as atomic_write names its temporaries
+    stale.write_text("half a policy")
+    assert run(capsys, "plan", "--posterior", risky["posterior"], "--out", out)[0] == 0
+    assert not stale.exists() and json.loads(out.read_text())["format"] == POLICY_FORMAT
+    with output_lock(out):
+        status, _, err = run(capsys, "plan", "--posterior", risky["posterior"], "--out", out, "--risk", "0.1")
+    assert_one_line_error(status, err, f"--out: {out} is being written by another bicrl process")
+    assert json.loads(out.read_text())["method"] == "bayes_optimal"
