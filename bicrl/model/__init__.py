@@ -34,6 +34,7 @@ from bicrl.model.priors import (
     validate_constraint_prior,
     validate_penalty_prior,
 )
+from bicrl.model.problem import Problem, make_problem, model_keyword_arguments
 
 __all__ = [
     "ACTION_NAMES",
@@ -44,6 +45,7 @@ __all__ = [
     "Demonstrations",
     "Environment",
     "PointMassEnvironment",
+    "Problem",
     "TabularMDP",
     "ValueIterationResult",
     "bellman_q_values",
@@ -57,8 +59,10 @@ __all__ = [
     "dense_transitions",
     "gridworld",
     "make_demonstrations",
+    "make_problem",
     "mdp_from_dense",
     "mdp_from_successors",
+    "model_keyword_arguments",
     "paper_gridworld",
     "pointmass",
     "positions_to_demonstrations",

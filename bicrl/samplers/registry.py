@@ -40,6 +40,7 @@ from bicrl.samplers.source_signatures import keyword_defaults
 
 if TYPE_CHECKING:
     from bicrl.samplers.hooks import RunHooks
+    from bicrl.samplers.run_settings import RunSettings
 
 __all__ = [
     "KERNELS",
@@ -48,6 +49,7 @@ __all__ = [
     "build_kernel",
     "chain_method",
     "extra_fields",
+    "kernel_run_settings",
     "kernel_settings",
     "kernels_with_setting",
     "log_likelihood_evaluations",
@@ -332,6 +334,12 @@ def log_likelihood_evaluations(
     if spec.solves is None:
         raise ValueError(f"sampler {name!r} has no cost model (KernelSpec.solves): it cannot be compared per solve")
     return float(spec.solves(n_states, kernel_settings(name, **settings), mean_num_steps, beta_prior))
+
+
+def kernel_run_settings(name: str, run_settings: RunSettings) -> RunSettings:
+    """``run_settings`` with the kernel's ``default_samples`` and ``default_warmup`` where they are None."""
+    spec = _spec(name)
+    return run_settings.with_defaults(num_samples=spec.default_samples, num_warmup=spec.default_warmup)
 
 
 def run_sampler(

@@ -1,0 +1,149 @@
+"""One BICRL problem: the MDP, the demonstrations, the rationality and the priors, validated once.
+
+:func:`make_problem` validates its inputs on the host and returns a :class:`Problem`;
+whatever receives a :class:`Problem` (the samplers' run functions, the kernel comparison,
+active learning) trusts it and validates nothing again. Building a :class:`Problem`
+directly, or with ``_replace``, skips the checks: the caller then vouches for its fields.
+
+>>> from bicrl.model import gridworld, make_demonstrations
+>>> env = gridworld(2, 2, goal=[(0, 0)], start=[(1, 1)])
+>>> demos = make_demonstrations([3, 2, 1], [0, 0, 2], n_states=4, n_actions=env.mdp.n_actions)
+>>> problem = make_problem(env.mdp, demos, beta=2.0)
+>>> problem.model_kwargs()
+{'beta': 2.0}
+>>> mdp, counts = problem.model_args()
+>>> counts.counts.shape
+(4, 4)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpyro.distributions as dist
+
+from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
+from bicrl.model.likelihood import PairCounts, pair_counts, validate_beta
+from bicrl.model.mdp import TabularMDP
+from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
+
+__all__ = ["Problem", "make_problem", "model_keyword_arguments"]
+
+
+class Problem(NamedTuple):
+    """What the posterior is conditioned on: the arguments of :func:`~bicrl.model.bicrl_model`.
+
+    Built by :func:`make_problem`, which validates every field; a NamedTuple of arrays
+    and distributions, hence a pytree.
+
+    Attributes
+    ----------
+    mdp : TabularMDP
+        The nominal MDP (its ``rewards`` are the nominal rewards ``R``).
+    demonstrations : Demonstrations
+        State-action pairs, fields of shape (N,), valid ids of ``mdp``.
+    beta : float
+        Boltzmann rationality of the demonstrator, finite and >= 0.
+    penalty_prior : numpyro Distribution or None
+        Prior of ``penalty`` (support <= 0); None for the model's default.
+    constraint_prior : numpyro Distribution or None
+        ``Bernoulli(p)`` or ``Beta(a, b)``; None for the model's default.
+    """
+
+    mdp: TabularMDP
+    demonstrations: Demonstrations
+    beta: float
+    penalty_prior: dist.Distribution | None
+    constraint_prior: dist.Distribution | None
+
+    def model_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
+
+        A prior left ``None`` is left out, so that the model's own default applies (it is
+        stated once, in :func:`~bicrl.model.bicrl_model`).
+        """
+        return _model_kwargs(self.beta, self.penalty_prior, self.constraint_prior)
+
+    def model_args(self) -> tuple[TabularMDP, PairCounts]:
+        """Positional arguments of :func:`~bicrl.model.bicrl_model`: the MDP and the pair counts.
+
+        The counts ``(S, A)``, in the MDP's float dtype, are all the likelihood uses, and
+        their shape is the MDP's: one compiled program (and one persistent-cache entry)
+        serves every data set on this MDP.
+        """
+        mdp = self.mdp
+        return mdp, pair_counts(self.demonstrations, mdp.n_states, mdp.n_actions, mdp.rewards.dtype)
+
+
+def make_problem(
+    mdp: TabularMDP,
+    demonstrations: Demonstrations,
+    *,
+    beta: float = 1.0,
+    penalty_prior: dist.Distribution | None = None,
+    constraint_prior: dist.Distribution | None = None,
+) -> Problem:
+    """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
+
+    Parameters
+    ----------
+    mdp : TabularMDP
+    demonstrations : Demonstrations
+        State-action pairs, fields of shape (N,), N >= 1.
+    beta : float
+        Boltzmann rationality, finite and >= 0 (in JAX's float dtype).
+    penalty_prior : numpyro Distribution, optional
+        Scalar, continuous, support <= 0. Default: the model's (see :func:`~bicrl.model.bicrl_model`).
+    constraint_prior : numpyro Distribution, optional
+        ``Bernoulli(p)`` or ``Beta(a, b)``. Default: the model's.
+
+    Returns
+    -------
+    Problem
+        With the demonstrations re-validated (int32 arrays) and ``beta`` a float.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: an ``mdp`` that is not a :class:`TabularMDP`, demonstrations
+        that do not fit it (:func:`~bicrl.model.validate_demonstrations`), a bad ``beta``
+        (:func:`~bicrl.model.likelihood.validate_beta`) or prior
+        (:func:`~bicrl.model.validate_penalty_prior`, :func:`~bicrl.model.validate_constraint_prior`).
+    """
+    if not isinstance(mdp, TabularMDP):
+        raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
+    demonstrations = validate_demonstrations(demonstrations, mdp)
+    return Problem(mdp, demonstrations, *_validated_model_arguments(beta, penalty_prior, constraint_prior))
+
+
+def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None) -> dict:
+    """Validated keyword arguments of :func:`~bicrl.model.bicrl_model` without demonstrations.
+
+    For a sampler built once for many data sets on one model
+    (:func:`~bicrl.samplers.batch.grid_walk_batch_sampler`); one problem is a :class:`Problem`
+    (:meth:`Problem.model_kwargs`).
+
+    Raises
+    ------
+    ValueError
+        Naming the argument, as :func:`make_problem`.
+    """
+    return _model_kwargs(*_validated_model_arguments(beta, penalty_prior, constraint_prior))
+
+
+def _validated_model_arguments(beta, penalty_prior, constraint_prior) -> tuple:
+    return (
+        validate_beta(beta),
+        None if penalty_prior is None else validate_penalty_prior(penalty_prior),
+        None if constraint_prior is None else validate_constraint_prior(constraint_prior),
+    )
+
+
+def _model_kwargs(beta: float, penalty_prior, constraint_prior) -> dict:
+    # A prior left None stays out, so that the model's own default applies.
+    model_kwargs = {"beta": beta}
+    if penalty_prior is not None:
+        model_kwargs["penalty_prior"] = penalty_prior
+    if constraint_prior is not None:
+        model_kwargs["constraint_prior"] = constraint_prior
+    return model_kwargs
