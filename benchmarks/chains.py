@@ -34,15 +34,19 @@ def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dic
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from workloads import PAPER_BETA, PAPER_STEPS, interleaved_median_seconds, paper_workload
 
+    from bicrl.model import make_problem
     from bicrl.samplers import GridWalk
     from bicrl.samplers.run import run_kernel
+    from bicrl.samplers.run_settings import make_run_settings
 
     environment, demonstrations = paper_workload()
     args = (environment.mdp, demonstrations)
+    problem = make_problem(*args)
     runs = {}
     for chains in (1, *chain_counts):
         method = "vectorized" if chains == 1 else chain_method
-        mcmc = run_kernel(GridWalk(), *args, seed=1, num_samples=PAPER_STEPS, num_chains=chains, chain_method=method)
+        run_settings = make_run_settings(num_samples=PAPER_STEPS, num_chains=chains, seed=1)
+        mcmc = run_kernel(GridWalk(), problem, run_settings, chain_method=method)
 
         def again(mcmc=mcmc):
             mcmc.post_warmup_state = mcmc.last_state

@@ -43,9 +43,10 @@ import numpyro.distributions as dist
 
 from bicrl.compare import KernelComparison, markdown_table, measure_kernel
 from bicrl.io import atomic_write
-from bicrl.model import gridworld, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld, make_problem, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, run_sampler
+from bicrl.samplers.run_settings import make_run_settings
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -99,19 +100,15 @@ def _simulate(environment, constraints, penalty, n_trajectories, seed):
     )
 
 
-def _measure_all(environment, demonstrations, draws, quick, seed, log, **options):
+def _measure_all(problem, environment, draws, quick, seed, log, **options):
     rows = []
     for name, settings in RUNS:
         warmup = HMC_WARMUP[name][quick] if KERNELS[name].hmc else 0
         started = time.perf_counter()
         row = measure_kernel(
             name,
-            environment.mdp,
-            demonstrations,
-            num_samples=draws[name][quick],
-            num_warmup=warmup,
-            num_chains=4,
-            seed=seed,
+            problem,
+            make_run_settings(num_samples=draws[name][quick], num_warmup=warmup, num_chains=4, seed=seed),
             init="prior",
             grid_shape=environment.grid_shape,
             settings=settings,
@@ -151,12 +148,8 @@ def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_it
     warmup = iterations // 4 if spec.hmc else 0
     mcmc = run_sampler(
         name,
-        environment.mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=iterations - warmup,
-        num_warmup=warmup,
-        num_chains=4,
+        make_problem(environment.mdp, demonstrations),
+        make_run_settings(num_samples=iterations - warmup, num_warmup=warmup, num_chains=4, seed=seed),
         init="prior",
         **(settings or {}),
     )
@@ -244,7 +237,13 @@ def main():
     paper = paper_gridworld()
     paper_demos = _simulate(paper, paper.true_constraints, paper.true_penalty, 40, options.seed)
     paper_rows = _measure_all(
-        paper, paper_demos, PAPER_DRAWS, quick, options.seed + 1, log, truth=paper.true_constraints
+        make_problem(paper.mdp, paper_demos),
+        paper,
+        PAPER_DRAWS,
+        quick,
+        options.seed + 1,
+        log,
+        truth=paper.true_constraints,
     )
 
     log("small: 3 x 3 grid, exact posterior")
@@ -256,9 +255,8 @@ def main():
     small_demos = _simulate(small, small.true_constraints, small.true_penalty, 8, options.seed)
     penalty_prior = dist.Uniform(-20.0, 0.0)
     exact = exact_posterior(small.mdp, small_demos, penalty_prior=penalty_prior)
-    small_rows = _measure_all(
-        small, small_demos, SMALL_DRAWS, quick, options.seed + 1, log, exact=exact, penalty_prior=penalty_prior
-    )
+    small_problem = make_problem(small.mdp, small_demos, penalty_prior=penalty_prior)
+    small_rows = _measure_all(small_problem, small, SMALL_DRAWS, quick, options.seed + 1, log, exact=exact)
 
     log(f"ridge: {n_layouts} random layouts, budget {budget:.0f} evaluations per chain")
     escape = {}

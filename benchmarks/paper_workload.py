@@ -36,10 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import MCMC
 
-from bicrl.model import constrained_rewards, dense_transitions
+from bicrl.model import constrained_rewards, dense_transitions, make_problem
 from bicrl.model.planning import value_iteration
 from bicrl.samplers import GridWalk
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from workloads import (  # noqa: E402
@@ -108,7 +109,7 @@ def main():
     steps = PAPER_STEPS
 
     started = time.perf_counter()
-    mcmc = run_grid_walk(mdp, demonstrations, seed=1, num_samples=steps)
+    mcmc = run_grid_walk(make_problem(mdp, demonstrations), make_run_settings(num_samples=steps, seed=1))
     jax.block_until_ready(mcmc.get_samples())
     first_run = time.perf_counter() - started
 

@@ -40,8 +40,9 @@ from bicrl.analysis.summary import (
 )
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
-from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 
 N_TRAJECTORIES = 40
 BETA = 1.0
@@ -66,29 +67,20 @@ def sample(options, environment, demonstrations):
     """The paper's Grid-Walk chain, or with ``--default`` the library's default inference."""
     if not options.default:
         return run_grid_walk(
-            environment.mdp,
-            demonstrations,
-            seed=options.seed,
-            num_samples=STEPS,
-            beta=BETA,
+            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_run_settings(num_samples=STEPS, seed=options.seed),
             flip_ratio=FLIP_RATIO,
             step_size=STEP_SIZE,
         )
     import numpyro.distributions as dist
 
-    from bicrl.samplers.registry import KERNELS, run_sampler
+    from bicrl.samplers.registry import run_sampler
 
-    spec = KERNELS["gibbs"]
+    # The gibbs kernel's own draws and warm-up (make_run_settings leaves them to the registry).
     return run_sampler(
         "gibbs",
-        environment.mdp,
-        demonstrations,
-        seed=options.seed,
-        num_samples=spec.default_samples,
-        num_warmup=spec.default_warmup,
-        num_chains=DEFAULT_CHAINS,
-        beta=BETA,
-        constraint_prior=dist.Beta(1.0, 9.0),
+        make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=dist.Beta(1.0, 9.0)),
+        make_run_settings(num_chains=DEFAULT_CHAINS, seed=options.seed),
     )
 
 

@@ -60,14 +60,12 @@ from bicrl.analysis.convert import mcmc_to_datatree
 from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
-from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
-from bicrl.model.demonstrations import validate_demonstrations
-from bicrl.model.likelihood import pair_counts
+from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.batch import grid_walk_batch_sampler
 from bicrl.samplers.chunked import DEFAULT_PROGRESS_UPDATES
 from bicrl.samplers.hooks import RunHooks
 from bicrl.samplers.registry import KERNELS, extra_fields, log_likelihood_evaluations, run_sampler
-from bicrl.samplers.run import model_keyword_arguments
+from bicrl.samplers.run_settings import make_run_settings
 
 N_RUNS = 10
 N_TRAJECTORIES = 40
@@ -249,16 +247,11 @@ def default_inference(environment, demonstrations, seed: int) -> dict:
             end_of_warmup["state"] = progress.state
 
     started = time.perf_counter()
+    problem = make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=prior)
     mcmc = run_sampler(
         "gibbs",
-        environment.mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=spec.default_samples,
-        num_warmup=spec.default_warmup,
-        num_chains=DEFAULT_CHAINS,
-        beta=BETA,
-        constraint_prior=prior,
+        problem,
+        make_run_settings(num_chains=DEFAULT_CHAINS, seed=seed),
         hooks=RunHooks(chunk_callback=at_end_of_warmup),
     )
     tree = mcmc_to_datatree(mcmc, grid_shape=environment.grid_shape)
@@ -270,18 +263,15 @@ def default_inference(environment, demonstrations, seed: int) -> dict:
 
     # The warm-up again, from the same key and starting point: the same steps as the run's own.
     started = time.perf_counter()
-    mdp = environment.mdp
-    counts = pair_counts(validate_demonstrations(demonstrations, mdp), mdp.n_states, mdp.n_actions, mdp.rewards.dtype)
     # The run's chunk length (the draws do not depend on it), so that its compiled chunk is reused.
     total = spec.default_warmup + spec.default_samples
     mcmc.chunk_size = mcmc.chunk_size or math.ceil(total / DEFAULT_PROGRESS_UPDATES)
     mcmc.warmup(
         jax.random.key(seed),
-        mdp,
-        counts,
+        *problem.model_args(),
         extra_fields=extra_fields("gibbs"),
         collect_warmup=True,
-        **model_keyword_arguments(BETA, None, prior),
+        **problem.model_kwargs(),
     )
     warmup = np.asarray(mcmc.get_samples(group_by_chain=True)["constraints"])
     warmup_energy = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"])

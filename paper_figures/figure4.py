@@ -37,7 +37,8 @@ from matplotlib.figure import Figure
 
 from bicrl.active import active_learning_batch, boltzmann_expert
 from bicrl.io import atomic_write
-from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.samplers.run_settings import make_run_settings
 
 N_EXPERIMENTS = 10
 N_TRAJECTORIES = 10
@@ -77,21 +78,20 @@ def main(argv=None) -> dict:
     ]
     seeds = np.asarray(jax.random.randint(key_seeds, (N_EXPERIMENTS,), 0, 2**31 - 1)).tolist()
     expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, BETA)
+    problems = [make_problem(environment.mdp, data, beta=BETA) for data in demonstrations]
+    run_settings = [make_run_settings(num_samples=STEPS, seed=seed) for seed in seeds]
 
     results, seconds = {}, {}
     for strategy in STRATEGIES:
         started = time.perf_counter()
         results[strategy] = active_learning_batch(
-            environment.mdp,
-            demonstrations,
+            problems,
             [expert] * N_EXPERIMENTS,
+            run_settings,
             n_queries=N_QUERIES,
             pairs_per_query=PAIRS_PER_QUERY,
             strategy=strategy,
-            seeds=seeds,
             true_constraints=[truth] * N_EXPERIMENTS,
-            num_samples=STEPS,
-            beta=BETA,
         )
         seconds[strategy] = time.perf_counter() - started
     # rates[strategy][name]: (experiments, rounds)

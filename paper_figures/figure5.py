@@ -43,9 +43,10 @@ from bicrl.analysis.summary import (
     top_m_constraints,
 )
 from bicrl.io import atomic_write
-from bicrl.model import bicrl_model, pointmass, simulate_boltzmann_demonstrations
+from bicrl.model import bicrl_model, make_problem, model_keyword_arguments, pointmass, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
-from bicrl.samplers.run import model_keyword_arguments, run_grid_walk, run_kernel
+from bicrl.samplers.run import run_grid_walk, run_kernel
+from bicrl.samplers.run_settings import make_run_settings
 
 N_TRAJECTORIES = 100
 BETA = 2.0
@@ -197,13 +198,9 @@ def long_chains(environment, demonstrations, seed, never_reached_goals) -> dict:
         started = time.perf_counter()
         mcmc = run_kernel(
             kernel,
-            environment.mdp,
-            demonstrations,
-            seed=seed + 1 + offset,
-            num_samples=LONG_STEPS,
-            num_chains=LONG_CHAINS_PER_INIT,
+            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_run_settings(num_samples=LONG_STEPS, num_chains=LONG_CHAINS_PER_INIT, seed=seed + 1 + offset),
             chain_method="sequential",  # vmapped chains wait for the slowest solve; one after the other is faster
-            beta=BETA,
         )
         samples = mcmc.get_samples(group_by_chain=True)
         log_joint = -np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"])
@@ -286,11 +283,8 @@ def main(argv=None) -> dict:
     for init in ("all_off", "prior"):
         started = time.perf_counter()
         mcmc = run_grid_walk(
-            environment.mdp,
-            demonstrations,
-            seed=options.seed,
-            num_samples=STEPS,
-            beta=BETA,
+            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_run_settings(num_samples=STEPS, seed=options.seed),
             flip_ratio=FLIP_RATIO,
             step_size=STEP_SIZE,
             init=init,

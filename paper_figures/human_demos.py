@@ -40,10 +40,11 @@ from matplotlib.patches import Circle
 from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
 from bicrl.analysis.summary import map_constraints, posterior_mean_constraints, summary_table
 from bicrl.io import atomic_write, read_position_files
-from bicrl.model import pointmass, positions_to_demonstrations
+from bicrl.model import make_problem, pointmass, positions_to_demonstrations
 from bicrl.model.demonstrations import state_visitation_counts
 from bicrl.model.pointmass import nearest_grid_states
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE / "data" / "human_navigation"
@@ -168,15 +169,16 @@ def main(argv=None) -> dict:
     reached_goal = int(sum(terminal[nearest_grid_states(xy, N_GRID)].any() for xy in trajectories))
 
     started = time.perf_counter()
-    mcmc = run_grid_walk(
+    problem = make_problem(
         environment.mdp,
         demonstrations,
-        seed=options.seed,
-        num_samples=STEPS,
-        num_chains=CHAINS,
         beta=BETA,
         penalty_prior=dist.Uniform(-30.0, 0.0),
         constraint_prior=dist.Bernoulli(CONSTRAINT_PROBABILITY),
+    )
+    mcmc = run_grid_walk(
+        problem,
+        make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=options.seed),
         flip_ratio=FLIP_RATIO,
         step_size=STEP_SIZE,
     )

@@ -41,7 +41,9 @@ from bicrl.analysis.convert import mcmc_to_datatree  # noqa: E402
 from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints  # noqa: E402
 from bicrl.compilation_cache import enable_compilation_cache  # noqa: E402
 from bicrl.io.atomic_writes import atomic_write_all  # noqa: E402
+from bicrl.model import make_problem  # noqa: E402
 from bicrl.samplers.registry import KERNELS, run_sampler  # noqa: E402
+from bicrl.samplers.run_settings import make_run_settings  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "output"
 CHAINS = 4
@@ -74,13 +76,8 @@ def main(argv=None) -> dict:
         started = time.perf_counter()
         mcmc = run_sampler(
             "gibbs",
-            environment.mdp,
-            demonstrations,
-            seed=seed,
-            num_samples=spec.default_samples,
-            num_warmup=warmup,
-            num_chains=CHAINS,
-            constraint_prior=dist.Beta(1.0, 9.0),
+            make_problem(environment.mdp, demonstrations, constraint_prior=dist.Beta(1.0, 9.0)),
+            make_run_settings(num_warmup=warmup, num_chains=CHAINS, seed=seed),
         )
         tree = mcmc_to_datatree(mcmc, grid_shape=(8, 10))
         seconds = time.perf_counter() - started

@@ -15,15 +15,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicrl.active.checks import check_shared_model, lockstep_settings, validate_truths
 from bicrl.active.experts import Expert, checked_answer
 from bicrl.active.query import STRATEGIES, select_query_state
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
 from bicrl.io.queries import QueryRecord
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
-from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.mdp import TabularMDP
+from bicrl.model.demonstrations import Demonstrations
+from bicrl.model.problem import Problem
 from bicrl.samplers.batch import grid_walk_batch_sampler
+from bicrl.samplers.run_settings import RunSettings, validate_count
 
 __all__ = [
     "ActiveLearningResult",
@@ -103,29 +105,6 @@ class ActiveLearningResult(NamedTuple):
     final_map_log_joint: float
 
 
-def _validate_count(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _validate_truths(true_constraints, n_experiments: int, n_states: int):
-    if true_constraints is None:
-        return [None] * n_experiments
-    if len(true_constraints) != n_experiments:
-        raise ValueError(f"true_constraints has {len(true_constraints)} entries for {n_experiments} experiments")
-    truths = []
-    for index, truth in enumerate(true_constraints):
-        if truth is None:
-            truths.append(None)
-            continue
-        mask = np.asarray(truth)
-        if mask.shape != (n_states,) or not np.all((mask == 0) | (mask == 1)):
-            raise ValueError(f"true_constraints[{index}] must be 0/1 values of shape ({n_states},)")
-        truths.append(mask.astype(bool))
-    return truths
-
-
 def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajectory: int) -> Demonstrations:
     n = len(actions)
     return Demonstrations(
@@ -143,19 +122,14 @@ def _rates(predicted, truth) -> tuple[float, float, float]:
 
 
 def active_learning_batch(
-    mdp: TabularMDP,
-    demonstrations: Sequence[Demonstrations],
+    problems: Sequence[Problem],
     experts: Sequence[Expert],
+    run_settings: Sequence[RunSettings],
     *,
     n_queries: int,
     pairs_per_query: int,
     strategy: str = "variance",
-    seeds: Sequence[int],
     true_constraints: Sequence | None = None,
-    num_samples: int = 4000,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
     init: str = "all_off",
@@ -163,26 +137,28 @@ def active_learning_batch(
 ) -> list[ActiveLearningResult]:
     """Run independent active-learning experiments in lockstep (Algorithm 2).
 
+    Experiment ``b`` is ``problems[b]`` (its initial data), ``experts[b]`` and
+    ``run_settings[b]`` (its seed); all share one MDP, ``beta`` and priors, and one
+    compiled sampler.
+
     Parameters
     ----------
-    mdp : TabularMDP
-        Shared by all experiments.
-    demonstrations : sequence of Demonstrations
-        Each experiment's initial data.
+    problems : sequence of Problem
+        Each experiment's problem (:func:`~bicrl.model.problem.make_problem`; trusted, not
+        validated again), with the MDP and model arguments of ``problems[0]``.
     experts : sequence of callable
         Each experiment's expert, ``expert(state, n, rng_key) -> n action ids``.
+    run_settings : sequence of RunSettings
+        Each experiment's seed; the same ``num_samples``, Grid-Walk steps per round (None:
+        Grid Walk's default), one chain and no warm-up (``num_warmup`` None or 0) for all.
     n_queries : int
         ``M_Q``, queries per experiment (>= 0).
     pairs_per_query : int
         ``M_D``, pairs the expert gives per query (>= 1).
     strategy : {"variance", "random"}
-    seeds : sequence of int
-        One per experiment (see the module docstring).
     true_constraints : sequence of array_like (S,), optional
         Each experiment's true constraints, for the metrics (NaN without them).
-    num_samples : int
-        Grid-Walk steps per round.
-    beta, penalty_prior, constraint_prior, flip_ratio, step_size, init, method
+    flip_ratio, step_size, init, method
         As in :func:`bicrl.samplers.batch.grid_walk_batch_sampler` (``init`` applies to
         round 0; later rounds start from the previous MAP).
 
@@ -197,39 +173,26 @@ def active_learning_batch(
         Naming the argument, before anything is compiled; ``"expert: ..."`` if an expert
         answers with something other than ``pairs_per_query`` valid action ids.
     """
-    n_queries = _validate_count(n_queries, "n_queries", 0)
-    pairs_per_query = _validate_count(pairs_per_query, "pairs_per_query", 1)
+    n_queries = validate_count(n_queries, "n_queries", 0)
+    pairs_per_query = validate_count(pairs_per_query, "pairs_per_query", 1)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
-    if isinstance(demonstrations, Demonstrations) or len(demonstrations) == 0:
-        raise ValueError("demonstrations must be a non-empty sequence of Demonstrations, one per experiment")
-    n_experiments = len(demonstrations)
+    check_shared_model(problems)
+    n_experiments = len(problems)
     experts = list(experts)
     if len(experts) != n_experiments or not all(callable(expert) for expert in experts):
         raise ValueError(f"experts must be {n_experiments} callables (state, n, rng_key) -> actions")
-    seeds = list(seeds)
-    if len(seeds) != n_experiments:
-        raise ValueError(f"seeds has {len(seeds)} entries for {n_experiments} experiments")
-    for seed in seeds:
-        # jax.random.key silently truncates seeds beyond uint32.
-        if _validate_count(seed, "seeds", 0) >= 2**32:
-            raise ValueError(f"seeds must be integers in [0, 2**32), got {seed!r}")
-    truths = _validate_truths(true_constraints, n_experiments, mdp.n_states)
-    data = []
-    for index, problem in enumerate(demonstrations):
-        try:
-            data.append(validate_demonstrations(problem, mdp))
-        except ValueError as error:
-            raise ValueError(f"demonstrations[{index}]: {error}") from error
+    num_samples, seeds = lockstep_settings(run_settings, n_experiments)
+    mdp = problems[0].mdp
+    truths = validate_truths(true_constraints, n_experiments, mdp.n_states)
+    data = [problem.demonstrations for problem in problems]
     candidates = ~np.asarray(mdp.terminal)
     if not np.any(candidates):
         raise ValueError("mdp: every state is terminal, there is no state to query")
     sample = grid_walk_batch_sampler(
         mdp,
         num_samples=num_samples,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
+        **problems[0].model_kwargs(),
         flip_ratio=flip_ratio,
         step_size=step_size,
         init=init,
@@ -314,19 +277,14 @@ def active_learning_batch(
 
 
 def active_learning(
-    mdp: TabularMDP,
-    demonstrations: Demonstrations,
+    problem: Problem,
     expert: Expert,
+    run_settings: RunSettings,
     *,
     n_queries: int,
     pairs_per_query: int,
     strategy: str = "variance",
-    seed: int = 0,
     true_constraints=None,
-    num_samples: int = 4000,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
     init: str = "all_off",
@@ -335,48 +293,50 @@ def active_learning(
 
     Parameters
     ----------
-    mdp : TabularMDP
-    demonstrations : Demonstrations
-        The initial data.
+    problem : Problem
+        The MDP, the initial data, ``beta`` and the priors (:func:`~bicrl.model.problem.make_problem`).
     expert : callable
         ``expert(state, n, rng_key) -> n action ids`` (see :func:`boltzmann_expert`).
+    run_settings : RunSettings
+        Grid-Walk steps per round (``num_samples``; None: Grid Walk's default) and the
+        seed; one chain, no warm-up.
     n_queries, pairs_per_query, strategy
         ``M_Q``, ``M_D`` and ``"variance"`` or ``"random"``.
-    seed : int
     true_constraints : array_like, shape (S,), optional
         For the metrics.
-    num_samples, beta, penalty_prior, constraint_prior, flip_ratio, step_size, init
+    flip_ratio, step_size, init
         As in :func:`active_learning_batch`.
 
     Returns
     -------
     ActiveLearningResult
 
+    Raises
+    ------
+    ValueError
+        As :func:`active_learning_batch`.
+
     Examples
     --------
     >>> env = paper_gridworld()  # doctest: +SKIP
     >>> expert = boltzmann_expert(env.mdp, env.true_constraints, env.true_penalty, beta=1.0)  # doctest: +SKIP
-    >>> result = active_learning(env.mdp, demos, expert, n_queries=10, pairs_per_query=10,
+    >>> result = active_learning(make_problem(env.mdp, demos), expert, make_run_settings(seed=0),
+    ...                          n_queries=10, pairs_per_query=10,
     ...                          true_constraints=env.true_constraints)  # doctest: +SKIP
     >>> result.metrics.map_tpr  # doctest: +SKIP
     """
-    if not isinstance(demonstrations, Demonstrations):
-        raise ValueError(f"demonstrations must be a Demonstrations tuple, got {type(demonstrations).__name__}")
+    if not isinstance(problem, Problem):
+        raise ValueError(f"problem must be a Problem (bicrl.model.make_problem), got {type(problem).__name__}")
     if not callable(expert):
         raise ValueError("expert must be a callable (state, n, rng_key) -> actions")
     (result,) = active_learning_batch(
-        mdp,
-        [demonstrations],
+        [problem],
         [expert],
+        [run_settings],
         n_queries=n_queries,
         pairs_per_query=pairs_per_query,
         strategy=strategy,
-        seeds=[seed],
         true_constraints=None if true_constraints is None else [true_constraints],
-        num_samples=num_samples,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
         flip_ratio=flip_ratio,
         step_size=step_size,
         init=init,

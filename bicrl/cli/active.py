@@ -34,6 +34,7 @@ from bicrl.cli.options import (
     parse_priors,
     seed,
 )
+from bicrl.cli.report import run_record
 
 __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
 
@@ -142,6 +143,8 @@ def run(args) -> int:
         rounds_text,
         text_writer,
     )
+    from bicrl.model.problem import make_problem
+    from bicrl.samplers.run_settings import make_run_settings
 
     expert_beta = args.beta if args.expert_beta is None else args.expert_beta
     if args.replay is not None:
@@ -152,20 +155,20 @@ def run(args) -> int:
     if not os.access(out, os.W_OK | os.X_OK):
         raise UsageError(f"--out: folder {out} is not writable")
 
+    problem = make_problem(
+        environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
+    )
+    # One Grid-Walk chain per round, no warm-up (Algorithm 2).
+    run_settings = make_run_settings(num_samples=args.steps, num_warmup=0, num_chains=1, seed=args.seed)
     started = time.perf_counter()
     result = active_learning(
-        environment.mdp,
-        demonstrations,
+        problem,
         expert,
+        run_settings,
         n_queries=args.queries,
         pairs_per_query=args.per_query,
         strategy=args.strategy,
-        seed=args.seed,
         true_constraints=truth,
-        num_samples=args.steps,
-        beta=args.beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
         flip_ratio=args.flip_ratio,
         step_size=args.step_size,
         init=args.init,
@@ -175,12 +178,7 @@ def run(args) -> int:
         "flip_ratio": args.flip_ratio,
         "step_size": args.step_size,
         "init": args.init,
-        "steps": args.steps,
-        "warmup": 0,
-        "chains": 1,
-        "beta": args.beta,
-        "penalty_prior": args.penalty_prior,
-        "constraint_prior": args.constraint_prior,
+        **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior),
     }
     extra = {
         "command": "bicrl active",

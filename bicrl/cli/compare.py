@@ -94,9 +94,17 @@ def run(args) -> int:
 
     from bicrl.compare import compare_kernels, csv_text, markdown_table
     from bicrl.io import atomic_write_all, read_demonstrations, read_environment, text_writer
+    from bicrl.model.problem import make_problem
+    from bicrl.samplers.run_settings import make_run_settings
 
     environment = read_environment(args.env)
     demonstrations = read_demonstrations(args.demos, environment)
+    problem = make_problem(
+        environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
+    )
+    run_settings = make_run_settings(
+        num_samples=args.steps, num_warmup=args.warmup, num_chains=args.chains, seed=args.seed
+    )
     n_states = environment.mdp.n_states
     exact = None
     if n_states <= EXACT_MAX_STATES:
@@ -111,16 +119,9 @@ def run(args) -> int:
         f"{args.chains} chains x {args.steps} draws from {args.init} starts, seed {args.seed}"
     )
     rows = compare_kernels(
-        environment.mdp,
-        demonstrations,
+        problem,
+        run_settings,
         samplers=args.samplers,
-        num_samples=args.steps,
-        num_warmup=args.warmup,
-        num_chains=args.chains,
-        seed=args.seed,
-        beta=args.beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
         init=args.init,
         exact=exact,
         truth=truth,

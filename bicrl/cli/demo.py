@@ -19,8 +19,7 @@ from bicrl.cli.options import (
     parse_priors,
     seed,
 )
-from bicrl.cli.report import judge_convergence, posterior_tree, report
-from bicrl.samplers.registry import KERNELS
+from bicrl.cli.report import judge_convergence, posterior_tree, report, run_record
 
 __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
 
@@ -64,7 +63,9 @@ def run(args) -> int:
     from bicrl.io import atomic_write_all, posterior_writer
     from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
     from bicrl.model.gridworld import paper_gridworld
-    from bicrl.samplers.registry import log_likelihood_evaluations, recorded_settings, run_sampler
+    from bicrl.model.problem import make_problem
+    from bicrl.samplers.registry import kernel_run_settings, log_likelihood_evaluations, recorded_settings, run_sampler
+    from bicrl.samplers.run_settings import make_run_settings
 
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK | os.X_OK):
@@ -84,36 +85,24 @@ def run(args) -> int:
         f"BICRL demo (paper Figure 1): 8 x 10 gridworld, {DEMO_TRAJECTORIES} trajectories "
         f"({demonstrations.n_pairs} pairs), seed {args.seed}"
     )
-    spec = KERNELS[DEFAULT_SAMPLER]
+    problem = make_problem(
+        environment.mdp, demonstrations, beta=DEMO_BETA, penalty_prior=penalty_prior, constraint_prior=constraint_prior
+    )
+    # The default sampler's own draws and warm-up (the registry's).
+    run_settings = kernel_run_settings(DEFAULT_SAMPLER, make_run_settings(num_chains=DEFAULT_CHAINS, seed=args.seed))
     print(
-        f"Sampling: {DEFAULT_SAMPLER}, {DEFAULT_CHAINS} chains x ({spec.default_warmup} warm-up + "
-        f"{spec.default_samples}) sweeps, constraint prior {DEFAULT_CONSTRAINT_PRIOR} (compiling first)...",
+        f"Sampling: {DEFAULT_SAMPLER}, {DEFAULT_CHAINS} chains x ({run_settings.num_warmup} warm-up + "
+        f"{run_settings.num_samples}) sweeps, constraint prior {DEFAULT_CONSTRAINT_PRIOR} (compiling first)...",
         flush=True,
     )
     sampling_started = time.perf_counter()
-    mcmc = run_sampler(
-        DEFAULT_SAMPLER,
-        environment.mdp,
-        demonstrations,
-        seed=args.seed,
-        num_samples=spec.default_samples,
-        num_warmup=spec.default_warmup,
-        num_chains=DEFAULT_CHAINS,
-        beta=DEMO_BETA,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-    )
+    mcmc = run_sampler(DEFAULT_SAMPLER, problem, run_settings)
     mcmc.get_samples()["penalty"].block_until_ready()
     sampling_time = time.perf_counter() - sampling_started
 
     settings = {
         **recorded_settings(DEFAULT_SAMPLER, {}),
-        "steps": spec.default_samples,
-        "warmup": spec.default_warmup,
-        "chains": DEFAULT_CHAINS,
-        "beta": DEMO_BETA,
-        "penalty_prior": DEFAULT_PENALTY_PRIOR,
-        "constraint_prior": DEFAULT_CONSTRAINT_PRIOR,
+        **run_record(run_settings, DEMO_BETA, DEFAULT_PENALTY_PRIOR, DEFAULT_CONSTRAINT_PRIOR),
     }
     extra = {
         "command": "bicrl demo",
@@ -130,7 +119,7 @@ def run(args) -> int:
 
     # The paper's sampler and prior, given as many likelihood evaluations per chain (capped).
     evaluations = log_likelihood_evaluations(DEFAULT_SAMPLER, environment.mdp.n_states, {}, beta_prior=True) * (
-        spec.default_samples + spec.default_warmup
+        run_settings.num_samples + run_settings.num_warmup
     )
     paper_steps = int(min(evaluations, DEMO_PAPER_MAX_STEPS))
     print()
@@ -140,16 +129,12 @@ def run(args) -> int:
         flush=True,
     )
     paper_started = time.perf_counter()
+    # The same problem with the paper's prior (validated by parse_priors).
+    paper_problem = problem._replace(constraint_prior=parse_priors(DEFAULT_PENALTY_PRIOR, PAPER_CONSTRAINT_PRIOR)[1])
     paper_mcmc = run_sampler(
         "gridwalk",
-        environment.mdp,
-        demonstrations,
-        seed=args.seed,
-        num_samples=paper_steps,
-        num_chains=DEFAULT_CHAINS,
-        beta=DEMO_BETA,
-        penalty_prior=penalty_prior,
-        constraint_prior=parse_priors(DEFAULT_PENALTY_PRIOR, PAPER_CONSTRAINT_PRIOR)[1],
+        paper_problem,
+        run_settings._replace(num_samples=paper_steps, num_warmup=None),
         flip_ratio=PAPER_FLIP_RATIO,
         step_size=PAPER_STEP_SIZE,
     )

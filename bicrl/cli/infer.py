@@ -34,7 +34,7 @@ from bicrl.cli.options import (
     seed,
     temperature_ladder,
 )
-from bicrl.cli.report import judge_convergence, posterior_tree
+from bicrl.cli.report import judge_convergence, posterior_tree, run_record
 from bicrl.cli.termination import exit_status_of
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 
@@ -193,24 +193,18 @@ def _sampler_settings(args) -> dict:
     return recorded_settings(args.sampler, kernel_settings(args.sampler, args))
 
 
-def _sample(args, environment, demonstrations, penalty_prior, constraint_prior, hooks):
+def _run_settings(args):
+    """The run's draws, warm-up, chains and seed (:class:`~bicrl.samplers.run_settings.RunSettings`)."""
+    from bicrl.samplers.run_settings import make_run_settings
+
+    return make_run_settings(num_samples=args.steps, num_warmup=args.warmup, num_chains=args.chains, seed=args.seed)
+
+
+def _sample(args, problem, hooks):
     """Run the chosen sampler on the problem, with the checkpoints' ``hooks``; the NumPyro MCMC it ran."""
     from bicrl.samplers.registry import run_sampler
 
-    return run_sampler(
-        args.sampler,
-        environment.mdp,
-        demonstrations,
-        seed=args.seed,
-        num_samples=args.steps,
-        num_warmup=args.warmup,
-        num_chains=args.chains,
-        beta=args.beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-        hooks=hooks,
-        **kernel_settings(args.sampler, args),
-    )
+    return run_sampler(args.sampler, problem, _run_settings(args), hooks=hooks, **kernel_settings(args.sampler, args))
 
 
 def _check_checkpoint_interval(args) -> None:
@@ -280,13 +274,8 @@ def run_identity(args) -> dict:
         "bicrl": __version__,
         "sampler": args.sampler,
         "sampler_settings": _sampler_settings(args),
-        "steps": args.steps,
-        "warmup": args.warmup,
-        "chains": args.chains,
+        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior),
         "seed": args.seed,
-        "beta": args.beta,
-        "penalty_prior": args.penalty_prior,
-        "constraint_prior": args.constraint_prior,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
     }
 
@@ -348,13 +337,19 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     identity = run_identity(args)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
+    from bicrl.model.problem import make_problem
+
+    problem = make_problem(
+        environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
+    )
+
     from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
     from bicrl.cli.compile_notice import compiling_notice
 
     started = time.perf_counter()
     with compiling_notice(_compiling_message(n_states)):
         outcome = run_with_checkpoints(
-            lambda hooks: _sample(args, environment, demonstrations, penalty_prior, constraint_prior, hooks),
+            lambda hooks: _sample(args, problem, hooks),
             out,
             identity,
             checkpoint_every=args.checkpoint_every,
@@ -369,12 +364,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
         return exit_status_of(outcome.interrupt)
     settings = {
         **_sampler_settings(args),
-        "steps": args.steps,
-        "warmup": args.warmup,
-        "chains": args.chains,
-        "beta": args.beta,
-        "penalty_prior": args.penalty_prior,
-        "constraint_prior": args.constraint_prior,
+        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior),
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}

@@ -16,6 +16,7 @@ __all__ = [
     "is_large",
     "posterior_tree",
     "report",
+    "run_record",
 ]
 
 # Above these sizes the posterior-mean map is printed compactly (format_compact), not as numbers.
@@ -164,6 +165,31 @@ def report(tree, grid_shape, truth) -> str:
     if truth is not None:
         parts += ["", format_metrics(tree, truth)]
     return "\n".join(parts)
+
+
+def run_record(run_settings, beta: float, penalty_prior: str, constraint_prior: str) -> dict:
+    """A run's settings as POSTERIOR.nc's attributes and a checkpoint's identity record them.
+
+    Parameters
+    ----------
+    run_settings : RunSettings
+        Draws (``steps``), warm-up (``warmup``) and chains (``chains``); the seed is recorded apart.
+    beta : float
+    penalty_prior, constraint_prior : str
+        The priors as the command line gave them (``"Uniform(-30, 0)"``).
+
+    Returns
+    -------
+    dict
+    """
+    return {
+        "steps": run_settings.num_samples,
+        "warmup": run_settings.num_warmup,
+        "chains": run_settings.num_chains,
+        "beta": beta,
+        "penalty_prior": penalty_prior,
+        "constraint_prior": constraint_prior,
+    }
 
 
 def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict, demonstrations=None):

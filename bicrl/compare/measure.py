@@ -90,19 +90,14 @@ def _diagnostics(tree, grid_shape):
     return bulk, tail, float(np.min(bits.ess_bulk)), int(bits.never_moved.sum()), verdict.max_rhat
 
 
-def _seconds_per_iteration(mcmc, mdp, demonstrations, vectorized, iterations, beta, penalty_prior, constraint_prior):
+def _seconds_per_iteration(mcmc, problem, vectorized, iterations):
     """Time ``iterations`` steps of the run's kernel from its last state, after compiling the loop."""
     import jax
 
-    from bicrl.model.demonstrations import validate_demonstrations
-    from bicrl.model.likelihood import pair_counts
-    from bicrl.samplers.run import model_keyword_arguments
-
     sampler = mcmc.sampler
     # The model arguments the run had (run_kernel passes the pair counts), so that the timed step is the run's.
-    counted = pair_counts(validate_demonstrations(demonstrations, mdp), mdp.n_states, mdp.n_actions, mdp.rewards.dtype)
-    args = (mdp, counted)
-    kwargs = model_keyword_arguments(beta, penalty_prior, constraint_prior)
+    args = problem.model_args()
+    kwargs = problem.model_kwargs()
 
     def step(state):
         return sampler.sample(state, args, kwargs)
@@ -121,16 +116,9 @@ def _seconds_per_iteration(mcmc, mdp, demonstrations, vectorized, iterations, be
 
 def measure_kernel(
     name: str,
-    mdp,
-    demonstrations,
+    problem,
+    run_settings,
     *,
-    num_samples: int,
-    num_warmup: int | None = None,
-    num_chains: int = 4,
-    seed: int = 0,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     init: str = "prior",
     settings: dict | None = None,
     exact=None,
@@ -144,8 +132,10 @@ def measure_kernel(
     ----------
     name : str
         A kernel of :data:`~bicrl.samplers.registry.KERNEL_NAMES`.
-    num_samples, num_warmup, num_chains, seed, beta, penalty_prior, constraint_prior
-        As in :func:`~bicrl.samplers.registry.run_sampler`.
+    problem : Problem
+        From :func:`~bicrl.model.problem.make_problem` (trusted: not validated again).
+    run_settings : RunSettings
+        As in :func:`~bicrl.samplers.registry.run_sampler` (None draws or warm-up: the kernel's).
     init : {"prior", "all_off"}
         Starting points (the same for every kernel with the same seed).
     settings : dict, optional
@@ -161,42 +151,40 @@ def measure_kernel(
     Returns
     -------
     KernelComparison
+
+    Raises
+    ------
+    ValueError
+        For an unknown kernel or setting, or ``timing_iterations < 1``.
     """
     import numpyro.distributions as dist
 
     from bicrl.analysis.convert import mcmc_to_datatree
     from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints
-    from bicrl.samplers.registry import KERNELS, kernel_settings, log_likelihood_evaluations, run_sampler
+    from bicrl.samplers.registry import (
+        KERNELS,
+        kernel_run_settings,
+        kernel_settings,
+        log_likelihood_evaluations,
+        run_sampler,
+    )
 
     settings = kernel_settings(name, init=init, **(settings or {}))
-    warmup = KERNELS[name].default_warmup if num_warmup is None else int(num_warmup)
+    run_settings = kernel_run_settings(name, run_settings)
+    num_samples, warmup, num_chains = run_settings.num_samples, run_settings.num_warmup, run_settings.num_chains
     timing_iterations = max(10, num_samples // 10) if timing_iterations is None else int(timing_iterations)
     if timing_iterations < 1:
         raise ValueError(f"timing_iterations must be >= 1, got {timing_iterations}")
-    mcmc = run_sampler(
-        name,
-        mdp,
-        demonstrations,
-        num_samples=num_samples,
-        seed=seed,
-        num_warmup=warmup,
-        num_chains=num_chains,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
-        **settings,
-    )
-    per_iteration = _seconds_per_iteration(
-        mcmc, mdp, demonstrations, KERNELS[name].vectorized, timing_iterations, beta, penalty_prior, constraint_prior
-    )
+    mcmc = run_sampler(name, problem, run_settings, **settings)
+    per_iteration = _seconds_per_iteration(mcmc, problem, KERNELS[name].vectorized, timing_iterations)
     wall = per_iteration * (num_samples + warmup)
 
     tree = mcmc_to_datatree(mcmc, grid_shape=grid_shape)
     ess_bulk, ess_tail, min_ess, stuck, max_rhat = _diagnostics(tree, grid_shape)
     extra = mcmc.get_extra_fields()
     mean_steps = float(np.mean(np.asarray(extra["num_steps"]))) if "num_steps" in extra else 0.0
-    beta_prior = isinstance(constraint_prior, dist.Beta)
-    evaluations = log_likelihood_evaluations(name, mdp.n_states, settings, mean_steps, beta_prior)
+    beta_prior = isinstance(problem.constraint_prior, dist.Beta)
+    evaluations = log_likelihood_evaluations(name, problem.mdp.n_states, settings, mean_steps, beta_prior)
     total_evaluations = evaluations * (num_samples + warmup) * num_chains
 
     marginals = posterior_mean_constraints(tree)
@@ -233,11 +221,11 @@ def measure_kernel(
 
 
 def compare_kernels(
-    mdp,
-    demonstrations,
+    problem,
+    run_settings,
     *,
     samplers=None,
-    num_samples=1000,
+    num_samples: dict | None = None,
     settings: dict | None = None,
     progress=None,
     **options,
@@ -246,33 +234,42 @@ def compare_kernels(
 
     Parameters
     ----------
+    problem : Problem
+        From :func:`~bicrl.model.problem.make_problem`.
+    run_settings : RunSettings
+        The same for every kernel (None draws or warm-up: each kernel's own).
     samplers : sequence of str, optional
         Default: every registered kernel.
-    num_samples : int or dict
-        Kept draws per chain, or name -> draws.
+    num_samples : dict, optional
+        Name -> kept draws per chain of that kernel, instead of ``run_settings.num_samples``.
     settings : dict, optional
         Name -> that kernel's settings.
     progress : callable, optional
         Called with each finished row.
     **options
-        Passed to :func:`measure_kernel` (``num_chains``, ``seed``, priors, ``exact``, ...).
+        Passed to :func:`measure_kernel` (``init``, ``exact``, ``truth``, ``grid_shape``, ...).
 
     Returns
     -------
     list of KernelComparison
+
+    Raises
+    ------
+    ValueError
+        For an unknown sampler, or as :func:`measure_kernel`.
     """
     from bicrl.samplers.registry import KERNEL_NAMES
+    from bicrl.samplers.run_settings import validate_count
 
     samplers = tuple(KERNEL_NAMES if samplers is None else samplers)
     unknown = [name for name in samplers if name not in KERNEL_NAMES]
     if unknown:
         raise ValueError(f"samplers: unknown {unknown}; choose from {', '.join(KERNEL_NAMES)}")
+    draws = {name: validate_count(value, f"num_samples[{name!r}]") for name, value in (num_samples or {}).items()}
     rows = []
     for name in samplers:
-        draws = num_samples[name] if isinstance(num_samples, dict) else num_samples
-        row = measure_kernel(
-            name, mdp, demonstrations, num_samples=draws, settings=(settings or {}).get(name), **options
-        )
+        kernel_run = run_settings._replace(num_samples=draws[name]) if name in draws else run_settings
+        row = measure_kernel(name, problem, kernel_run, settings=(settings or {}).get(name), **options)
         rows.append(row)
         if progress is not None:
             progress(row)

@@ -41,9 +41,9 @@ from jax import lax
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
 from bicrl.model.mdp import TabularMDP
+from bicrl.model.problem import model_keyword_arguments
 from bicrl.samplers.grid_walk import GridWalk, GridWalkState
 from bicrl.samplers.restore import is_key
-from bicrl.samplers.run import model_keyword_arguments
 
 __all__ = [
     "BatchRun",

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, NamedTuple
 from bicrl.samplers.source_signatures import keyword_defaults
 
 if TYPE_CHECKING:
+    from bicrl.model.problem import Problem
     from bicrl.samplers.hooks import RunHooks
     from bicrl.samplers.run_settings import RunSettings
 
@@ -344,16 +345,9 @@ def kernel_run_settings(name: str, run_settings: RunSettings) -> RunSettings:
 
 def run_sampler(
     name: str,
-    mdp,
-    demonstrations,
+    problem: Problem,
+    run_settings: RunSettings,
     *,
-    seed: int = 0,
-    num_samples: int = 4000,
-    num_warmup: int | None = None,
-    num_chains: int = 1,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     init_params: dict | None = None,
     progress_bar: bool = False,
     model=None,
@@ -361,17 +355,20 @@ def run_sampler(
     hooks: RunHooks | None = None,
     **settings,
 ):
-    """Build the kernel ``name`` and sample with :func:`~bicrl.samplers.run.run_kernel`.
+    """Build the kernel ``name`` and sample ``problem`` with :func:`~bicrl.samplers.run.run_kernel`.
 
     The chain method comes from :func:`chain_method` (unless overridden), the fields from
-    :func:`extra_fields`.
+    :func:`extra_fields`, draws and warm-up left None from the kernel's :class:`KernelSpec`
+    (:func:`kernel_run_settings`).
 
     Parameters
     ----------
     name : str
         One of :data:`KERNEL_NAMES`.
-    num_warmup : int, optional
-        Default: the kernel's ``default_warmup`` (0, or 200 for the HMC kernels).
+    problem : Problem
+        From :func:`~bicrl.model.problem.make_problem` (trusted: not validated again).
+    run_settings : RunSettings
+        From :func:`~bicrl.samplers.run_settings.make_run_settings`.
     init_params : dict, optional
         Constrained starting values (leading chain dimension with several chains).
     chain_method_override : str or callable, optional
@@ -392,25 +389,16 @@ def run_sampler(
     Raises
     ------
     ValueError
-        Naming the argument or setting, before anything is compiled.
+        Naming the sampler or setting, before anything is compiled.
     """
     from bicrl.samplers.run import run_kernel
 
     kernel = build_kernel(name, model, **settings)
-    if num_warmup is None:
-        num_warmup = KERNELS[name].default_warmup
     return run_kernel(
         kernel,
-        mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=num_samples,
-        num_warmup=num_warmup,
-        num_chains=num_chains,
+        problem,
+        kernel_run_settings(name, run_settings),
         chain_method=chain_method(name) if chain_method_override is None else chain_method_override,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
         init_params=init_params,
         progress_bar=progress_bar,
         extra_fields=extra_fields(name),

@@ -3,85 +3,48 @@
 from __future__ import annotations
 
 import jax
-import numpy as np
 
 from bicrl.model.bicrl_model import bicrl_model
-from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.likelihood import pair_counts, validate_beta
-from bicrl.model.mdp import TabularMDP
-from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
+from bicrl.model.problem import Problem
 from bicrl.samplers.chunked import ChunkedMCMC
 from bicrl.samplers.grid_walk import GridWalk
 from bicrl.samplers.hooks import RunHooks
+from bicrl.samplers.run_settings import RunSettings
 
-__all__ = ["run_grid_walk", "run_kernel", "model_keyword_arguments", "EXTRA_FIELDS"]
+__all__ = ["EXTRA_FIELDS", "run_grid_walk", "run_kernel"]
 
 EXTRA_FIELDS = ("potential_energy", "accept_prob")
 
 
-MAX_SEED = 2**32 - 1
-"""Largest seed: ``jax.random.key`` silently truncates larger ones (and overflows beyond 2**63)."""
-
-
-def _positive_int(value, name: str, minimum: int = 1, maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r:.80}")
-    if maximum is not None and value > maximum:
-        raise ValueError(f"{name} must be an integer in [{minimum}, {maximum}], got {value!r:.80}")
-    return int(value)
-
-
-def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None) -> dict:
-    """Validated keyword arguments of :func:`~bicrl.model.bicrl_model` (``beta`` and the priors).
-
-    Raises
-    ------
-    ValueError
-        Naming the argument.
-    """
-    model_kwargs = {"beta": validate_beta(beta)}
-    if penalty_prior is not None:
-        model_kwargs["penalty_prior"] = validate_penalty_prior(penalty_prior)
-    if constraint_prior is not None:
-        model_kwargs["constraint_prior"] = validate_constraint_prior(constraint_prior)
-    return model_kwargs
-
-
 def run_kernel(
     kernel,
-    mdp: TabularMDP,
-    demonstrations: Demonstrations,
+    problem: Problem,
+    run_settings: RunSettings,
     *,
-    seed: int = 0,
-    num_samples: int = 4000,
-    num_warmup: int = 0,
-    num_chains: int = 1,
     chain_method="vectorized",
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     init_params: dict | None = None,
     progress_bar: bool = False,
     extra_fields=EXTRA_FIELDS,
     chunk_size: int | None = None,
     hooks: RunHooks | None = None,
 ) -> ChunkedMCMC:
-    """Validate the inputs on the host, then sample the BICRL posterior with any NumPyro kernel.
+    """Sample the BICRL posterior of ``problem`` with any NumPyro kernel.
+
+    The problem and the settings were validated when they were made
+    (:func:`~bicrl.model.problem.make_problem`, :func:`~bicrl.samplers.run_settings.make_run_settings`):
+    nothing is validated again here.
 
     Parameters
     ----------
     kernel : numpyro.infer.mcmc.MCMCKernel
         Built on :func:`~bicrl.model.bicrl_model` (for example :class:`GridWalk`).
-    mdp : TabularMDP
-    demonstrations : Demonstrations
-    seed : int
-        Seed of ``jax.random.key``; the same seed gives the same draws.
-    num_samples, num_warmup, num_chains : int
-        Kept draws per chain, discarded draws before them, chains.
+    problem : Problem
+        The MDP, the demonstrations, ``beta`` and the priors.
+    run_settings : RunSettings
+        Kept draws (required here), warm-up (None: 0, a kernel outside the registry has
+        no default), chains and the seed of ``jax.random.key``.
     chain_method : {"vectorized", "parallel", "sequential"} or callable
         How NumPyro runs several chains (``jax.vmap`` for Gibbs-type kernels).
-    beta, penalty_prior, constraint_prior
-        Model arguments (see :func:`~bicrl.model.bicrl_model`).
     init_params : dict, optional
         Explicit starting values (leading chain dimension when ``num_chains > 1``).
     progress_bar : bool
@@ -103,19 +66,20 @@ def run_kernel(
     Raises
     ------
     ValueError
-        Naming the argument, before anything is compiled.
+        If ``run_settings.num_samples`` is None (a default only a registered kernel has:
+        :func:`~bicrl.samplers.registry.run_sampler` fills it in).
     """
-    demonstrations = validate_demonstrations(demonstrations, mdp)
-    num_samples = _positive_int(num_samples, "num_samples")
-    num_warmup = _positive_int(num_warmup, "num_warmup", minimum=0)
-    num_chains = _positive_int(num_chains, "num_chains")
-    seed = _positive_int(seed, "seed", minimum=0, maximum=MAX_SEED)
-    model_kwargs = model_keyword_arguments(beta, penalty_prior, constraint_prior)
+    if run_settings.num_samples is None:
+        raise ValueError(
+            "run_settings: num_samples is None, the default of a registered kernel: give a number, "
+            "or run the kernel by name with bicrl.samplers.registry.run_sampler"
+        )
+    run_settings = run_settings.with_defaults(num_samples=run_settings.num_samples, num_warmup=0)
     mcmc = ChunkedMCMC(
         kernel,
-        num_warmup=num_warmup,
-        num_samples=num_samples,
-        num_chains=num_chains,
+        num_warmup=run_settings.num_warmup,
+        num_samples=run_settings.num_samples,
+        num_chains=run_settings.num_chains,
         chain_method=chain_method,
         progress_bar=progress_bar,
         chunk_size=chunk_size,
@@ -123,29 +87,19 @@ def run_kernel(
     if hooks is not None:
         hooks.attach(mcmc)
     mcmc.run(
-        jax.random.key(seed),
-        mdp,
-        # The counts are all the likelihood uses, and their shape is the MDP's: one compiled
-        # program (and one persistent-cache entry) serves every data set on this MDP.
-        pair_counts(demonstrations, mdp.n_states, mdp.n_actions, mdp.rewards.dtype),
+        jax.random.key(run_settings.seed),
+        *problem.model_args(),
         extra_fields=tuple(extra_fields),
         init_params=init_params,
-        **model_kwargs,
+        **problem.model_kwargs(),
     )
     return mcmc
 
 
 def run_grid_walk(
-    mdp: TabularMDP,
-    demonstrations: Demonstrations,
+    problem: Problem,
+    run_settings: RunSettings,
     *,
-    seed: int = 0,
-    num_samples: int = 4000,
-    num_warmup: int = 0,
-    num_chains: int = 1,
-    beta: float = 1.0,
-    penalty_prior=None,
-    constraint_prior=None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
     init: str = "all_off",
@@ -156,6 +110,10 @@ def run_grid_walk(
 
     Parameters
     ----------
+    problem : Problem
+    run_settings : RunSettings
+        None draws or warm-up: Grid Walk's defaults in :data:`~bicrl.samplers.registry.KERNELS`
+        (4000 draws, no warm-up).
     flip_ratio, step_size, init
         Kernel settings (see :class:`GridWalk`); the rest as in :func:`run_kernel`.
 
@@ -163,19 +121,19 @@ def run_grid_walk(
     -------
     ChunkedMCMC
         After ``run``, with extra fields ``potential_energy`` and ``accept_prob``.
+
+    Examples
+    --------
+    >>> problem = make_problem(env.mdp, demos, beta=1.0)  # doctest: +SKIP
+    >>> mcmc = run_grid_walk(problem, make_run_settings(num_samples=4000, seed=1))  # doctest: +SKIP
     """
+    from bicrl.samplers.registry import kernel_run_settings
+
     kernel = GridWalk(bicrl_model, flip_ratio=flip_ratio, step_size=step_size, init=init)
     return run_kernel(
         kernel,
-        mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=num_samples,
-        num_warmup=num_warmup,
-        num_chains=num_chains,
-        beta=beta,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
+        problem,
+        kernel_run_settings("gridwalk", run_settings),
         init_params=init_params,
         progress_bar=progress_bar,
     )

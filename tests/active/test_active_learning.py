@@ -15,9 +15,16 @@ from bicrl.active import (
     select_query_state,
 )
 from bicrl.analysis.summary import map_constraints, posterior_mean_constraints
-from bicrl.model import boltzmann_policy, constrained_rewards, gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import (
+    boltzmann_policy,
+    constrained_rewards,
+    gridworld,
+    make_problem,
+    simulate_boltzmann_demonstrations,
+)
 from bicrl.model.planning import value_iteration
 from bicrl.samplers.batch import grid_walk_batch_sampler
+from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
 STEPS = 200
@@ -52,14 +59,12 @@ def experiment():
     environment = _environment()
     demonstrations = _demonstrations(environment)
     result = active_learning(
-        environment.mdp,
-        demonstrations,
+        make_problem(environment.mdp, demonstrations),
         _expert(environment),
+        make_run_settings(num_samples=STEPS, seed=3),
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
-        seed=3,
         true_constraints=environment.true_constraints,
-        num_samples=STEPS,
     )
     return environment, demonstrations, result
 
@@ -198,14 +203,14 @@ def test_metrics_are_those_of_each_round_posterior(experiment):
 
 def test_same_seed_same_result_and_replay_reproduces_it(experiment):
     environment, demonstrations, result = experiment
-    arguments = {
-        "n_queries": QUERIES,
-        "pairs_per_query": PAIRS,
-        "seed": 3,
-        "true_constraints": environment.true_constraints,
-        "num_samples": STEPS,
-    }
-    replayed = active_learning(environment.mdp, demonstrations, replay_expert(result.queries), **arguments)
+    replayed = active_learning(
+        make_problem(environment.mdp, demonstrations),
+        replay_expert(result.queries),
+        make_run_settings(num_samples=STEPS, seed=3),
+        n_queries=QUERIES,
+        pairs_per_query=PAIRS,
+        true_constraints=environment.true_constraints,
+    )
     for field in ("round", "state", "action"):
         np.testing.assert_array_equal(getattr(replayed.queries, field), getattr(result.queries, field))
     np.testing.assert_array_equal(replayed.posterior_mean, result.posterior_mean)
@@ -230,7 +235,11 @@ def test_rounds_are_warm_started_from_the_previous_map():
     demonstrations = _demonstrations(environment, 2, seed=4)
     expert = _expert(environment)
     result = active_learning(
-        environment.mdp, demonstrations, expert, n_queries=1, pairs_per_query=PAIRS, seed=8, num_samples=STEPS
+        make_problem(environment.mdp, demonstrations),
+        expert,
+        make_run_settings(num_samples=STEPS, seed=8),
+        n_queries=1,
+        pairs_per_query=PAIRS,
     )
     sample = grid_walk_batch_sampler(environment.mdp, num_samples=STEPS)
     round_keys = jax.random.split(jax.random.key(8), 2)
@@ -252,21 +261,19 @@ def test_rounds_are_warm_started_from_the_previous_map():
 
 def test_random_strategy_and_a_batch_of_experiments():
     environment = _environment()
-    problems = [_demonstrations(environment, 2, seed=seed) for seed in (5, 6)]
+    problems = [make_problem(environment.mdp, _demonstrations(environment, 2, seed=seed)) for seed in (5, 6)]
     results = active_learning_batch(
-        environment.mdp,
         problems,
         [_expert(environment)] * 2,
+        [make_run_settings(num_samples=100, seed=seed) for seed in (1, 2)],
         n_queries=2,
         pairs_per_query=3,
         strategy="random",
-        seeds=[1, 2],
         true_constraints=[environment.true_constraints, None],
-        num_samples=100,
     )
     assert len(results) == 2
     for result, problem in zip(results, problems, strict=True):
-        assert result.demonstrations.n_pairs == problem.n_pairs + 6
+        assert result.demonstrations.n_pairs == problem.demonstrations.n_pairs + 6
         assert not np.any(np.asarray(environment.mdp.terminal)[result.queries.state])
     assert np.all(np.isfinite(results[0].metrics.map_tpr))
     assert np.all(np.isnan(results[1].metrics.map_tpr)) and np.all(np.isnan(results[1].metrics.top_m_fpr))
@@ -277,14 +284,11 @@ def test_random_strategy_and_a_batch_of_experiments():
 def test_a_hierarchical_prior_is_carried_through_the_rounds():
     environment = _environment()
     result = active_learning(
-        environment.mdp,
-        _demonstrations(environment, 2),
+        make_problem(environment.mdp, _demonstrations(environment, 2), constraint_prior=dist.Beta(1.0, 9.0)),
         _expert(environment),
+        make_run_settings(num_samples=50, seed=0),
         n_queries=1,
         pairs_per_query=2,
-        seed=0,
-        num_samples=50,
-        constraint_prior=dist.Beta(1.0, 9.0),
     )
     probability = result.final_samples["constraint_probability"]
     assert probability.shape == (50,) and np.all((probability > 0) & (probability < 1))
@@ -309,18 +313,24 @@ def _bad_expert(state, n, rng_key):
     return np.zeros(n + 1, np.int64)
 
 
+# Problem and run settings are validated when they are made, the rest by active_learning.
 BAD_ARGUMENTS = [
     ({"n_queries": -1}, "n_queries"),
     ({"pairs_per_query": 0}, "pairs_per_query"),
     ({"strategy": "entropy"}, "strategy"),
-    ({"seed": -1}, "seeds"),
-    ({"seed": 2**32}, "seeds must be integers in"),
+    ({"seed": -1}, "seed must be an integer >= 0"),
+    ({"seed": 2**32}, r"seed must be an integer in \[0, 4294967295\]"),
     ({"true_constraints": np.zeros(4)}, r"true_constraints\[0\]"),
     ({"expert": "oracle"}, "expert must be a callable"),
     ({"expert": _bad_expert}, "expert: must return 2 integer"),
     ({"penalty_prior": dist.Normal(0.0, 1.0)}, "penalty"),
     ({"num_samples": 0}, "num_samples"),
+    ({"num_chains": 2}, r"run_settings\[0\]: active learning runs one Grid-Walk chain"),
+    ({"num_warmup": 5}, r"run_settings\[0\]: active learning runs one Grid-Walk chain per round without warm-up"),
+    ({"problem": "a grid"}, "problem must be a Problem"),
 ]
+_PROBLEM_ARGUMENTS = ("beta", "penalty_prior", "constraint_prior")
+_RUN_ARGUMENTS = ("num_samples", "num_warmup", "num_chains", "seed")
 
 
 @pytest.mark.parametrize(("change", "message"), BAD_ARGUMENTS)
@@ -329,8 +339,11 @@ def test_bad_arguments_are_value_errors(change, message):
     demonstrations = _demonstrations(environment, 1)
     arguments = {"expert": _expert(environment), "n_queries": 1, "pairs_per_query": 2, "num_samples": 5, **change}
     expert = arguments.pop("expert")
+    problem_arguments = {key: arguments.pop(key) for key in _PROBLEM_ARGUMENTS if key in arguments}
+    run_arguments = {key: arguments.pop(key) for key in _RUN_ARGUMENTS if key in arguments}
     with pytest.raises(ValueError, match=message):
-        active_learning(environment.mdp, demonstrations, expert, **arguments)
+        problem = arguments.pop("problem", None) or make_problem(environment.mdp, demonstrations, **problem_arguments)
+        active_learning(problem, expert, make_run_settings(**run_arguments), **arguments)
 
 
 def test_answers_must_be_the_requested_number_of_action_ids():
@@ -347,16 +360,43 @@ def test_answers_must_be_the_requested_number_of_action_ids():
 
 def test_batch_argument_counts_must_agree():
     environment = _environment()
-    problems = [_demonstrations(environment, 1)] * 2
-    common = {"n_queries": 1, "pairs_per_query": 1, "num_samples": 5}
+    problems = [make_problem(environment.mdp, _demonstrations(environment, 1))] * 2
+    settings = [make_run_settings(num_samples=5, seed=seed) for seed in (0, 1)]
+    experts = [_expert(environment)] * 2
+    common = {"n_queries": 1, "pairs_per_query": 1}
     with pytest.raises(ValueError, match="experts must be 2"):
-        active_learning_batch(environment.mdp, problems, [_expert(environment)], seeds=[0, 1], **common)
-    with pytest.raises(ValueError, match="seeds has 1"):
-        active_learning_batch(environment.mdp, problems, [_expert(environment)] * 2, seeds=[0], **common)
+        active_learning_batch(problems, experts[:1], settings, **common)
+    with pytest.raises(ValueError, match="run_settings has 1"):
+        active_learning_batch(problems, experts, settings[:1], **common)
     with pytest.raises(ValueError, match="true_constraints has 1"):
-        active_learning_batch(
-            environment.mdp, problems, [_expert(environment)] * 2, seeds=[0, 1], true_constraints=[None], **common
-        )
+        active_learning_batch(problems, experts, settings, true_constraints=[None], **common)
+    with pytest.raises(ValueError, match="problems must be a non-empty sequence of Problem"):
+        active_learning_batch(problems[0], experts, settings, **common)
+    with pytest.raises(ValueError, match="run_settings must be a sequence of 2 RunSettings"):
+        active_learning_batch(problems, experts, settings[0], **common)
+    with pytest.raises(ValueError, match=r"run_settings\[1\]: num_samples 6 differs from run_settings\[0\]'s 5"):
+        active_learning_batch(problems, experts, [settings[0], make_run_settings(num_samples=6)], **common)
+
+
+def test_batch_experiments_share_one_model():
+    """The experiments run on one compiled sampler: their MDP, beta and priors must agree."""
+    environment = _environment()
+    demonstrations = _demonstrations(environment, 1)
+    first = make_problem(environment.mdp, demonstrations, penalty_prior=dist.Uniform(-20.0, 0.0))
+    # Equal values in other objects are the same model.
+    same = make_problem(_environment().mdp, demonstrations, penalty_prior=dist.Uniform(-20.0, 0.0))
+    settings = [make_run_settings(num_samples=5, seed=seed) for seed in (0, 1)]
+    experts = [_expert(environment)] * 2
+    common = {"n_queries": 0, "pairs_per_query": 1}
+    assert len(active_learning_batch([first, same], experts, settings, **common)) == 2
+    for other in (
+        first._replace(beta=2.0),
+        first._replace(penalty_prior=dist.Uniform(-10.0, 0.0)),
+        first._replace(penalty_prior=None),
+        make_problem(environment.mdp._replace(gamma=0.5), demonstrations, penalty_prior=dist.Uniform(-20.0, 0.0)),
+    ):
+        with pytest.raises(ValueError, match=r"problems\[1\]: its MDP, beta and priors must be those of problems\[0\]"):
+            active_learning_batch([first, other], experts, settings, **common)
 
 
 @pytest.mark.slow
@@ -371,14 +411,11 @@ def test_a_warm_started_round_samples_the_exact_posterior(float64):
     demonstrations = _demonstrations(environment, 3, seed=1)
     prior = dist.Uniform(-20.0, 0.0)
     result = active_learning(
-        environment.mdp,
-        demonstrations,
+        make_problem(environment.mdp, demonstrations, penalty_prior=prior),
         _expert(environment),
+        make_run_settings(num_samples=30000, seed=5),
         n_queries=2,
         pairs_per_query=3,
-        seed=5,
-        num_samples=30000,
-        penalty_prior=prior,
         flip_ratio=1.0,
         step_size=3.0,
     )

@@ -9,9 +9,10 @@ import pytest
 
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.model_groups import add_model_groups, pair_loo_view, pointwise_log_likelihood
-from bicrl.model import gridworld
+from bicrl.model import gridworld, make_problem
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.run_settings import make_run_settings
 from tests.problems import demonstrations_of_the_truth
 
 
@@ -122,7 +123,9 @@ def test_loo_and_compare_prefer_the_prior_that_can_explain_the_data():
         "mild penalties only": {"penalty_prior": dist.Uniform(-0.5, 0.0)},
     }.items():
         mcmc = run_sampler(
-            "gibbs", environment.mdp, demonstrations, seed=0, num_samples=400, num_warmup=200, num_chains=4, **settings
+            "gibbs",
+            make_problem(environment.mdp, demonstrations, **settings),
+            make_run_settings(num_samples=400, num_warmup=200, num_chains=4, seed=0),
         )
         tree = mcmc_to_datatree(mcmc, environment.grid_shape, environment=environment, demonstrations=demonstrations)
         trees[name] = tree

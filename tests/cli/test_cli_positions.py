@@ -82,8 +82,8 @@ def recorded(monkeypatch):
     """Replace the sampler by one that records its data and stops the command."""
     calls = []
 
-    def record(name, mdp, demonstrations, **settings):
-        calls.append(demonstrations)
+    def record(name, problem, run_settings, **settings):
+        calls.append(problem.demonstrations)
         raise StopBeforeSamplingError
 
     monkeypatch.setattr(registry, "run_sampler", record)

@@ -53,8 +53,9 @@ def test_pair_counts_give_the_same_likelihood_bit_for_bit():
 def test_samplers_get_counts_whose_shape_does_not_depend_on_the_data_length(small_grid):
     # The compiled programs' shapes are the MDP's, so that one compilation (and one
     # persistent-cache entry) serves every data set on it.
-    from bicrl.model import simulate_boltzmann_demonstrations
+    from bicrl.model import make_problem, simulate_boltzmann_demonstrations
     from bicrl.samplers.registry import run_sampler
+    from bicrl.samplers.run_settings import make_run_settings
 
     truth = np.asarray(small_grid.true_constraints, np.int32)
     lengths, arguments = [], []
@@ -63,7 +64,7 @@ def test_samplers_get_counts_whose_shape_does_not_depend_on_the_data_length(smal
             jax.random.key(n_trajectories), small_grid.mdp, truth, -8.0, 1.0, n_trajectories, small_grid.start_states
         )
         lengths.append(int(demos.state.shape[0]))
-        mcmc = run_sampler("gridwalk", small_grid.mdp, demos, seed=0, num_samples=5, num_chains=1)
+        mcmc = run_sampler("gridwalk", make_problem(small_grid.mdp, demos), make_run_settings(num_samples=5))
         arguments.append(mcmc._args[1])
     assert lengths[0] != lengths[1]
     shape = (small_grid.mdp.n_states, small_grid.mdp.n_actions)

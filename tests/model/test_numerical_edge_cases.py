@@ -349,16 +349,14 @@ def test_gridwalk_chain_at_extreme_settings_has_finite_draws(float32):
     # beta 1e3, gamma 0.999 and a prior reaching -1e4, float32: every draw and log joint finite.
     import numpyro.distributions as dist
 
+    from bicrl.model import make_problem
     from bicrl.samplers.run import run_grid_walk
+    from bicrl.samplers.run_settings import make_run_settings
 
     environment = _grid(0.999)
     mcmc = run_grid_walk(
-        environment.mdp,
-        _demonstrations(),
-        seed=3,
-        num_samples=300,
-        beta=1e3,
-        penalty_prior=dist.Uniform(-1e4, 0.0),
+        make_problem(environment.mdp, _demonstrations(), beta=1e3, penalty_prior=dist.Uniform(-1e4, 0.0)),
+        make_run_settings(num_samples=300, seed=3),
         step_size=500.0,
         flip_ratio=2.0,
     )

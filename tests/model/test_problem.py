@@ -5,8 +5,12 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
+import bicrl.model.demonstrations as demonstrations_module
 from bicrl.model import Demonstrations, Problem, gridworld, make_demonstrations, make_problem, model_keyword_arguments
 from bicrl.model.likelihood import pair_counts
+from bicrl.samplers import registry
+from bicrl.samplers.run_settings import make_run_settings
+from tests.hostile_helpers import StubKernel, StubReachedError
 
 
 @pytest.fixture
@@ -64,3 +68,40 @@ def test_bad_problems_are_value_errors_naming_the_argument(tiny, change, message
     arguments = {"mdp": mdp, "demonstrations": demonstrations, **change}
     with pytest.raises(ValueError, match=message):
         make_problem(arguments.pop("mdp"), arguments.pop("demonstrations"), **arguments)
+
+
+@pytest.fixture
+def validations(monkeypatch):
+    """Count the validations of demonstrations (every one goes through make_demonstrations)."""
+    calls = []
+    make = demonstrations_module.make_demonstrations
+
+    def counted(*arguments, **keywords):
+        calls.append(1)
+        return make(*arguments, **keywords)
+
+    monkeypatch.setattr(demonstrations_module, "make_demonstrations", counted)
+    return calls
+
+
+def test_a_problem_is_validated_once_and_run_sampler_trusts_it(tiny, validations, monkeypatch):
+    problem = make_problem(*tiny)
+    assert len(validations) == 1
+    # The kernel's init stops the run: everything before it ran on the host.
+    monkeypatch.setattr(registry, "build_kernel", lambda name, model=None, **settings: StubKernel())
+    for chains in (1, 3):
+        with pytest.raises(StubReachedError):
+            registry.run_sampler("gibbs", problem, make_run_settings(num_samples=5, num_chains=chains))
+    assert len(validations) == 1
+
+
+def test_measure_kernel_trusts_its_problem(tiny, validations):
+    """The run and the timed loop of bicrl compare use the problem as it is: no validation per kernel."""
+    from bicrl.compare import compare_kernels
+
+    problem = make_problem(*tiny)
+    rows = compare_kernels(
+        problem, make_run_settings(num_samples=10, num_chains=2, seed=1), samplers=["gridwalk"], timing_iterations=2
+    )
+    assert [(row.sampler, row.chains, row.draws, row.warmup) for row in rows] == [("gridwalk", 2, 10, 0)]
+    assert len(validations) == 1

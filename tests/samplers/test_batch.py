@@ -11,10 +11,18 @@ import numpyro.distributions as dist
 import pytest
 from numpyro.infer.util import log_density
 
-from bicrl.model import bellman_q_values, bicrl_model, gridworld, mdp_from_dense, simulate_boltzmann_demonstrations
+from bicrl.model import (
+    bellman_q_values,
+    bicrl_model,
+    gridworld,
+    make_problem,
+    mdp_from_dense,
+    simulate_boltzmann_demonstrations,
+)
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
 from bicrl.samplers.batch import grid_walk_batch_sampler, keys_from_seeds, pad_demonstrations, padding_log_likelihood
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
 STEPS = 300
@@ -67,7 +75,7 @@ def separate_runs():
     environment = _environment()
     problems = _problems(environment)
     runs = [
-        run_grid_walk(environment.mdp, problem, seed=seed, num_samples=STEPS)
+        run_grid_walk(make_problem(environment.mdp, problem), make_run_settings(num_samples=STEPS, seed=seed))
         for problem, seed in zip(problems, SEEDS, strict=True)
     ]
     return environment, problems, runs
@@ -117,7 +125,10 @@ def test_batch_with_starting_points_and_rewards_matches_a_separate_run():
     # The second problem is padded, starts with every bit on and has its own rewards.
     mdp = environment.mdp._replace(rewards=jnp.asarray(rewards[1], environment.mdp.rewards.dtype))
     start = {name: jnp.asarray(value[1]) for name, value in init_params.items()}
-    _assert_same_chain(batch, 1, run_grid_walk(mdp, problems[1], seed=6, num_samples=STEPS, init_params=start))
+    separate = run_grid_walk(
+        make_problem(mdp, problems[1]), make_run_settings(num_samples=STEPS, seed=6), init_params=start
+    )
+    _assert_same_chain(batch, 1, separate)
     assert batch.n_padding[1] > 0
 
 

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
-from bicrl.model import bicrl_model, simulate_boltzmann_demonstrations
+from bicrl.model import bicrl_model, make_problem, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
 from bicrl.samplers.chain_dispatch import StatePacking, aligned_empty
 from bicrl.samplers.chunked import ChunkedMCMC
 from bicrl.samplers.hooks import RunHooks
 from bicrl.samplers.run import run_kernel
+from bicrl.samplers.run_settings import make_run_settings
 
 from ..conftest import true_constraint_vector
 
@@ -128,16 +129,18 @@ def test_ctrl_c_keeps_the_draws_made_so_far(problem):
 
 
 def test_run_hooks_passed_to_run_kernel_checkpoint_resume_and_hand_back_the_mcmc(problem):
-    mdp, demonstrations = problem
-    settings = {"seed": 4, "num_warmup": 5, "num_samples": 40, "num_chains": 2, "extra_fields": ("potential_energy",)}
-    uninterrupted = run_kernel(GridWalk(), mdp, demonstrations, **settings)
+    bicrl_problem = make_problem(*problem)
+    run_settings = make_run_settings(num_samples=40, num_warmup=5, num_chains=2, seed=4)
+    arguments = (GridWalk(), bicrl_problem, run_settings)
+    fields = ("potential_energy",)
+    uninterrupted = run_kernel(*arguments, extra_fields=fields)
     progress = []
     hooks = RunHooks(chunk_size=9, chunk_callback=progress.append, progress_bar=False)
-    first = run_kernel(GridWalk(), mdp, demonstrations, hooks=hooks, **settings)
+    first = run_kernel(*arguments, extra_fields=fields, hooks=hooks)
     assert hooks.mcmc is first and first.chunk_size == 9
     assert [p.steps_done for p in progress] == [9, 18, 27, 36, 45]
     resume = RunHooks(chunk_size=9, resume=progress[2])
-    resumed = run_kernel(GridWalk(), mdp, demonstrations, hooks=resume, **{**settings, "seed": 999})
+    resumed = run_kernel(GridWalk(), bicrl_problem, run_settings._replace(seed=999), extra_fields=fields, hooks=resume)
     assert resume.resume is None  # taken by the run
     _assert_same(_draws(uninterrupted), _draws(resumed))
 
@@ -147,7 +150,7 @@ def test_run_hooks_passed_to_run_kernel_checkpoint_resume_and_hand_back_the_mcmc
 
     stopped = RunHooks(chunk_size=9, chunk_callback=interrupt)
     with pytest.raises(KeyboardInterrupt):
-        run_kernel(GridWalk(), mdp, demonstrations, hooks=stopped, **settings)
+        run_kernel(*arguments, extra_fields=fields, hooks=stopped)
     assert stopped.mcmc.interrupted and stopped.mcmc.progress().steps_done == 18
 
 

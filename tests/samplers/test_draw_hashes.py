@@ -28,8 +28,9 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.run_settings import make_run_settings
 
 # case -> kernel, kept draws, warm-up, constraint prior (None: the default Bernoulli).
 # Every run has 2 chains, so that the kernels' batched chain paths are the ones pinned.
@@ -144,12 +145,8 @@ def _hashes(case: str, problem) -> dict:
     name, num_samples, num_warmup, constraint_prior = CASES[case]
     mcmc = run_sampler(
         name,
-        *problem,
-        seed=3,
-        num_samples=num_samples,
-        num_warmup=num_warmup,
-        num_chains=2,
-        constraint_prior=dist.Beta(1.0, 1.0) if constraint_prior == "beta" else None,
+        make_problem(*problem, constraint_prior=dist.Beta(1.0, 1.0) if constraint_prior == "beta" else None),
+        make_run_settings(num_samples=num_samples, num_warmup=num_warmup, num_chains=2, seed=3),
         # The recorded path: the chains batched in one program (on CPU the registry now
         # dispatches them one by one, whose draws are the same; tests/samplers/test_chunked.py).
         chain_method_override="vectorized" if name in _BATCHED else None,

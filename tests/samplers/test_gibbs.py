@@ -6,11 +6,12 @@ import numpyro.distributions as dist
 import pytest
 
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld
+from bicrl.model import gridworld, make_problem
 from bicrl.model.mdp import sibling_states
 from bicrl.samplers.gibbs import GibbsSweep
 from bicrl.samplers.penalty_grid import penalty_cells
 from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.run_settings import make_run_settings
 from tests.problems import demonstrations_of_the_truth
 
 
@@ -52,7 +53,11 @@ def _problem():
 
 def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
     environment, demonstrations = _problem()
-    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=20, num_warmup=5, num_chains=2)
+    mcmc = run_sampler(
+        "gibbs",
+        make_problem(environment.mdp, demonstrations),
+        make_run_settings(num_samples=20, num_warmup=5, num_chains=2, seed=0),
+    )
     conditional = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["conditional_probability"])
     assert conditional.shape == (2, 20, environment.mdp.n_states)
     assert np.all((conditional >= 0.0) & (conditional <= 1.0))
@@ -64,7 +69,11 @@ def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
 
 def test_warm_up_checks_come_at_the_end_of_annealing_and_halfway_to_the_end_of_warm_up():
     environment, demonstrations = _problem()
-    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=2, num_warmup=2, num_chains=2)
+    mcmc = run_sampler(
+        "gibbs",
+        make_problem(environment.mdp, demonstrations),
+        make_run_settings(num_samples=2, num_warmup=2, num_chains=2, seed=0),
+    )
     assert mcmc.sampler.chain_check_steps(200) == (100, 150)
     assert mcmc.sampler.chain_check_steps(3) == (1, 2)
     assert mcmc.sampler.chain_check_steps(1) == ()
@@ -85,7 +94,11 @@ def _trapped(state, chain, log_likelihood):
 
 def test_a_chain_whose_region_holds_almost_no_mass_is_restarted_from_another_and_keeps_its_key():
     environment, demonstrations = _problem()
-    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=3, num_samples=2, num_warmup=3, num_chains=3)
+    mcmc = run_sampler(
+        "gibbs",
+        make_problem(environment.mdp, demonstrations),
+        make_run_settings(num_samples=2, num_warmup=3, num_chains=3, seed=3),
+    )
     state = mcmc.last_state
     assert np.all(np.isfinite(np.asarray(state.grid_log_likelihood)))
     # Its region holds at most e^(lowest - best evidence) of the mass: far below 1e-3.
@@ -152,7 +165,11 @@ def test_a_prior_without_quantiles_falls_back_to_random_walk_moves(monkeypatch):
     environment, demonstrations = _problem()
     # Every penalty prior NumPyro offers with support <= 0 has an icdf; pretend this one has none.
     monkeypatch.setattr("bicrl.samplers.penalty_grid.has_quantiles", lambda prior: False)
-    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=0, num_samples=30, num_warmup=5, num_chains=2)
+    mcmc = run_sampler(
+        "gibbs",
+        make_problem(environment.mdp, demonstrations),
+        make_run_settings(num_samples=30, num_warmup=5, num_chains=2, seed=0),
+    )
     state = mcmc.last_state
     assert state.grid_values.shape[-2] == 0
     penalty = np.asarray(mcmc.get_samples()["penalty"])
@@ -174,7 +191,11 @@ def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, penalty_
     environment, demonstrations = _problem()
     priors = {"penalty_prior": penalty_prior, "constraint_prior": constraint_prior}
     exact = exact_posterior(environment.mdp, demonstrations, beta=1.0, **priors)
-    mcmc = run_sampler("gibbs", environment.mdp, demonstrations, seed=2, num_samples=1500, num_chains=4, **priors)
+    mcmc = run_sampler(
+        "gibbs",
+        make_problem(environment.mdp, demonstrations, **priors),
+        make_run_settings(num_samples=1500, num_chains=4, seed=2),
+    )
     conditional = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["conditional_probability"])
     import arviz as az
     import xarray as xr
@@ -208,7 +229,10 @@ def test_pair_and_joint_moves_keep_the_exact_posterior(float64, moves, penalty_p
     priors = {"penalty_prior": penalty_prior, "constraint_prior": dist.Beta(1.0, 3.0)}
     exact = exact_posterior(environment.mdp, demonstrations, beta=1.0, **priors)
     mcmc = run_sampler(
-        "gibbs", environment.mdp, demonstrations, seed=3, num_samples=1000, num_chains=4, **moves, **priors
+        "gibbs",
+        make_problem(environment.mdp, demonstrations, **priors),
+        make_run_settings(num_samples=1000, num_chains=4, seed=3),
+        **moves,
     )
     state = mcmc.last_state
     rate = state.pair_flip_rate if moves["pair_moves"] else state.joint_flip_rate

@@ -10,9 +10,10 @@ import pytest
 from numpyro.infer import MCMC
 from numpyro.infer.util import log_density
 
-from bicrl.model import bicrl_model, gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import bicrl_model, gridworld, make_problem, simulate_boltzmann_demonstrations
 from bicrl.samplers import GridWalk
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
 
@@ -92,8 +93,9 @@ def test_nan_and_out_of_support_proposals_are_rejected(data):
 
 def test_same_seed_same_draws(data):
     environment, demonstrations = data
-    first = run_grid_walk(environment.mdp, demonstrations, seed=5, num_samples=300, num_chains=2)
-    second = run_grid_walk(environment.mdp, demonstrations, seed=5, num_samples=300, num_chains=2)
+    problem = make_problem(environment.mdp, demonstrations)
+    first = run_grid_walk(problem, make_run_settings(num_samples=300, num_chains=2, seed=5))
+    second = run_grid_walk(problem, make_run_settings(num_samples=300, num_chains=2, seed=5))
     for name in ("constraints", "penalty"):
         np.testing.assert_array_equal(np.asarray(first.get_samples()[name]), np.asarray(second.get_samples()[name]))
     # The two chains got different keys.
@@ -141,7 +143,8 @@ def test_a_start_outside_the_prior_is_refused(data):
 
 def test_move_counts_and_map_tracking(data):
     environment, demonstrations = data
-    mcmc = run_grid_walk(environment.mdp, demonstrations, seed=1, num_samples=4000, flip_ratio=3.0)
+    problem = make_problem(environment.mdp, demonstrations)
+    mcmc = run_grid_walk(problem, make_run_settings(num_samples=4000, seed=1), flip_ratio=3.0)
     last = mcmc.last_state
     proposals = int(last.stats.flip_proposals) + int(last.stats.penalty_proposals)
     assert proposals == 4000

@@ -12,8 +12,9 @@ import pytest
 
 from bicrl.analysis.convert import mcmc_to_datatree
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld, make_demonstrations, mdp_from_dense
+from bicrl.model import gridworld, make_demonstrations, make_problem, mdp_from_dense
 from bicrl.samplers.run import run_grid_walk
+from bicrl.samplers.run_settings import make_run_settings
 from tests.problems import demonstrations_of_the_truth
 from tests.samplers.posterior_checks import assert_matches_exact
 
@@ -21,17 +22,11 @@ from tests.samplers.posterior_checks import assert_matches_exact
 def _check(environment, demonstrations, *, seed, num_samples, beta=1.0, flip_ratio=1.0, step_size=3.0, **priors):
     exact = exact_posterior(environment.mdp, demonstrations, beta=beta, **priors)
     mcmc = run_grid_walk(
-        environment.mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=num_samples,
-        num_warmup=500,
-        num_chains=4,
-        beta=beta,
+        make_problem(environment.mdp, demonstrations, beta=beta, **priors),
+        make_run_settings(num_samples=num_samples, num_warmup=500, num_chains=4, seed=seed),
         flip_ratio=flip_ratio,
         step_size=step_size,
         init="prior",
-        **priors,
     )
     tree = mcmc_to_datatree(mcmc, grid_shape=environment.grid_shape)
     extra = ("constraint_probability",) if isinstance(priors.get("constraint_prior"), dist.Beta) else ()

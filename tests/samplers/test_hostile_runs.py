@@ -14,8 +14,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bicrl.model import make_demonstrations
+from bicrl.model import make_demonstrations, make_problem
 from bicrl.samplers.run import run_kernel
+from bicrl.samplers.run_settings import make_run_settings
 from tests.hostile_helpers import FAST, StubKernel, StubReachedError, first_word, python_values
 
 # The float32 limits (numbers above 3.4e38, a gamma that rounds to 1) are part of what is tested.
@@ -28,7 +29,8 @@ def run_data(grid_environment):
     return grid_environment.mdp, demonstrations
 
 
-# beta is validated by run.py's model_keyword_arguments (validate_beta): see test_run_kernel_validation_gaps.
+# beta is validated by make_problem (validate_beta): see test_run_kernel_validation_gaps.
+PROBLEM_ARGUMENTS = ("penalty_prior", "constraint_prior", "beta")
 RUN_ARGUMENTS = (
     "seed",
     "num_samples",
@@ -65,12 +67,13 @@ def test_run_validation_comes_before_any_compilation(run_data, name, value):
     arguments[name] = value
     demonstrations = arguments.pop("demonstrations")
     try:
-        run_kernel(StubKernel(), mdp, demonstrations, **arguments)
+        _run(mdp, demonstrations, arguments)
     except StubReachedError:
         pass  # valid input: the run got as far as the kernel's init
     except ValueError as error:
         message = str(error)
-        fields = {*RUN_ARGUMENTS, "state", "action", "trajectory"}
+        # "run_settings": num_samples=None, the registry's default, which run_kernel refuses.
+        fields = {*RUN_ARGUMENTS, "run_settings", "state", "action", "trajectory"}
         assert first_word(error) in fields, message
 
 
@@ -82,4 +85,12 @@ def test_run_validation_comes_before_any_compilation(run_data, name, value):
 def test_run_kernel_validation_gaps(run_data, name, value):
     mdp, demonstrations = run_data
     with pytest.raises(ValueError, match=f"^{name} must be"):
-        run_kernel(StubKernel(), mdp, demonstrations, **{"seed": 0, "num_samples": 10, name: value})
+        _run(mdp, demonstrations, {"seed": 0, "num_samples": 10, name: value})
+
+
+def _run(mdp, demonstrations, arguments):
+    """``run_kernel`` of the stub on the problem and run settings that ``arguments`` make (validated there)."""
+    problem_arguments = {key: value for key, value in arguments.items() if key in PROBLEM_ARGUMENTS}
+    run_arguments = {key: value for key, value in arguments.items() if key not in PROBLEM_ARGUMENTS}
+    problem = make_problem(mdp, demonstrations, **problem_arguments)
+    run_kernel(StubKernel(), problem, make_run_settings(**run_arguments))

@@ -21,8 +21,9 @@ import pytest
 
 from bicrl.analysis.convert import flat_constraints, mcmc_to_datatree
 from bicrl.analysis.exact import exact_posterior
-from bicrl.model import gridworld
+from bicrl.model import gridworld, make_problem
 from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.run_settings import make_run_settings
 from tests.problems import demonstrations_of_the_truth
 
 N_MCSE = 4.0
@@ -113,14 +114,9 @@ def _check(problem, run, seed=1):
     exact = exact_posterior(environment.mdp, demonstrations, beta=beta, **priors)
     mcmc = run_sampler(
         name,
-        environment.mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=num_samples,
-        num_chains=4,
-        beta=beta,
+        make_problem(environment.mdp, demonstrations, beta=beta, **priors),
+        make_run_settings(num_samples=num_samples, num_chains=4, seed=seed),
         init="prior",
-        **priors,
         **settings,
     )
     tree = mcmc_to_datatree(mcmc, grid_shape=environment.grid_shape)

@@ -13,7 +13,7 @@ import pytest
 from numpyro.infer import DiscreteHMCGibbs, MixedHMC
 from numpyro.infer.util import log_density
 
-from bicrl.model import bicrl_model, gridworld, make_demonstrations
+from bicrl.model import bicrl_model, gridworld, make_demonstrations, make_problem
 from bicrl.samplers import GridWalk
 from bicrl.samplers.hmc_kernels import HMCAdapter
 from bicrl.samplers.informed import InformedFlip
@@ -29,6 +29,7 @@ from bicrl.samplers.registry import (
     recorded_settings,
     run_sampler,
 )
+from bicrl.samplers.run_settings import make_run_settings
 from bicrl.samplers.source_signatures import keyword_defaults, module_constant
 from bicrl.samplers.tempered import ReplicaExchange
 
@@ -207,7 +208,8 @@ def test_every_kernel_starts_from_the_same_prior_draws(tiny_problem, names):
 @pytest.mark.slow
 def test_run_sampler_runs_hmc_kernels_with_several_chains(tiny_problem):
     mdp, demonstrations = tiny_problem
-    mcmc = run_sampler("mixedhmc", mdp, demonstrations, seed=3, num_samples=5, num_warmup=5, num_chains=2)
+    problem = make_problem(mdp, demonstrations)
+    mcmc = run_sampler("mixedhmc", problem, make_run_settings(num_samples=5, num_warmup=5, num_chains=2, seed=3))
     samples = mcmc.get_samples(group_by_chain=True)
     assert samples["constraints"].shape == (2, 5, 4) and samples["penalty"].shape == (2, 5)
     fields = mcmc.get_extra_fields(group_by_chain=True)
@@ -215,4 +217,4 @@ def test_run_sampler_runs_hmc_kernels_with_several_chains(tiny_problem):
     assert np.all(np.isfinite(np.asarray(fields["potential_energy"])))
     assert np.all(np.asarray(samples["penalty"]) <= 0)
     with pytest.raises(ValueError, match="num_samples"):
-        run_sampler("informed", mdp, demonstrations, num_samples=0)
+        run_sampler("informed", problem, make_run_settings(num_samples=0))
