@@ -12,6 +12,7 @@ import argparse
 import math
 
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting, setting_defaults
+from bicrl.samplers.run_settings import MAX_SEED
 from bicrl.samplers.source_signatures import module_constant
 
 __all__ = [
@@ -54,8 +55,6 @@ PAPER_FLIP_RATIO = 20.0
 PAPER_STEP_SIZE = 1.0
 # bicrl.samplers.initialization.INIT_STRATEGIES, read from its source: importing it would import JAX.
 INIT_STRATEGIES = module_constant("bicrl.samplers.initialization", "INIT_STRATEGIES")
-# jax.random.key silently truncates seeds outside uint32 (without x64, 2**40 gives key(0)).
-_MAX_SEED = 2**32 - 1
 _FLOAT32_MAX = 3.4028234663852886e38
 
 
@@ -115,7 +114,8 @@ def finite_float(positive: bool):
     return parse
 
 
-seed = integer_at_least(0, _MAX_SEED)
+# The library's bound (jax.random.key silently truncates larger seeds), checked here to name --seed.
+seed = integer_at_least(0, MAX_SEED)
 
 
 def temperature_ladder(text: str) -> tuple[float, ...]:

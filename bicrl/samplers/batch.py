@@ -44,6 +44,7 @@ from bicrl.model.mdp import TabularMDP
 from bicrl.model.problem import model_keyword_arguments
 from bicrl.samplers.grid_walk import GridWalk, GridWalkState
 from bicrl.samplers.restore import is_key
+from bicrl.samplers.run_settings import validate_seed
 
 __all__ = [
     "BatchRun",
@@ -195,14 +196,18 @@ def pad_demonstrations(demonstrations: Sequence[Demonstrations], mdp: TabularMDP
 
 
 def keys_from_seeds(seeds) -> jnp.ndarray:
-    """``jax.random.key(seed)`` of each seed, stacked: shape (B,) (the keys :func:`run_grid_walk` uses)."""
+    """``jax.random.key(seed)`` of each seed, stacked: shape (B,) (the keys :func:`run_grid_walk` uses).
+
+    Raises
+    ------
+    ValueError
+        For no seeds, or a seed outside ``[0, MAX_SEED]`` (naming it, ``seeds[i]``).
+    """
     seeds = list(seeds)
     if not seeds:
         raise ValueError("seeds must be a non-empty sequence of integers")
-    for seed in seeds:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-            raise ValueError(f"seeds must be integers in [0, 2**32), got {seed!r}")
-    return jnp.stack([jax.random.key(int(seed)) for seed in seeds])
+    seeds = [validate_seed(seed, f"seeds[{index}]") for index, seed in enumerate(seeds)]
+    return jnp.stack([jax.random.key(seed) for seed in seeds])
 
 
 def _validate_keys(rng_keys, n_problems: int):

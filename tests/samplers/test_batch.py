@@ -196,7 +196,7 @@ def test_padding_needs_a_terminal_state():
 
 BAD_CALLS = [
     ({"seeds": (1,)}, r"rng_keys must be a batch of 2 typed jax.random keys \(shape \(2,\)\), got .* shape \(1,\)"),
-    ({"seeds": (1, -2)}, "seeds must be integers"),
+    ({"seeds": (1, -2)}, r"seeds\[1\] must be an integer >= 0, got -2"),
     ({"num_samples": 0}, "num_samples"),
     ({"method": "pmap"}, "method"),
     ({"init_params": {"constraints": np.zeros((2, 8)), "penalty": np.zeros(2)}}, "init_params\\['constraints'\\]"),
@@ -232,6 +232,10 @@ def test_bad_demonstrations_and_keys_are_value_errors():
         sample(jax.random.key(0), problems)
     keys = keys_from_seeds([3, 2**32 - 1])
     np.testing.assert_array_equal(jax.random.key_data(keys[0]), jax.random.key_data(jax.random.key(3)))
-    for seeds in ([], [2**32], [1.5]):
-        with pytest.raises(ValueError, match="seeds"):
+    for seeds, message in (
+        ([], "seeds must be a non-empty sequence"),
+        ([3, 2**32], r"seeds\[1\] must be an integer in \[0, 4294967295\], got 4294967296"),
+        ([1.5], r"seeds\[0\] must be an integer >= 0, got 1.5"),
+    ):
+        with pytest.raises(ValueError, match=message):
             keys_from_seeds(seeds)
