@@ -15,12 +15,14 @@ answers from a recorded run. Several independent experiments run in lockstep
 :func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads the data to the
 final length, so all rounds share one compilation.
 
-Randomness: experiment ``b``'s seed gives ``n_queries + 1`` round keys, each split into the
-sampler's key, the key that breaks ties or draws the random state, and the expert's key.
+Randomness: experiment ``b``'s seed (``run_settings[b].seed``) gives ``n_queries + 1``
+round keys, each split into the sampler's key, the key that breaks ties or draws the
+random state, and the expert's key.
 
 Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.query` (which
-state is asked), :mod:`~bicrl.active.loop` (the rounds). It drives a sampler, so it lives
-above :mod:`bicrl.samplers`, not in :mod:`bicrl.analysis`.
+state is asked), :mod:`~bicrl.active.loop` (the rounds), :mod:`~bicrl.active.checks` (its
+arguments). It drives a sampler, so it lives above :mod:`bicrl.samplers`, not in
+:mod:`bicrl.analysis`.
 """
 
 from bicrl.active.experts import Expert, QueryRecord, boltzmann_expert, replay_expert
