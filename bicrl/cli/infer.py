@@ -200,11 +200,11 @@ def _run_settings(args):
     return make_run_settings(num_samples=args.steps, num_warmup=args.warmup, num_chains=args.chains, seed=args.seed)
 
 
-def _sample(args, problem, hooks):
+def _sample(args, problem, run_settings, hooks):
     """Run the chosen sampler on the problem, with the checkpoints' ``hooks``; the NumPyro MCMC it ran."""
     from bicrl.samplers.registry import run_sampler
 
-    return run_sampler(args.sampler, problem, _run_settings(args), hooks=hooks, **kernel_settings(args.sampler, args))
+    return run_sampler(args.sampler, problem, run_settings, hooks=hooks, **kernel_settings(args.sampler, args))
 
 
 def _check_checkpoint_interval(args) -> None:
@@ -337,19 +337,19 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     identity = run_identity(args)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
+    from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
+    from bicrl.cli.compile_notice import compiling_notice
     from bicrl.model.problem import make_problem
 
     problem = make_problem(
         environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
     )
-
-    from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
-    from bicrl.cli.compile_notice import compiling_notice
+    run_settings = _run_settings(args)
 
     started = time.perf_counter()
     with compiling_notice(_compiling_message(n_states)):
         outcome = run_with_checkpoints(
-            lambda hooks: _sample(args, problem, hooks),
+            lambda hooks: _sample(args, problem, run_settings, hooks),
             out,
             identity,
             checkpoint_every=args.checkpoint_every,
@@ -364,7 +364,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
         return exit_status_of(outcome.interrupt)
     settings = {
         **_sampler_settings(args),
-        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior),
+        **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior),
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
