@@ -46,7 +46,7 @@ from bicrl.analysis.planning_plots import planning_figure
 from bicrl.analysis.summary import map_constraints
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write_all, text_writer
-from bicrl.model import paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
 
 BETA = 1.0
 CHAINS = 4
@@ -66,7 +66,8 @@ def parse_arguments(argv=None) -> argparse.Namespace:
 def sample_posterior(environment, n_trajectories: int, seed: int):
     """The demonstrations of ``seed`` and their posterior under the library's default inference (a DataTree)."""
     from bicrl.cli.options import DEFAULT_CONSTRAINT_PRIOR, DEFAULT_PENALTY_PRIOR, DEFAULT_SAMPLER, parse_priors
-    from bicrl.samplers.registry import KERNELS, run_sampler
+    from bicrl.samplers.registry import run_sampler
+    from bicrl.samplers.run_settings import make_run_settings
 
     demonstrations = simulate_boltzmann_demonstrations(
         jax.random.key(seed),
@@ -78,19 +79,11 @@ def sample_posterior(environment, n_trajectories: int, seed: int):
         environment.start_states,
     )
     penalty_prior, constraint_prior = parse_priors(DEFAULT_PENALTY_PRIOR, DEFAULT_CONSTRAINT_PRIOR)
-    spec = KERNELS[DEFAULT_SAMPLER]
-    mcmc = run_sampler(
-        DEFAULT_SAMPLER,
-        environment.mdp,
-        demonstrations,
-        seed=seed,
-        num_samples=spec.default_samples,
-        num_warmup=spec.default_warmup,
-        num_chains=CHAINS,
-        beta=BETA,
-        penalty_prior=penalty_prior,
-        constraint_prior=constraint_prior,
+    problem = make_problem(
+        environment.mdp, demonstrations, beta=BETA, penalty_prior=penalty_prior, constraint_prior=constraint_prior
     )
+    # The default sampler's own draws and warm-up (make_run_settings leaves them to the registry).
+    mcmc = run_sampler(DEFAULT_SAMPLER, problem, make_run_settings(num_chains=CHAINS, seed=seed))
     return demonstrations, mcmc_to_datatree(mcmc, environment.grid_shape)
 
 
