@@ -1,14 +1,15 @@
-"""Paper Figure 4: active (variance) vs random queries, classification rates after each query.
+"""Paper Figure 4: active (information, variance) vs random queries, classification rates after each query.
 
 ``paper_gridworld()`` (8 x 10, goal (0, 0), start (7, 9), slip 0.1, gamma 0.95, six
 constraints with reward -10). 10 experiments, each with its own 10 Boltzmann
 demonstrations (beta 1); each experiment runs active learning (paper Algorithm 2) with
 M_Q = 10 queries of M_D = 10 state-action pairs from a simulated Boltzmann expert (beta
-1), once with the variance strategy and once with the random one, from the same initial
-data and seed (a paired comparison). Every round runs Grid Walk for 4000 steps (library
-defaults: flip ratio 20, step size 1, priors Uniform(-30, 0) x Bernoulli(0.5); round 0
-starts with every bit off, later rounds from the previous MAP). The 10 experiments of a
-strategy run in lockstep as one batch
+1), once with each strategy: ``information`` (bicrl's default: the state whose answers
+carry the most information, :mod:`bicrl.active.information`), ``variance`` (the paper's)
+and ``random``, from the same initial data and seed (a paired comparison). Every round
+runs Grid Walk for 4000 steps (library defaults: flip ratio 20, step size 1, priors
+Uniform(-30, 0) x Bernoulli(0.5); round 0 starts with every bit off, later rounds from
+the previous MAP). The 10 experiments of a strategy run in lockstep as one batch
 (:func:`bicrl.active.active_learning_batch`, one compilation).
 
 Run from the repository root::
@@ -46,7 +47,7 @@ N_QUERIES = 10
 PAIRS_PER_QUERY = 10
 BETA = 1.0
 STEPS = 4000
-STRATEGIES = ("variance", "random")
+STRATEGIES = ("information", "variance", "random")
 RATES = ("map_tpr", "map_fpr", "map_fnr", "top_m_tpr", "top_m_fpr", "top_m_fnr")
 DEFAULT_OUT = Path(__file__).resolve().parent / "output"
 
@@ -106,7 +107,7 @@ def main(argv=None) -> dict:
 
     figure = Figure(figsize=(13, 7), layout="constrained")
     axes = figure.subplots(2, 3, sharex=True)
-    colors = {"variance": "tab:purple", "random": "tab:gray"}
+    colors = {"information": "tab:green", "variance": "tab:purple", "random": "tab:gray"}
     for row, estimate in enumerate(("map", "top_m")):
         for col, rate in enumerate(("tpr", "fpr", "fnr")):
             ax = axes[row, col]

@@ -1,9 +1,11 @@
 """Active constraint learning (paper, Section 2.4, Algorithm 2).
 
-Each round runs BICRL (Grid Walk), then asks the expert about the state whose constraint
-bit the posterior is least sure of: the largest posterior variance ``p (1 - p)`` with
-``p = P(C_s = 1 | D)`` (strategy ``"variance"``), or a uniformly drawn state (``"random"``,
-the naive baseline); only non-terminal states are asked about. The expert answers with
+Each round runs BICRL (Grid Walk), then asks the expert about a state: by default the one
+whose answers carry the most information about the constraints and the penalty under the
+current posterior (strategy ``"information"``, :mod:`~bicrl.active.information`); the
+paper's rule, the state whose bit the posterior is least sure of, the largest posterior
+variance ``p (1 - p)`` with ``p = P(C_s = 1 | D)`` (``"variance"``); or a uniformly drawn
+state (``"random"``, the naive baseline). Only non-terminal states are asked about. The expert answers with
 ``M_D`` actions at that state, the pairs join the data, and BICRL runs again, started
 from the previous round's MAP estimate (constraints and penalty): the warm start is part
 of the algorithm.
@@ -20,20 +22,12 @@ round keys, each split into the sampler's key, the key that breaks ties or draws
 random state, and the expert's key.
 
 Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.query` (which
-state is asked), :mod:`~bicrl.active.loop` (the rounds), :mod:`~bicrl.active.checks` (its
-arguments). It drives a sampler, so it lives above :mod:`bicrl.samplers`, not in
-:mod:`bicrl.analysis`.
+state is asked), :mod:`~bicrl.active.information` (what an answer would tell),
+:mod:`~bicrl.active.loop` (the rounds), :mod:`~bicrl.active.checks` (its arguments). It
+drives a sampler, so it lives above :mod:`bicrl.samplers`, not in :mod:`bicrl.analysis`.
 """
 
-from bicrl.active.experts import Expert, QueryRecord, boltzmann_expert, replay_expert
-from bicrl.active.loop import (
-    ActiveLearningResult,
-    RoundMetrics,
-    active_learning,
-    active_learning_batch,
-    final_posterior_datatree,
-)
-from bicrl.active.query import STRATEGIES, select_query_state
+import importlib
 
 __all__ = [
     "STRATEGIES",
@@ -45,6 +39,35 @@ __all__ = [
     "active_learning_batch",
     "boltzmann_expert",
     "final_posterior_datatree",
+    "information_scores",
     "replay_expert",
     "select_query_state",
 ]
+
+# Imported when first used (PEP 562), so that the command line reads STRATEGIES without JAX.
+_MODULE_OF = {
+    "Expert": "experts",
+    "QueryRecord": "experts",
+    "boltzmann_expert": "experts",
+    "replay_expert": "experts",
+    "ActiveLearningResult": "loop",
+    "RoundMetrics": "loop",
+    "active_learning": "loop",
+    "active_learning_batch": "loop",
+    "final_posterior_datatree": "loop",
+    "information_scores": "information",
+    "STRATEGIES": "query",
+    "select_query_state": "query",
+}
+
+
+def __getattr__(name: str):
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
+    globals()[name] = value  # imported once
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -17,6 +17,7 @@ import numpy as np
 
 from bicrl.active.checks import check_shared_model, lockstep_settings, validate_truths
 from bicrl.active.experts import Expert, checked_answer
+from bicrl.active.information import information_scores
 from bicrl.active.query import STRATEGIES, select_query_state
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
@@ -34,6 +35,10 @@ __all__ = [
     "active_learning_batch",
     "final_posterior_datatree",
 ]
+
+
+INFORMATION_DRAWS = 256
+"""Evenly thinned draws of a round that score the queries of the ``"information"`` strategy."""
 
 
 class RoundMetrics(NamedTuple):
@@ -114,6 +119,14 @@ def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajector
     )
 
 
+def _query_information(mdp, run, experiment: int, beta: float, pairs_per_query: int) -> np.ndarray:
+    """The information of a query at each state under experiment ``experiment``'s draws of this round (thinned)."""
+    constraints = np.asarray(run.samples[CONSTRAINTS_SITE][experiment])
+    penalty = np.asarray(run.samples[PENALTY_SITE][experiment])
+    keep = np.unique(np.linspace(0, constraints.shape[0] - 1, min(INFORMATION_DRAWS, constraints.shape[0])).astype(int))
+    return information_scores(mdp, constraints[keep], penalty[keep], beta, pairs_per_query)
+
+
 def _rates(predicted, truth) -> tuple[float, float, float]:
     if truth is None:
         return (np.nan, np.nan, np.nan)
@@ -128,7 +141,7 @@ def active_learning_batch(
     *,
     n_queries: int,
     pairs_per_query: int,
-    strategy: str = "variance",
+    strategy: str = STRATEGIES[0],
     true_constraints: Sequence | None = None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
@@ -155,7 +168,10 @@ def active_learning_batch(
         ``M_Q``, queries per experiment (>= 0).
     pairs_per_query : int
         ``M_D``, pairs the expert gives per query (>= 1).
-    strategy : {"variance", "random"}
+    strategy : {"information", "variance", "random"}
+        Which state to ask (:func:`~bicrl.active.query.select_query_state`); default
+        ``"information"``, scored on :data:`INFORMATION_DRAWS` evenly thinned draws of the
+        round with ``pairs_per_query`` answers.
     true_constraints : sequence of array_like (S,), optional
         Each experiment's true constraints, for the metrics (NaN without them).
     flip_ratio, step_size, init, method
@@ -215,7 +231,10 @@ def active_learning_batch(
         if round_ > 0:
             counts = np.asarray(jnp.sum(run.samples[CONSTRAINTS_SITE], axis=1))
             for b in range(n_experiments):
-                state = select_query_state(counts[b], num_samples, candidates, strategy, keys[b][1])
+                information = None
+                if strategy == "information":
+                    information = _query_information(mdp, run, b, problems[0].beta, pairs_per_query)
+                state = select_query_state(counts[b], num_samples, candidates, strategy, keys[b][1], information)
                 answer = checked_answer(
                     experts[b](state, pairs_per_query, keys[b][2]), pairs_per_query, mdp.n_actions, state
                 )
@@ -283,7 +302,7 @@ def active_learning(
     *,
     n_queries: int,
     pairs_per_query: int,
-    strategy: str = "variance",
+    strategy: str = STRATEGIES[0],
     true_constraints=None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
@@ -301,7 +320,7 @@ def active_learning(
         Grid-Walk steps per round (``num_samples``; None: Grid Walk's default) and the
         seed; one chain, no warm-up.
     n_queries, pairs_per_query, strategy
-        ``M_Q``, ``M_D`` and ``"variance"`` or ``"random"``.
+        ``M_Q``, ``M_D`` and ``"information"`` (default), ``"variance"`` or ``"random"``.
     true_constraints : array_like, shape (S,), optional
         For the metrics.
     flip_ratio, step_size, init

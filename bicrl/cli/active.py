@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bicrl.active import STRATEGIES
 from bicrl.cli.files import environment_inputs
 from bicrl.cli.options import (
     PAPER_FLIP_RATIO,
@@ -50,7 +51,12 @@ def add_parser(commands) -> None:
     active.add_argument("--demos", required=True, metavar="DEMOS.csv", help="the initial demonstrations")
     active.add_argument("--queries", type=integer_at_least(0), required=True, metavar="M_Q", help="queries")
     active.add_argument("--per-query", type=integer_at_least(1), required=True, metavar="M_D", help="pairs a query")
-    active.add_argument("--strategy", choices=("variance", "random"), default="variance", help="which state to ask")
+    active.add_argument(
+        "--strategy",
+        choices=STRATEGIES,
+        default=STRATEGIES[0],
+        help="which state to ask: the most informative answers, the largest variance (the paper's), or at random",
+    )
     active.add_argument("--out", required=True, metavar="DIR", help="output folder (rounds, queries, posterior)")
     active.add_argument("--seed", type=seed, default=0, help="seed of the sampler, ties and the expert")
     active.add_argument("--steps", type=integer_at_least(1), default=4000, help="Grid-Walk steps per round")

@@ -14,6 +14,8 @@ from bicrl.active import (
     replay_expert,
     select_query_state,
 )
+from bicrl.active.information import information_scores
+from bicrl.active.loop import INFORMATION_DRAWS
 from bicrl.analysis.summary import map_constraints, posterior_mean_constraints
 from bicrl.model import (
     boltzmann_policy,
@@ -64,6 +66,7 @@ def experiment():
         make_run_settings(num_samples=STEPS, seed=3),
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
+        strategy="variance",  # the paper's Algorithm 2
         true_constraints=environment.true_constraints,
     )
     return environment, demonstrations, result
@@ -102,6 +105,26 @@ def test_random_draws_uniformly_among_candidates_only():
     assert np.all(np.abs(frequency - 1 / 3) < 4 * np.sqrt((1 / 3) * (2 / 3) / picks.size))
 
 
+def test_information_strategy_asks_at_the_largest_score_among_the_candidates_ties_drawn_uniformly():
+    counts = np.zeros(5, np.int64)
+    candidates = np.array([True, True, False, True, True])
+    scores = np.array([0.1, 0.7, 9.0, 0.7, 0.2])  # state 2 scores highest but may not be asked
+    picks = np.array(
+        [
+            select_query_state(counts, 10, candidates, "information", key, scores)
+            for key in jax.random.split(jax.random.key(3), 80)
+        ]
+    )
+    assert set(picks.tolist()) == {1, 3}
+    assert abs(np.mean(picks == 1) - 0.5) < 4 * np.sqrt(0.25 / picks.size)
+
+
+@pytest.mark.parametrize("scores", [np.ones(4), np.array([0.1, np.nan, 0.2, 0.3, 0.1])])
+def test_information_scores_of_the_wrong_shape_or_not_finite_are_refused(scores):
+    with pytest.raises(ValueError, match="information must hold a finite score"):
+        select_query_state(np.zeros(5), 10, np.ones(5, bool), "information", jax.random.key(0), scores)
+
+
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
@@ -109,6 +132,7 @@ def test_random_draws_uniformly_among_candidates_only():
         ((np.zeros(3), 10, np.zeros(3, bool), "random"), "candidates"),
         ((np.zeros(3), 10, np.ones(4, bool), "random"), "candidates"),
         ((np.array([0, 11, 0]), 10, np.ones(3, bool), "variance"), "constraint_counts"),
+        ((np.zeros(3), 10, np.ones(3, bool), "information"), "needs the information scores"),
     ],
 )
 def test_select_query_state_rejects_bad_arguments(arguments, message):
@@ -209,6 +233,7 @@ def test_same_seed_same_result_and_replay_reproduces_it(experiment):
         make_run_settings(num_samples=STEPS, seed=3),
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
+        strategy="variance",
         true_constraints=environment.true_constraints,
     )
     for field in ("round", "state", "action"):
@@ -247,7 +272,18 @@ def test_rounds_are_warm_started_from_the_previous_map():
     first = sample(jax.random.split(round_keys[0], 3)[:1], [demonstrations], length=length)
     key_sampler, key_select, key_expert = jax.random.split(round_keys[1], 3)
     counts = np.asarray(jnp.sum(first.samples["constraints"][0], axis=0))
-    state = select_query_state(counts, STEPS, ~np.asarray(environment.mdp.terminal), "variance", key_select)
+    # The default strategy scores every state on evenly thinned draws of the round.
+    keep = np.unique(np.linspace(0, STEPS - 1, min(INFORMATION_DRAWS, STEPS)).astype(int))
+    scores = information_scores(
+        environment.mdp,
+        np.asarray(first.samples["constraints"][0])[keep],
+        np.asarray(first.samples["penalty"][0])[keep],
+        1.0,
+        PAIRS,
+    )
+    candidates = ~np.asarray(environment.mdp.terminal)
+    state = select_query_state(counts, STEPS, candidates, "information", key_select, scores)
+    assert scores[state] == scores[candidates].max() > 0
     answer = expert(state, PAIRS, key_expert)
     assert state == result.metrics.queried_state[1]
     np.testing.assert_array_equal(answer, result.queries.action)

@@ -58,14 +58,14 @@ def active_arguments(files, out, *extra):
 
 
 @pytest.fixture(scope="module")
-def variance_run(files):
-    out = files["folder"] / "variance"
+def default_run(files):
+    out = files["folder"] / "default"
     status = cli.main([str(arg) for arg in active_arguments(files, out)])
     return status, out
 
 
-def test_active_writes_rounds_queries_demonstrations_and_posterior(files, variance_run):
-    status, out = variance_run
+def test_active_writes_rounds_queries_demonstrations_and_posterior(files, default_run):
+    status, out = default_run
     assert status == 0
     assert sorted(path.name for path in out.iterdir()) == sorted(OUTPUT_FILES)
     environment = read_environment(files["env"])
@@ -97,13 +97,13 @@ def test_active_writes_rounds_queries_demonstrations_and_posterior(files, varian
     tree = read_posterior(out / "posterior.nc")
     assert tree["posterior"]["constraints"].shape == (1, int(STEPS), 3, 3)
     attrs = tree.attrs
-    assert attrs["command"] == "bicrl active" and attrs["strategy"] == "variance"
+    assert attrs["command"] == "bicrl active" and attrs["strategy"] == "information"  # the default
     assert (attrs["queries"], attrs["per_query"], attrs["seed"], attrs["steps"]) == (QUERIES, PER_QUERY, 4, int(STEPS))
     assert "map_estimate" in tree.children
 
 
-def test_same_seed_replays_the_run_and_replay_file_reproduces_it(files, variance_run, capsys, tmp_path):
-    _, out = variance_run
+def test_same_seed_replays_the_run_and_replay_file_reproduces_it(files, default_run, capsys, tmp_path):
+    _, out = default_run
     again = tmp_path / "again"
     status, _, err = run(capsys, *active_arguments(files, again))
     assert status == 0, err
@@ -124,11 +124,12 @@ def test_same_seed_replays_the_run_and_replay_file_reproduces_it(files, variance
         )
 
 
-def test_random_strategy_runs(files, capsys, tmp_path):
-    status, stdout, err = run(capsys, *active_arguments(files, tmp_path / "random", "--strategy", "random"))
+@pytest.mark.parametrize("strategy", ["variance", "random"])
+def test_other_strategies_run(files, capsys, tmp_path, strategy):
+    status, stdout, err = run(capsys, *active_arguments(files, tmp_path / strategy, "--strategy", strategy))
     assert status == 0, err
-    assert "Active learning (random)" in stdout
-    assert read_posterior(tmp_path / "random" / "posterior.nc").attrs["strategy"] == "random"
+    assert f"Active learning ({strategy})" in stdout
+    assert read_posterior(tmp_path / strategy / "posterior.nc").attrs["strategy"] == strategy
 
 
 @pytest.fixture
