@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from numpyro.infer import MCMC
-from numpyro.util import is_prng_key
+from numpyro.util import is_prng_key, nested_attrgetter
 
 from bicrl.samplers.chain_dispatch import (
     ChainDispatch,
@@ -61,7 +61,14 @@ from bicrl.samplers.chain_dispatch import (
     concatenate_blocks,
     draws_on_device,
 )
-from bicrl.samplers.restore import is_key, restored_state
+from bicrl.samplers.mcmc_contract import (
+    check_not_traced,
+    check_settings,
+    collected_fields,
+    same_leaves,
+    thinned_steps,
+)
+from bicrl.samplers.restore import restored_state
 
 __all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES"]
 
@@ -99,11 +106,28 @@ class ChunkedMCMC(MCMC):
     Parameters
     ----------
     sampler : numpyro.infer.mcmc.MCMCKernel
-    num_warmup, num_samples, num_chains, chain_method, progress_bar
-        As in :class:`numpyro.infer.MCMC` (``thinning`` is not supported).
+    num_warmup, num_samples, num_chains, thinning, postprocess_fn, chain_method, progress_bar
+        As in :class:`numpyro.infer.MCMC`, but the default ``chain_method`` is
+        ``"vectorized"`` (NumPyro's is ``"parallel"``). With ``thinning``, every step's
+        draw is still made on the device within a chunk; the thinned ones are kept.
+    progress_rate : int, optional
+        The progress bar advances once per chunk: with no ``chunk_size``, this is the
+        chunk size.
+    jit_model_args : bool
+        Accepted for NumPyro's interface; the chunks are compiled per model-argument value
+        whatever it is (a run on new data compiles again; the draws are the same).
     chunk_size : int, optional
-        Kernel steps per jitted chunk; default: the run in about
+        Kernel steps per jitted chunk; default: ``progress_rate``, else the run in about
         :data:`DEFAULT_PROGRESS_UPDATES` chunks. The draws do not depend on it.
+
+    Notes
+    -----
+    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Where
+    this class differs from :class:`numpyro.infer.MCMC` (issue 21 lists the rest): the
+    default ``chain_method``; ``run`` inside a user's ``jax.jit`` (or another transformation)
+    raises NotImplementedError (each chunk's draws go to the host); ``jit_model_args`` and
+    ``progress_rate`` as above. A pickled ChunkedMCMC drops its compiled chunks, compiled
+    again by the next run, as NumPyro drops its cache.
 
     Attributes
     ----------
@@ -120,18 +144,15 @@ class ChunkedMCMC(MCMC):
         num_warmup: int,
         num_samples: int,
         num_chains: int = 1,
+        thinning: int = 1,
+        postprocess_fn=None,
         chain_method="vectorized",
         progress_bar: bool = True,
+        progress_rate: int | None = None,
+        jit_model_args: bool = False,
         chunk_size: int | None = None,
     ):
-        if chunk_size is not None and (
-            isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1
-        ):
-            raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
-        if not callable(chain_method) and chain_method not in ("vectorized", "sequential", "parallel"):
-            raise ValueError(
-                f"chain_method must be 'vectorized', 'sequential', 'parallel' or a callable, got {chain_method!r}"
-            )
+        check_settings(chunk_size, progress_rate, chain_method)
         # NumPyro falls back (with a warning) from "parallel" without a device per chain; this
         # class spreads any number of chains over the devices there are, so keep the request.
         super().__init__(
@@ -139,16 +160,28 @@ class ChunkedMCMC(MCMC):
             num_warmup=num_warmup,
             num_samples=num_samples,
             num_chains=num_chains,
+            thinning=thinning,
+            postprocess_fn=postprocess_fn,
             chain_method="sequential" if chain_method == "parallel" else chain_method,
             progress_bar=progress_bar,
+            progress_rate=progress_rate,
+            jit_model_args=jit_model_args,
         )
         self.chain_method = chain_method
+        chunk_size = progress_rate if chunk_size is None else chunk_size
         self.chunk_size = None if chunk_size is None else int(chunk_size)
         self.chunk_callback = None
         self.interrupted = False
         self._resume = None
         self._position = None
         self._compiled = {}
+
+    def __getstate__(self):
+        # The compiled chunks close over local functions (unpicklable), as NumPyro's `_cache`
+        # does: dropped, they are compiled again by the next run.
+        state = super().__getstate__()
+        state["_compiled"] = {}
+        return state
 
     # ------------------------------------------------------------------ public additions
 
@@ -193,32 +226,22 @@ class ChunkedMCMC(MCMC):
 
     # ------------------------------------------------------------------ the chunk
 
-    def _fields(self, extra_fields):
-        sample_field = self._sample_field
-        collect, remove = {}, {}
-        for name in (sample_field,) + tuple(self._default_fields) + tuple(extra_fields):
-            if name.startswith(f"~{sample_field}."):
-                remove[name[len(sample_field) + 2 :]] = None
-            else:
-                collect[name] = None
-        return tuple(collect), tuple(remove)
-
     def _chunk_function(self, args, kwargs, collect_fields, remove_sites, chunk_size):
         key = (chunk_size, collect_fields, remove_sites)
         cached = self._compiled.get(key)
         if cached is not None and cached[0] is args and cached[1] is kwargs:
             return cached[2]
         # The same arguments as the cached run's (same objects, or equal values).
-        if cached is not None and _same_leaves(cached[0], args) and _same_leaves(cached[1], kwargs):
+        if cached is not None and same_leaves(cached[0], args) and same_leaves(cached[1], kwargs):
             self._compiled[key] = (args, kwargs, cached[2])
             return cached[2]
 
         sampler = self.sampler
         vectorized = self.chain_method == "vectorized" and self.num_chains > 1
-        postprocess = sampler.postprocess_fn(args, kwargs)
+        postprocess = self.postprocess_fn or sampler.postprocess_fn(args, kwargs)
         if vectorized:
             postprocess = jax.vmap(postprocess)
-        getters = [_nested_getter(name) for name in collect_fields]
+        getters = [nested_attrgetter(name) for name in collect_fields]
 
         def collect(state):
             fields = [get(state) for get in getters]
@@ -256,13 +279,14 @@ class ChunkedMCMC(MCMC):
         KeyboardInterrupt
             After Ctrl-C, once the draws made so far are stored (``interrupted`` is set).
         """
+        check_not_traced(rng_key, args, kwargs, init_params)
         self._args, self._kwargs = args, kwargs
         self.interrupted = False
         lower = self._collection_params["lower"]
         upper = self._collection_params["upper"]
         if self._warmup_state is not None:
             lower, upper = 0, self.num_samples
-        collect_fields, remove_sites = self._fields(extra_fields)
+        collect_fields, remove_sites = collected_fields(self._sample_field, self._default_fields, extra_fields)
 
         resume, self._resume = self._resume, None
         if resume is not None:
@@ -271,7 +295,10 @@ class ChunkedMCMC(MCMC):
             steps_done, lower, upper = resume.steps_done, resume.first_kept_step, resume.total_steps
             draws = [jax.tree.map(np.asarray, dict(resume.draws))] if resume.draws else []
         elif self._warmup_state is not None:
-            state = self._warmup_state._replace(rng_key=self._chain_keys(rng_key))
+            keys = self._chain_keys(rng_key)
+            # An ensemble kernel's state holds one key for all its chains (as in NumPyro's run).
+            keys = keys[0] if self.sampler.is_ensemble_kernel and self.num_chains > 1 else keys
+            state = self._warmup_state._replace(rng_key=keys)
             steps_done, draws = 0, []
         else:
             state = self._initial_state(rng_key, init_params, args, kwargs)
@@ -310,7 +337,11 @@ class ChunkedMCMC(MCMC):
                 if kept_from < n_steps:
                     # On the host: eager device ops would cost a dispatch each, every chunk.
                     block = chain_first(jax.device_get(buffer), collect_fields, self.num_chains, self.chain_method)
-                    block = jax.tree.map(lambda leaf, a=kept_from, b=n_steps: leaf[:, a:b], block)
+                    if self.thinning == 1:
+                        block = jax.tree.map(lambda leaf, a=kept_from, b=n_steps: leaf[:, a:b], block)
+                    else:
+                        kept = thinned_steps(steps_done, finished, lower, upper, self.thinning)
+                        block = jax.tree.map(lambda leaf, kept=kept: leaf[:, kept], block)
                     new_draws = draws + [block]
                 jax.block_until_ready(new_state)
                 if at_check:
@@ -372,38 +403,3 @@ class ChunkedMCMC(MCMC):
     def _store(self, state, draws, collect_fields):
         self._last_state = state
         self._states, self._states_flat = draws_on_device(draws, collect_fields)
-
-
-def _nested_getter(field: str):
-    names = field.split(".")
-
-    def get(state):
-        for name in names:
-            state = getattr(state, name)
-        return state
-
-    return get
-
-
-def _same_leaves(first, second) -> bool:
-    first_leaves, first_tree = jax.tree.flatten(first)
-    second_leaves, second_tree = jax.tree.flatten(second)
-    if first_tree != second_tree:
-        return False
-    return all(_same_value(a, b) for a, b in zip(first_leaves, second_leaves, strict=True))
-
-
-def _same_value(first, second) -> bool:
-    """Identical, or equal in value: a validated copy of the same data must reuse the compilation."""
-    if first is second:
-        return True
-    if hasattr(first, "shape") or hasattr(second, "shape"):
-        if jnp.shape(first) != jnp.shape(second) or jnp.result_type(first) != jnp.result_type(second):
-            return False
-        if is_key(first) or is_key(second):
-            return False
-        return bool(np.array_equal(np.asarray(first), np.asarray(second)))
-    try:
-        return bool(first == second)
-    except (TypeError, ValueError):
-        return False
