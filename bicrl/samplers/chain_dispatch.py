@@ -287,9 +287,10 @@ def draws_on_device(blocks: list, collect_fields: tuple) -> tuple[dict, dict]:
     # may_alias: the merged host arrays are this run's own and aligned as XLA's CPU buffers
     # are, so the device arrays share their memory instead of copying it. The chains merged
     # into one axis are views of the same memory, made here for the same reason (a reshape
-    # on the device copies).
+    # on the device copies). The merged size is written out: -1 is ambiguous for a zero-sized site.
     flat = {
-        name: jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), value) for name, value in merged.items()
+        name: jax.tree.map(lambda leaf: leaf.reshape((leaf.shape[0] * leaf.shape[1],) + leaf.shape[2:]), value)
+        for name, value in merged.items()
     }
     merged, flat = jax.device_put((merged, flat), may_alias=True)
     if not merged:

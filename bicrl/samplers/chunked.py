@@ -67,6 +67,7 @@ from bicrl.samplers.mcmc_contract import (
     collected_fields,
     same_leaves,
     thinned_steps,
+    vmap_over_chains,
 )
 from bicrl.samplers.restore import restored_state
 
@@ -240,7 +241,7 @@ class ChunkedMCMC(MCMC):
         vectorized = self.chain_method == "vectorized" and self.num_chains > 1
         postprocess = self.postprocess_fn or sampler.postprocess_fn(args, kwargs)
         if vectorized:
-            postprocess = jax.vmap(postprocess)
+            postprocess = vmap_over_chains(postprocess, self.num_chains)
         getters = [nested_attrgetter(name) for name in collect_fields]
 
         def collect(state):

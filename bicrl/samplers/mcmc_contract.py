@@ -4,6 +4,7 @@
 - :func:`thinned_steps`: which steps of a chunk a ``thinning`` keeps, as NumPyro does;
 - :func:`same_leaves`: whether a ``run``'s model arguments are the cached compilation's;
 - :func:`collected_fields`: the state fields a run collects (``extra_fields``);
+- :func:`vmap_over_chains`: a per-chain postprocessing over vectorised chains;
 - :func:`check_not_traced`: a named error for a run inside a user's ``jax.jit``.
 
 What ChunkedMCMC does not support, and the behaviours checked against the stock class,
@@ -18,7 +19,15 @@ import numpy as np
 
 from bicrl.samplers.restore import is_key
 
-__all__ = ["CHAIN_METHODS", "check_not_traced", "check_settings", "collected_fields", "same_leaves", "thinned_steps"]
+__all__ = [
+    "CHAIN_METHODS",
+    "check_not_traced",
+    "check_settings",
+    "collected_fields",
+    "same_leaves",
+    "thinned_steps",
+    "vmap_over_chains",
+]
 
 CHAIN_METHODS = ("vectorized", "sequential", "parallel")
 
@@ -93,6 +102,22 @@ def collected_fields(sample_field: str, default_fields, extra_fields) -> tuple[t
         else:
             collect[name] = None
     return tuple(collect), tuple(remove)
+
+
+def vmap_over_chains(postprocess, num_chains: int):
+    """``postprocess`` mapped over a leading chain axis, as NumPyro's ``MCMC`` maps it.
+
+    A model with no latent site has an empty ``z``, which ``jax.vmap`` refuses: its
+    (constant) output is broadcast to the chains instead.
+    """
+    mapped = jax.vmap(postprocess)
+
+    def over_chains(z):
+        if jax.tree.leaves(z):
+            return mapped(z)
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (num_chains,) + jnp.shape(x)), postprocess(z))
+
+    return over_chains
 
 
 def same_leaves(first, second) -> bool:
