@@ -349,3 +349,49 @@ def test_discrete_hmc_gibbs_with_several_chains_by_default(cls):
         mcmc = cls(DiscreteHMCGibbs(NUTS(_coin_model)), num_warmup=2, num_samples=3, num_chains=2, progress_bar=False)
     mcmc.run(jax.random.key(0), Y)
     assert mcmc.get_samples(group_by_chain=True)["heads"].shape == (2, 3)
+
+
+@pytest.mark.parametrize("chunk_size", [1, 4])
+def test_thinned_draws_are_numpyros_for_any_chunk_size(grid_problem, chunk_size):
+    settings = dict(num_warmup=3, num_samples=11, num_chains=2, chain_method="vectorized", thinning=3)
+    runs = []
+    for mcmc in (
+        _mcmc(MCMC, GridWalk(), **settings),
+        _mcmc(ChunkedMCMC, GridWalk(), chunk_size=chunk_size, **settings),
+    ):
+        mcmc.run(jax.random.key(2), *grid_problem, extra_fields=("potential_energy",))
+        runs.append((mcmc.get_samples(group_by_chain=True), mcmc.get_extra_fields(group_by_chain=True)))
+    assert runs[0][0]["penalty"].shape == (2, 3)
+    _assert_same(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("cls", BOTH)
+# (A callable chain_method: NumPyro's own run warns of unusable donated buffers, an error here.)
+@pytest.mark.parametrize("chain_method", ["vectorized", "sequential"])
+def test_jit_model_args_with_every_chain_method(cls, grid_problem, chain_method):
+    mdp, demonstrations = grid_problem
+    mcmc = _mcmc(
+        cls, GridWalk(), num_warmup=2, num_samples=3, num_chains=2, chain_method=chain_method, jit_model_args=True
+    )
+    for beta in (1.0, 2.0):
+        mcmc.run(jax.random.key(0), mdp, demonstrations, beta=jnp.asarray(beta))
+        assert mcmc.get_samples(group_by_chain=True)["penalty"].shape == (2, 3)
+
+
+def _with_an_empty_site(y):
+    numpyro.sample("nothing", dist.Normal(0.0, 1.0).expand([0]).to_event(1))
+    loc = numpyro.sample("loc", dist.Normal(0.0, 1.0))
+    numpyro.sample("obs", dist.Normal(loc, 1.0), obs=y)
+
+
+def _without_latent_sites(y):
+    numpyro.sample("obs", dist.Normal(0.0, 1.0), obs=y)
+
+
+@pytest.mark.parametrize("cls", BOTH)
+@pytest.mark.parametrize("model", [_with_an_empty_site, _without_latent_sites], ids=["empty-site", "no-latent"])
+def test_vectorized_chains_of_a_model_with_nothing_to_sample(cls, model):
+    mcmc = _mcmc(cls, NUTS(model), num_warmup=2, num_samples=3, num_chains=2, chain_method="vectorized")
+    mcmc.run(jax.random.key(0), Y)
+    samples = mcmc.get_samples(group_by_chain=True)
+    assert all(np.shape(value)[:2] == (2, 3) for value in samples.values())
