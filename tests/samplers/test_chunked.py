@@ -113,6 +113,23 @@ def test_resume_from_a_chunk_reproduces_the_uninterrupted_run(problem):
     _assert_same(_draws(uninterrupted), _draws(resumed))
 
 
+def test_thinned_run_resumed_from_a_chunk_reproduces_the_uninterrupted_run(problem):
+    """Thinning keeps draws by their absolute step: a checkpoint holds the thinned draws so far."""
+    settings = dict(num_warmup=4, num_samples=14, thinning=3, progress_bar=False, chunk_size=5)
+    uninterrupted = ChunkedMCMC(GridWalk(), **settings)
+    uninterrupted.run(jax.random.key(4), *problem)
+    progress = []
+    first = ChunkedMCMC(GridWalk(), **settings)
+    first.chunk_callback = progress.append
+    first.run(jax.random.key(4), *problem)
+    # 14 // 3 = 4 draws, the last step's among them: steps 8, 11, 14, 17 (of 0..17).
+    assert [p.draws["z"]["penalty"].shape[1] for p in progress] == [0, 1, 3, 4]
+    resumed = ChunkedMCMC(GridWalk(), **settings)
+    resumed.resume_from(progress[1])
+    resumed.run(jax.random.key(999), *problem)
+    _assert_same(_draws(uninterrupted), _draws(resumed))
+
+
 def test_ctrl_c_keeps_the_draws_made_so_far(problem):
     mcmc = ChunkedMCMC(GridWalk(), num_warmup=0, num_samples=50, progress_bar=False, chunk_size=10)
 
