@@ -65,6 +65,7 @@ from bicrl.samplers.mcmc_contract import (
     check_not_traced,
     check_settings,
     collected_fields,
+    default_chain_method,
     same_leaves,
     thinned_steps,
     vmap_over_chains,
@@ -109,8 +110,9 @@ class ChunkedMCMC(MCMC):
     sampler : numpyro.infer.mcmc.MCMCKernel
     num_warmup, num_samples, num_chains, thinning, postprocess_fn, chain_method, progress_bar
         As in :class:`numpyro.infer.MCMC`, but the default ``chain_method`` is
-        ``"vectorized"`` (NumPyro's is ``"parallel"``). With ``thinning``, every step's
-        draw is still made on the device within a chunk; the thinned ones are kept.
+        ``"vectorized"`` (NumPyro's is ``"parallel"``), or ``"sequential"`` for a kernel that
+        cannot vectorise (:func:`~bicrl.samplers.mcmc_contract.default_chain_method`). With
+        ``thinning``, every step's draw is still made within a chunk; the thinned ones are kept.
     progress_rate : int, optional
         The progress bar advances once per chunk: with no ``chunk_size``, this is the
         chunk size.
@@ -123,12 +125,10 @@ class ChunkedMCMC(MCMC):
 
     Notes
     -----
-    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Where
-    this class differs from :class:`numpyro.infer.MCMC` (issue 21 lists the rest): the
-    default ``chain_method``; ``run`` inside a user's ``jax.jit`` (or another transformation)
-    raises NotImplementedError (each chunk's draws go to the host); ``jit_model_args`` and
-    ``progress_rate`` as above. A pickled ChunkedMCMC drops its compiled chunks, compiled
-    again by the next run, as NumPyro drops its cache.
+    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Differences
+    (issue 21 lists the rest): the default ``chain_method``, ``jit_model_args`` and
+    ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` raises NotImplementedError
+    (each chunk's draws go to the host). Pickling drops the compiled chunks (as NumPyro its cache).
 
     Attributes
     ----------
@@ -147,12 +147,13 @@ class ChunkedMCMC(MCMC):
         num_chains: int = 1,
         thinning: int = 1,
         postprocess_fn=None,
-        chain_method="vectorized",
+        chain_method=None,
         progress_bar: bool = True,
         progress_rate: int | None = None,
         jit_model_args: bool = False,
         chunk_size: int | None = None,
     ):
+        chain_method = default_chain_method(sampler) if chain_method is None else chain_method
         check_settings(chunk_size, progress_rate, chain_method)
         # NumPyro falls back (with a warning) from "parallel" without a device per chain; this
         # class spreads any number of chains over the devices there are, so keep the request.

@@ -1,5 +1,6 @@
 """How :class:`~bicrl.samplers.chunked.ChunkedMCMC` keeps :class:`numpyro.infer.MCMC`'s contract.
 
+- :func:`default_chain_method`: ``"vectorized"`` unless the kernel cannot vectorise;
 - :func:`check_settings`: the constructor arguments ChunkedMCMC adds, checked on the host;
 - :func:`thinned_steps`: which steps of a chunk a ``thinning`` keeps, as NumPyro does;
 - :func:`same_leaves`: whether a ``run``'s model arguments are the cached compilation's;
@@ -24,12 +25,26 @@ __all__ = [
     "check_not_traced",
     "check_settings",
     "collected_fields",
+    "default_chain_method",
     "same_leaves",
     "thinned_steps",
     "vmap_over_chains",
 ]
 
 CHAIN_METHODS = ("vectorized", "sequential", "parallel")
+
+
+def default_chain_method(sampler) -> str:
+    """``"vectorized"``, or ``"sequential"`` for the NumPyro kernels that refuse a batch of keys.
+
+    NumPyro's Gibbs-type kernels (``Gibbs`` and its subclasses ``HMCGibbs`` and
+    ``DiscreteHMCGibbs``, and ``MixedHMC``) raise on ``"vectorized"``; NumPyro's own default,
+    ``"parallel"``, runs them sequentially on one device.
+    """
+    from numpyro.infer import MixedHMC
+    from numpyro.infer.gibbs import Gibbs
+
+    return "sequential" if isinstance(sampler, (Gibbs, MixedHMC)) else "vectorized"
 
 
 def check_settings(chunk_size, progress_rate, chain_method) -> None:

@@ -342,7 +342,7 @@ def _coin_model(y):
     numpyro.sample("obs", dist.Normal(heads, 1.0), obs=y)
 
 
-@pytest.mark.parametrize("cls", _both_but("the default chain_method is 'vectorized', which Gibbs-type kernels refuse"))
+@pytest.mark.parametrize("cls", BOTH)
 def test_discrete_hmc_gibbs_with_several_chains_by_default(cls):
     # MCMC's default "parallel" falls back to sequential chains on one device, with a warning.
     with pytest.warns(UserWarning, match="not enough devices") if cls is MCMC else contextlib.nullcontext():
