@@ -27,7 +27,7 @@ state is asked), :mod:`~bicrl.active.information` (what an answer would tell),
 drives a sampler, so it lives above :mod:`bicrl.samplers`, not in :mod:`bicrl.analysis`.
 """
 
-import importlib
+from bicrl.lazy_exports import lazy_exports
 
 __all__ = [
     "STRATEGIES",
@@ -61,13 +61,4 @@ _MODULE_OF = {
 }
 
 
-def __getattr__(name: str):
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-    globals()[name] = value  # imported once
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _MODULE_OF, globals(), __all__)

@@ -59,7 +59,7 @@ random walk; the bits stay where they start):
 (1, True, '')
 """
 
-import importlib
+from bicrl.lazy_exports import lazy_exports
 
 __all__ = [
     "GridWalk",
@@ -108,13 +108,4 @@ _MODULE_OF = {
 }
 
 
-def __getattr__(name: str):
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-    globals()[name] = value  # imported once
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _MODULE_OF, globals(), __all__)
