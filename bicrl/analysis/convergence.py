@@ -281,10 +281,18 @@ def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, wor
             f"at {worst})",
             "run longer with more warm-up (--steps, --warmup), or a sparser constraint prior (--constraint-prior)",
         )
+    longer = f"run longer (--steps {int(n_draws * max(2, np.ceil(min_ess / max(min(min_bulk, min_tail), 1.0))))})"
+    if min(min_bulk, min_tail) >= min_ess:
+        # Enough effective draws, but the chains' halves still differ a little: R-hat alone fails.
+        return (
+            f"the chains still differ slightly (worst R-hat {worst_rhat:.3f} at {worst}, above {max_rhat}), "
+            f"although each has enough effective draws (smallest bulk/tail ESS {min_bulk:.0f}/{min_tail:.0f})",
+            longer,
+        )
     return (
         f"too few effective draws (worst R-hat {worst_rhat:.3f} at {worst}; smallest bulk/tail ESS "
         f"{min_bulk:.0f}/{min_tail:.0f}, {n_chains} x {n_draws} draws, {min_ess:.0f} needed)",
-        f"run longer (--steps {int(n_draws * max(2, np.ceil(min_ess / max(min(min_bulk, min_tail), 1.0))))})",
+        longer,
     )
 
 

@@ -84,6 +84,17 @@ def test_too_few_effective_draws_asks_for_a_longer_run():
     assert "--steps" in verdict.remedy
 
 
+def test_a_small_disagreement_with_enough_effective_draws_is_named_by_its_r_hat():
+    penalty, constraints = _independent_draws()
+    penalty[0] += 0.8  # 0.4 sd: the chains overlap, but split R-hat sees it (1.014 here)
+    verdict = convergence(_tree(penalty, constraints))
+    assert not verdict.converged and verdict.worst == "penalty"
+    assert MAX_RHAT < verdict.max_rhat < 1.1 and verdict.min_ess_bulk >= 400
+    assert "differ slightly" in verdict.cause and "R-hat" in verdict.cause
+    assert "too few effective draws" not in verdict.cause
+    assert "--steps" in verdict.remedy
+
+
 def test_one_chain_never_converges():
     penalty, constraints = _independent_draws()
     verdict = convergence(_tree(penalty[:1], constraints[:1]))
