@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from bicrl.cli.files import check_output_file, environment_inputs
 from bicrl.cli.options import HelpFormatter, UsageError, integer_at_least, probability
 from bicrl.samplers.source_signatures import module_constant
@@ -84,22 +82,17 @@ def files(args):
 
 def _environment(args, tree):
     """The environment to plan in and its action names (or None): from ``--env``, else from the posterior."""
-    from bicrl.io import environment_of_posterior, grid_shape_of_posterior, read_environment
+    from bicrl.cli.report import check_environment_matches
+    from bicrl.io import environment_of_posterior, read_environment
     from bicrl.model.gridworld import ACTION_NAMES
 
-    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
-    grid_shape = grid_shape_of_posterior(tree)
     if args.env is None:
         environment = environment_of_posterior(tree, args.posterior)
         # A gridworld's 4 actions have names; a point mass (its states' x and y stored) or tabular MDP's do not.
         point_mass = "x" in tree["constant_data"].data_vars
     else:
         environment = read_environment(args.env)
-        if environment.mdp.n_states != n_states or (
-            environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
-        ):
-            shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
-            raise UsageError(f"{args.env}: does not match {args.posterior} (its posterior is over a {shape})")
+        check_environment_matches(environment, tree, args.env, args.posterior)
         point_mass = hasattr(environment, "positions")
     gridworld = environment.grid_shape is not None and not point_mass and environment.mdp.n_actions == len(ACTION_NAMES)
     return environment, ACTION_NAMES if gridworld else None

@@ -115,6 +115,26 @@ def _positions(tree):
     return None
 
 
+def check_environment_matches(environment, tree, env_label, posterior_label) -> None:
+    """Refuse an ``--env`` whose states (or grid shape) are not those of the posterior ``tree``.
+
+    Raises
+    ------
+    UsageError
+        ``"ENV.json: does not match POSTERIOR.nc (its posterior is over a R x C grid)"``.
+    """
+    from bicrl.cli.options import UsageError
+    from bicrl.io import grid_shape_of_posterior
+
+    grid_shape = grid_shape_of_posterior(tree)
+    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
+    if environment.mdp.n_states != n_states or (
+        environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
+    ):
+        shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
+        raise UsageError(f"{env_label}: does not match {posterior_label} (its posterior is over a {shape})")
+
+
 def format_metrics(tree, truth) -> str:
     """TPR, FPR, FNR and precision of the MAP and of the top-m states by posterior mean, against ``truth``."""
     from bicrl.analysis.summary import (

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bicrl.cli.options import HelpFormatter, UsageError
-from bicrl.cli.report import judge_convergence, report
+from bicrl.cli.options import HelpFormatter
+from bicrl.cli.report import check_environment_matches, judge_convergence, report
 
 __all__ = ["add_parser", "files", "run"]
 
@@ -36,14 +36,9 @@ def run(args) -> int:
     environment = read_environment(args.env) if args.env is not None else None
     tree = read_posterior(args.posterior)
     grid_shape = grid_shape_of_posterior(tree)
-    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
     truth = None
     if environment is not None:
-        if environment.mdp.n_states != n_states or (
-            environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
-        ):
-            shape = f"{grid_shape[0]} x {grid_shape[1]} grid" if grid_shape else f"{n_states} states"
-            raise UsageError(f"{args.env}: does not match {args.posterior} (its posterior is over a {shape})")
+        check_environment_matches(environment, tree, args.env, args.posterior)
         truth = environment.true_constraints
     elif "constant_data" in tree.children and "true_constraints" in tree["constant_data"].data_vars:
         # The environment stored with the posterior (checked on reading: 0/1 of the constraints' shape).
