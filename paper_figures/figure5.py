@@ -1,7 +1,8 @@
 """Paper Figure 5: continuous 2-D navigation, the point mass discretised on a 30 x 30 grid.
 
-Setting (paper Section 3.2, :func:`bicrl.model.pointmass` defaults): the unit square as
-30 x 30 grid points, 8 headings x speeds {0.02, 0.04, 0.08} (24 actions, deterministic),
+Setting (paper Section 3.2: :func:`bicrl.model.pointmass`'s grid and actions, with the
+paper's constraint disc and penalty passed explicitly, since the builder has no ground truth
+of its own): the unit square as 30 x 30 grid points, 8 headings x speeds {0.02, 0.04, 0.08} (24 actions, deterministic),
 start (0.5, 0), goal set S_g = points within 0.1 of (0.5, 1) (terminal, reward +2),
 living reward -1, true constraint set S_c = the disc of radius 0.15 around (0.5, 0.5)
 with reward -10, gamma 0.95. 100 Boltzmann demonstrations with beta 2; Grid Walk for
@@ -58,7 +59,9 @@ TRAJECTORIES_DRAWN = 25
 LONG_STEPS = 40_000
 LONG_CHAINS_PER_INIT = 2
 GOAL_CENTER, GOAL_RADIUS = (0.5, 1.0), 0.1
+# The paper's synthetic ground truth; only this script knows it (bicrl.model.pointmass has none by default).
 CONSTRAINT_CENTER, CONSTRAINT_RADIUS = (0.5, 0.5), 0.15
+TRUE_PENALTY = -10.0
 DEFAULT_OUT = Path(__file__).resolve().parent / "output"
 
 
@@ -260,6 +263,7 @@ def main(argv=None) -> dict:
         goal_radius=GOAL_RADIUS,
         constraint_center=CONSTRAINT_CENTER,
         constraint_radius=CONSTRAINT_RADIUS,
+        true_penalty=TRUE_PENALTY,
     )
     truth = np.asarray(environment.true_constraints, dtype=bool)
     started = time.perf_counter()
@@ -331,9 +335,9 @@ def main(argv=None) -> dict:
     lengths = np.bincount(np.asarray(demonstrations.trajectory))
     numbers = {
         "setting": {
-            "environment": "pointmass() defaults: 30 x 30, 8 headings x speeds (0.02, 0.04, 0.08), gamma 0.95",
+            "environment": "pointmass() grid and actions: 30 x 30, 8 headings x speeds (0.02, 0.04, 0.08), gamma 0.95",
             "goal": {"center": GOAL_CENTER, "radius": GOAL_RADIUS, "reward": 2.0},
-            "constraint": {"center": CONSTRAINT_CENTER, "radius": CONSTRAINT_RADIUS, "penalty": -10.0},
+            "constraint": {"center": CONSTRAINT_CENTER, "radius": CONSTRAINT_RADIUS, "penalty": TRUE_PENALTY},
             "states": environment.mdp.n_states,
             "actions": environment.mdp.n_actions,
             "trajectories": N_TRAJECTORIES,

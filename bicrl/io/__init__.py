@@ -19,7 +19,9 @@ ENV.json (:mod:`bicrl.io.environments`)
         (int), ``speeds`` (list of numbers), ``start``, ``goal_center``,
         ``constraint_center`` (``[x, y]``), ``goal_radius``, ``constraint_radius``,
         ``goal_reward``, ``living_reward``, ``gamma`` (numbers) and ``true_penalty``
-        (a number <= 0, or ``null`` for none; default -10).
+        (a number <= 0, or ``null``). No ground truth unless given: without both
+        ``constraint_center`` and ``constraint_radius`` there are no true constraints,
+        and without ``true_penalty`` no true penalty.
 
     Unknown or duplicate keys, missing keys, wrong types, NaN or inf, and out-of-range
     values raise ValueError naming the file and the key.

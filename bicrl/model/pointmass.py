@@ -26,9 +26,14 @@ Conventions (every point-mass function uses them):
   two actions with the same grid offset are interchangeable (equal Q-values).
 - **Goal** states ``S_g`` (grid points within ``goal_radius`` of ``goal_center``) are
   terminal and absorbing, reward ``goal_reward``; every other state has reward
-  ``living_reward``. The true constraint set ``S_c`` is the grid points within
-  ``constraint_radius`` of ``constraint_center``. "Within" is ``distance <= radius``
-  (up to 1e-9, so that points exactly on the circle count).
+  ``living_reward``. "Within" is ``distance <= radius`` (up to 1e-9, so that points
+  exactly on the circle count).
+- **No ground truth unless given.** The true constraint set ``S_c`` (the grid points
+  within ``constraint_radius`` of ``constraint_center``) and the true penalty exist only
+  when the caller gives them: recorded trajectories come without a known obstacle, and
+  metrics against an invented one would mislead. The paper's synthetic setting (the disc
+  of radius 0.15 around (0.5, 0.5), penalty -10) is passed explicitly by
+  ``paper_figures/figure5.py``.
 """
 
 from __future__ import annotations
@@ -66,8 +71,8 @@ class PointMassEnvironment(NamedTuple):
     start_states : ndarray, shape (1,), int
         The grid point nearest to ``start``.
     grid_shape : tuple of (N, N)
-    true_constraints : ndarray, shape (S,), bool
-        The constraint disc ``S_c``.
+    true_constraints : ndarray, shape (S,), bool, or None
+        The constraint disc ``S_c``; None when no disc was given (no ground truth).
     true_penalty : float or None
     positions : ndarray, shape (S, 2), float
         ``(x, y)`` of each state's grid point.
@@ -80,7 +85,7 @@ class PointMassEnvironment(NamedTuple):
     mdp: TabularMDP
     start_states: np.ndarray
     grid_shape: tuple[int, int]
-    true_constraints: np.ndarray
+    true_constraints: np.ndarray | None
     true_penalty: float | None
     positions: np.ndarray
     action_heading: np.ndarray
@@ -151,9 +156,9 @@ def pointmass(
     goal_radius: float = 0.1,
     goal_reward: float = 2.0,
     living_reward: float = -1.0,
-    constraint_center=(0.5, 0.5),
-    constraint_radius: float = 0.15,
-    true_penalty: float | None = -10.0,
+    constraint_center=None,
+    constraint_radius: float | None = None,
+    true_penalty: float | None = None,
     gamma: float = 0.95,
 ) -> PointMassEnvironment:
     """Build the discretised point-mass navigation environment (paper Section 3.2).
@@ -174,12 +179,13 @@ def pointmass(
         Radius ``> 0`` of the goal disc; it must contain at least one grid point.
     goal_reward, living_reward : float
         Nominal rewards of goal states and of every other state.
-    constraint_center : (x, y)
-        Centre of the true constraint disc.
-    constraint_radius : float
+    constraint_center : (x, y), optional
+        Centre of the true constraint disc; given together with ``constraint_radius`` or
+        not at all (then ``true_constraints`` is None: no ground truth).
+    constraint_radius : float, optional
         Radius ``>= 0`` of the true constraint disc (it may contain no grid point).
     true_penalty : float or None
-        The true penalty ``r_p <= 0`` (for simulation), or None.
+        The true penalty ``r_p <= 0`` (for simulation), or None (the default: unknown).
     gamma : float
         Discount in (0, 1).
 
@@ -191,7 +197,8 @@ def pointmass(
     ------
     ValueError
         Naming the argument, on a bad size, speed, heading count, point, radius, reward,
-        penalty or discount; on an empty goal set; or if the start state is a goal.
+        penalty or discount; on an empty goal set; if the start state is a goal; or if
+        only one of ``constraint_center`` and ``constraint_radius`` is given.
     """
     n_grid = _validate_n_grid(n_grid)
     speed_values = _finite_array(speeds, "speeds")
@@ -207,13 +214,21 @@ def pointmass(
     if np.any((start_xy < 0) | (start_xy > 1)):
         raise ValueError(f"start must lie in the unit square [0, 1]^2, got {start_xy.tolist()}")
     goal_xy = _point(goal_center, "goal_center")
-    constraint_xy = _point(constraint_center, "constraint_center")
     goal_radius = _finite_float(goal_radius, "goal_radius")
     if goal_radius <= 0:
         raise ValueError(f"goal_radius must be positive, got {goal_radius}")
-    constraint_radius = _finite_float(constraint_radius, "constraint_radius")
-    if constraint_radius < 0:
-        raise ValueError(f"constraint_radius must be >= 0, got {constraint_radius}")
+    if (constraint_center is None) != (constraint_radius is None):
+        given, missing = (
+            ("constraint_center", "constraint_radius")
+            if constraint_radius is None
+            else ("constraint_radius", "constraint_center")
+        )
+        raise ValueError(f"{given} needs {missing} too: the true constraint disc takes both (or neither, for none)")
+    if constraint_center is not None:
+        constraint_xy = _point(constraint_center, "constraint_center")
+        constraint_radius = _finite_float(constraint_radius, "constraint_radius")
+        if constraint_radius < 0:
+            raise ValueError(f"constraint_radius must be >= 0, got {constraint_radius}")
     goal_reward = _finite_float(goal_reward, "goal_reward")
     living_reward = _finite_float(living_reward, "living_reward")
     if isinstance(gamma, (int, float, np.number)) and 0.0 < gamma < 1.0:  # else mdp_from_successors says what is wrong
@@ -249,7 +264,7 @@ def pointmass(
         mdp=mdp,
         start_states=np.array([start_state]),
         grid_shape=(n_grid, n_grid),
-        true_constraints=_within(positions, constraint_xy, constraint_radius),
+        true_constraints=None if constraint_center is None else _within(positions, constraint_xy, constraint_radius),
         true_penalty=true_penalty,
         positions=positions,
         action_heading=action_heading,

@@ -120,7 +120,7 @@ def test_trajectories_are_drawn_one_line_each_and_none_draws_no_demonstrations()
 
 
 def test_a_point_mass_is_drawn_on_x_and_y_with_its_trajectories():
-    environment = pointmass(n_grid=6, speeds=(0.2, 0.4))
+    environment = pointmass(n_grid=6, speeds=(0.2, 0.4), constraint_center=(0.5, 0.5), constraint_radius=0.15)
     # Up the middle column (x = 0.4) from the start (0.4, 0) to the goal.
     pairs = {"state": [32, 26, 20, 14, 8], "action": [4, 4, 4, 4, 4], "trajectory": [0] * 5}
     tree = _tree(environment, _demonstrations(pairs))

@@ -50,7 +50,7 @@ def test_only_grids_wider_than_20_columns_or_above_400_states_are_compact():
 
 
 def test_summarize_prints_a_large_point_mass_posterior_compactly(capsys, tmp_path):
-    environment = pointmass(n_grid=22, speeds=(0.05, 0.1))
+    environment = pointmass(n_grid=22, speeds=(0.05, 0.1), constraint_center=(0.5, 0.5), constraint_radius=0.15)
     n_states = environment.mdp.n_states
     rng = np.random.default_rng(0)
     probability = np.where(environment.true_constraints, 0.9, 0.01)

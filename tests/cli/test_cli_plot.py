@@ -67,6 +67,7 @@ def test_plot_writes_the_figures_of_a_point_mass_posterior_on_x_and_y(point_mass
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("x", "y")
     legend = [text.get_text() for text in figure.legends[0].get_texts()]
     assert "demonstrations (19 trajectories)" in legend
+    assert "true constraint" not in legend  # no obstacle was given (issue 20)
 
 
 def test_the_default_folder_is_beside_the_posterior(grid_posterior, capsys, tmp_path):

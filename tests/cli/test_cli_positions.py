@@ -66,11 +66,25 @@ def test_human_positions_give_a_posterior_with_positions(human_run):
     assert (tree.attrs["grid_rows"], tree.attrs["grid_cols"]) == (12, 12)
 
 
-def test_summarize_reads_a_point_mass_posterior(human_run, capsys):
-    status, out, err = run(capsys, "summarize", human_run["out"], "--env", human_run["env"])
+def test_summarize_reads_a_point_mass_posterior_and_claims_no_truth(human_run, capsys):
+    # Nobody said where the obstacle is: no true constraints are stored, and no metrics printed (issue 20).
+    tree = read_posterior(human_run["out"])
+    assert "true_constraints" not in tree["constant_data"].data_vars
+    assert "true_penalty" not in tree["constant_data"].data_vars
+    for extra in ([], ["--env", human_run["env"]]):
+        status, out, err = run(capsys, "summarize", human_run["out"], *extra)
+        assert status == 0, err
+        assert "penalty" in out and "(12 x 12):" in out
+        assert "Metrics against" not in out and "true constraint" not in out
+
+
+def test_metrics_are_printed_against_a_disc_the_user_gave(human_run, capsys, tmp_path):
+    given = {**POINTMASS_SPEC, "constraint_center": [0.5, 0.5], "constraint_radius": 0.1}
+    env = write_json(tmp_path / "with_obstacle.json", given)
+    status, out, err = run(capsys, "summarize", human_run["out"], "--env", env)
     assert status == 0, err
-    assert "penalty" in out and "(12 x 12):" in out
-    assert "Metrics against 12 true constraints" in out  # the default disc, r 0.15 around (0.5, 0.5)
+    n_inside = int(read_environment(env).true_constraints.sum())
+    assert n_inside > 0 and f"Metrics against {n_inside} true constraints" in out
 
 
 class StopBeforeSamplingError(Exception):

@@ -22,8 +22,21 @@ from bicrl.model import gridworld
 from bicrl.model.pointmass import PointMassEnvironment, pointmass
 
 # A small point mass whose goal disc holds grid points (spacing 0.25).
-SMALL = {"type": "pointmass", "n_grid": 5, "speeds": [0.25, 0.5], "goal_radius": 0.3, "constraint_radius": 0.3}
-SMALL_KWARGS = {"n_grid": 5, "speeds": (0.25, 0.5), "goal_radius": 0.3, "constraint_radius": 0.3}
+SMALL = {
+    "type": "pointmass",
+    "n_grid": 5,
+    "speeds": [0.25, 0.5],
+    "goal_radius": 0.3,
+    "constraint_center": [0.5, 0.5],
+    "constraint_radius": 0.3,
+}
+SMALL_KWARGS = {
+    "n_grid": 5,
+    "speeds": (0.25, 0.5),
+    "goal_radius": 0.3,
+    "constraint_center": (0.5, 0.5),
+    "constraint_radius": 0.3,
+}
 
 
 def write_json(path, spec):
@@ -84,7 +97,9 @@ def test_type_alone_gives_the_defaults(tmp_path):
     assert_same_environment(environment, pointmass())
     assert environment.grid_shape == (30, 30)
     assert environment.mdp.n_actions == 24
-    assert environment.true_penalty == -10.0
+    # Nobody said where an obstacle is: no true constraints, no true penalty (issue 20).
+    assert environment.true_constraints is None
+    assert environment.true_penalty is None
 
 
 def test_every_key_reaches_the_builder(tmp_path):
@@ -122,10 +137,11 @@ def test_every_key_reaches_the_builder(tmp_path):
     assert_same_environment(read_environment(path), expected)
 
 
-def test_null_true_penalty_means_none():
+def test_null_or_absent_true_penalty_means_none():
     environment = environment_from_spec({**SMALL, "true_penalty": None})
     assert environment.true_penalty is None
-    assert environment_from_spec(SMALL).true_penalty == -10.0
+    assert environment_from_spec(SMALL).true_penalty is None  # no ground truth unless given (issue 20)
+    assert environment_from_spec({**SMALL, "true_penalty": -10.0}).true_penalty == -10.0
 
 
 NAN = float("nan")
@@ -170,6 +186,16 @@ def test_bad_pointmass_raises_naming_file_and_key(tmp_path, change, key, fragmen
     message = str(info.value)
     assert message.startswith(f"{path}: {key}: "), message
     assert fragment in message
+
+
+@pytest.mark.parametrize(
+    ("given", "missing"), [("constraint_center", "constraint_radius"), ("constraint_radius", "constraint_center")]
+)
+def test_a_constraint_disc_needs_both_its_centre_and_its_radius(tmp_path, given, missing):
+    spec = {key: value for key, value in SMALL.items() if key != missing}
+    path = write_json(tmp_path / "env.json", spec)
+    with pytest.raises(ValueError, match=f"^{path}: {given}: needs {missing} too"):
+        read_environment(path)
 
 
 def test_write_environment_spec_refuses_a_bad_pointmass_before_writing(tmp_path):

@@ -36,7 +36,6 @@ def test_sizes_and_fields(default_env):
     assert np.all(np.asarray(env.mdp.prob) == 1.0)
     assert env.grid_shape == (30, 30)
     assert env.positions.shape == (900, 2)
-    assert env.true_penalty == -10.0
     assert float(env.mdp.gamma) == pytest.approx(0.95)
     plain = env.environment
     assert isinstance(plain, Environment)
@@ -126,10 +125,14 @@ def test_start_goal_and_constraint_sets(default_env):
     next_state = successors(env)
     goals = np.flatnonzero(terminal)
     np.testing.assert_array_equal(next_state[goals], np.broadcast_to(goals[:, None], (goals.size, 24)))
+    # No ground truth unless given (issue 20): the defaults name no obstacle and no penalty.
+    assert env.true_constraints is None and env.true_penalty is None
+    disc = pointmass(constraint_center=(0.5, 0.5), constraint_radius=0.15, true_penalty=-10.0)
     in_disc = np.linalg.norm(positions - (0.5, 0.5), axis=1) <= 0.15
-    np.testing.assert_array_equal(env.true_constraints, in_disc)
-    assert env.true_constraints[nearest_grid_states((0.5, 0.5), 30)]
-    assert not env.true_constraints[nearest_grid_states((0.5, 0.3), 30)]
+    np.testing.assert_array_equal(disc.true_constraints, in_disc)
+    assert disc.true_constraints[nearest_grid_states((0.5, 0.5), 30)]
+    assert not disc.true_constraints[nearest_grid_states((0.5, 0.3), 30)]
+    assert disc.true_penalty == -10.0
 
 
 def test_points_on_the_circle_count_as_inside():
@@ -180,8 +183,10 @@ def test_planning_from_the_start_reaches_the_goal(human_env):
         ({"goal_reward": float("inf")}, "goal_reward"),
         ({"goal_reward": 4.3e36}, "^goal_reward too large for float32"),  # finite, but V overflows float32
         ({"living_reward": "cheap"}, "living_reward"),
-        ({"constraint_center": (1, 2, 3)}, "constraint_center"),
-        ({"constraint_radius": -0.1}, "constraint_radius"),
+        ({"constraint_center": (1, 2, 3), "constraint_radius": 0.1}, "constraint_center"),
+        ({"constraint_center": (0.5, 0.5), "constraint_radius": -0.1}, "constraint_radius"),
+        ({"constraint_center": (0.5, 0.5)}, "^constraint_center needs constraint_radius too"),
+        ({"constraint_radius": 0.1}, "^constraint_radius needs constraint_center too"),
         ({"true_penalty": 3.0}, "true_penalty"),
         ({"gamma": 1.0}, "gamma"),
         ({"start": (0.5, 1.0)}, "start.*goal"),
