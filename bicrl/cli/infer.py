@@ -63,7 +63,9 @@ def add_parser(commands) -> None:
         "one trajectory a file, rows x,y in [0, 1]^2, optional header x,y. Each position maps to its nearest grid "
         "state; each step to the action whose successor lies nearest the next position, among the actions that "
         "leave the cell (a step longer than the fastest action gives that one best action; a step within one "
-        "cell gives no pair); a trajectory ends at its first goal state",
+        "cell gives no pair); a trajectory ends at its first goal state. The grid (n_grid) and the speeds that "
+        "ENV.json does not set are chosen from the recorded step lengths (spacing ~ the median step, speeds its "
+        "multiples up to the 95th percentile; the choice is printed and kept in the posterior's attributes)",
     )
     infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
     infer.add_argument(
@@ -247,9 +249,19 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
     )
 
 
-def _read_positions(patterns: list[str], environment, env_path):
-    """Demonstrations from ``--positions`` files (rule in :mod:`bicrl.model.positions`)."""
-    from bicrl.io import position_file_paths, read_position_files
+# The point-mass keys that --positions chooses from the data where ENV.json leaves them out.
+_DISCRETISATION_KEYS = ("n_grid", "speeds")
+
+
+def _read_positions(patterns: list[str], environment, spec: dict, env_path):
+    """``(environment, demonstrations, discretisation line or None)`` from ``--positions`` files.
+
+    The pairs follow :mod:`bicrl.model.positions`; the grid and speeds that ENV.json does not
+    set are chosen from the data (:mod:`bicrl.model.discretisation`), and the environment is
+    rebuilt with them (the keys ENV.json sets win).
+    """
+    from bicrl.io import environment_from_spec, position_file_paths, read_position_files
+    from bicrl.model.discretisation import discretisation_from_positions
     from bicrl.model.pointmass import PointMassEnvironment
     from bicrl.model.positions import positions_to_demonstrations
 
@@ -260,8 +272,24 @@ def _read_positions(patterns: list[str], environment, env_path):
     except ValueError as error:
         raise UsageError(f"--positions: {error}") from error
     trajectories = read_position_files(paths)  # errors name the file and the line
+    given = tuple(key for key in _DISCRETISATION_KEYS if key in spec)
+    line = None
+    if len(given) < len(_DISCRETISATION_KEYS):
+        try:
+            chosen = discretisation_from_positions(trajectories, n_grid=spec.get("n_grid"))
+        except ValueError as error:
+            raise UsageError(f"--positions: {error}") from error
+        line = chosen.describe(given)
+        try:
+            environment = environment_from_spec(
+                {**spec, **{key: value for key, value in chosen.pointmass_arguments().items() if key not in given}},
+                source=str(env_path),
+                folder=Path(env_path).parent,
+            )
+        except ValueError as error:  # e.g. a goal_radius of ENV.json that holds no point of the chosen grid
+            raise UsageError(f"{error} ({line}; set n_grid and speeds in {env_path})") from error
     try:
-        return positions_to_demonstrations(trajectories, environment)
+        return environment, positions_to_demonstrations(trajectories, environment), line
     except ValueError as error:
         raise UsageError(f"--positions: {error}") from error
 
@@ -319,11 +347,16 @@ def run(args) -> int:
 
 
 def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) -> int:
-    from bicrl.io import read_demonstrations, read_environment, write_posterior
+    from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
 
-    environment = read_environment(args.env)
+    # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
+    spec = load_environment_spec(args.env)
+    environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
+    discretisation = None
     if args.positions is not None:
-        demonstrations = _read_positions(args.positions, environment, args.env)
+        environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
+        if discretisation is not None:
+            print(discretisation)
     else:
         demonstrations = read_demonstrations(args.demos, environment)
     # Every kept draw holds S constraint bits and a few float32 scalars; the posterior file is built from copies.
@@ -368,6 +401,8 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
+    if discretisation is not None:
+        extra["discretisation"] = discretisation
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
     tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations)

@@ -215,3 +215,72 @@ def test_help_documents_the_positions_rule(capsys):
     assert "--positions" in text and "--demos" in text
     for fragment in ("pointmass", "nearest grid state", "successor lies nearest the next position", "fastest action"):
         assert fragment in text, fragment
+
+
+# --------------------------------------------------------------------------- the discretisation chosen from the data
+
+
+@pytest.fixture
+def recorded_problems(monkeypatch):
+    """Replace the sampler by one that records the problem it gets and stops the command."""
+    calls = []
+
+    def record(name, problem, run_settings, **settings):
+        calls.append(problem)
+        raise StopBeforeSamplingError
+
+    monkeypatch.setattr(registry, "run_sampler", record)
+    return calls
+
+
+def _infer_until_sampling(capsys, tmp_path, spec):
+    env = write_json(tmp_path / "pointmass.json", spec)
+    argv = ["infer", *PAPER_RUN, "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc"]
+    with pytest.raises(StopBeforeSamplingError):
+        cli.main([str(arg) for arg in argv])
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("spec", "n_grid", "n_actions", "chosen"),
+    [
+        ({"type": "pointmass"}, 12, 16, "12 x 12 grid (spacing 0.0909"),  # speeds 1/11, 2/11 from the data
+        ({"type": "pointmass", "n_grid": 15}, 15, 8 * 2, "15 x 15 grid from the environment; speeds 0.0714, 0.143"),
+        ({"type": "pointmass", "speeds": [0.1]}, 12, 8, "speeds from the environment"),
+        (POINTMASS_SPEC, 12, 32, None),  # both set: nothing is chosen, nothing printed
+    ],
+)
+def test_positions_choose_what_env_json_leaves_out(
+    capsys, tmp_path, recorded_problems, spec, n_grid, n_actions, chosen
+):
+    out = _infer_until_sampling(capsys, tmp_path, spec)
+    (problem,) = recorded_problems
+    assert (problem.mdp.n_states, problem.mdp.n_actions) == (n_grid * n_grid, n_actions)
+    if chosen is None:
+        assert "Discretisation" not in out
+    else:
+        (line,) = [line for line in out.splitlines() if line.startswith("Discretisation from 261 recorded steps")]
+        assert chosen in line
+
+
+def test_the_chosen_discretisation_is_recorded_in_the_posterior(capsys, tmp_path):
+    env = write_json(tmp_path / "pointmass.json", {"type": "pointmass"})
+    out = tmp_path / "posterior.nc"
+    argv = ["infer", *PAPER_RUN, "--env", env, "--positions", HUMAN_GLOB, "--out", out, "--steps", 5]
+    status, text, err = run(capsys, *argv)
+    assert status == 0, err
+    tree = read_posterior(out)
+    (line,) = [line for line in text.splitlines() if line.startswith("Discretisation")]
+    assert tree.attrs["discretisation"] == line
+    assert tree["posterior"]["constraints"].shape[2:] == (12, 12)
+    # Not a ground truth: the chosen grid has no obstacle in it.
+    assert "true_constraints" not in tree["constant_data"].data_vars
+
+
+def test_a_goal_the_chosen_grid_cannot_hold_fails_in_one_line_naming_the_choice(capsys, tmp_path, no_sampling):
+    # A goal disc of radius 0.02 holds a point of the 30 x 30 default (x 14/29 is 0.017 from 0.5), none of 12 x 12.
+    env = write_json(tmp_path / "pointmass.json", {"type": "pointmass", "goal_radius": 0.02})
+    argv = ["infer", *PAPER_RUN, "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc"]
+    status, _, err = run(capsys, *argv)
+    assert_one_line_error(status, err, f"{env}: goal_radius: ")
+    assert "Discretisation from 261 recorded steps: 12 x 12 grid" in err and "set n_grid and speeds in" in err
