@@ -17,6 +17,7 @@ from bicrl import __version__
 from bicrl.cli.files import check_memory, check_output_file, environment_inputs
 from bicrl.cli.options import (
     DEFAULT_CHAINS,
+    DEFAULT_CONSTRAINT_PRIOR,
     DEFAULT_SAMPLER,
     INIT_STRATEGIES,
     HelpFormatter,
@@ -251,6 +252,14 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
 
 # The point-mass keys that --positions chooses from the data where ENV.json leaves them out.
 _DISCRETISATION_KEYS = ("n_grid", "speeds")
+# Why: measured on the shipped human data (issue 20; README, "Your own trajectories"), beta 1 with the
+# default prior leaves the chains in dense layouts (the obstacle barely above the walked cells), while
+# the authors' beta 10 with Bernoulli(0.05) separates them. Said, and recorded, until a default fits both.
+POSITIONS_PRIOR_NOTE = (
+    "recorded positions with the default --beta 1 and --constraint-prior {prior}: measured on the shipped human "
+    "data, these leave the chains in dense layouts (README, 'Your own trajectories'); "
+    "consider --beta 10 --constraint-prior 'Bernoulli(0.05)'"
+)
 
 
 def _read_positions(patterns: list[str], environment, spec: dict, env_path):
@@ -352,11 +361,14 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
     spec = load_environment_spec(args.env)
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
-    discretisation = None
+    discretisation = prior_note = None
     if args.positions is not None:
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
         if discretisation is not None:
             print(discretisation)
+        if args.beta == 1.0 and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
+            prior_note = POSITIONS_PRIOR_NOTE.format(prior=DEFAULT_CONSTRAINT_PRIOR)
+            print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
         demonstrations = read_demonstrations(args.demos, environment)
     # Every kept draw holds S constraint bits and a few float32 scalars; the posterior file is built from copies.
@@ -403,6 +415,8 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
     if discretisation is not None:
         extra["discretisation"] = discretisation
+    if prior_note is not None:
+        extra["prior_note"] = prior_note
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
     tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations)

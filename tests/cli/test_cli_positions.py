@@ -284,3 +284,14 @@ def test_a_goal_the_chosen_grid_cannot_hold_fails_in_one_line_naming_the_choice(
     status, _, err = run(capsys, *argv)
     assert_one_line_error(status, err, f"{env}: goal_radius: ")
     assert "Discretisation from 261 recorded steps: 12 x 12 grid" in err and "set n_grid and speeds in" in err
+
+
+def test_the_defaults_on_positions_come_with_a_note_on_the_prior(capsys, tmp_path, recorded_problems):
+    env = write_json(tmp_path / "pointmass.json", {"type": "pointmass"})
+    for options, noted in (([], True), (["--beta", "10"], False), (["--constraint-prior", "Bernoulli(0.05)"], False)):
+        argv = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc", *options]
+        with pytest.raises(StopBeforeSamplingError):
+            cli.main([str(arg) for arg in argv])
+        err = capsys.readouterr().err
+        assert ("bicrl: note: recorded positions with the default --beta 1" in err) == noted, err
+        assert ("--beta 10 --constraint-prior 'Bernoulli(0.05)'" in err) == noted
