@@ -10,12 +10,14 @@ Every run below is the command a new user types, ``bicrl infer --env ENV.json --
   region (grid points within 0.1 of (0.5, 0.5); the obstacle is never given to the
   inference) against the mean on the walked cells (the states of the pairs), their
   difference (issue 20 asks >= 0.3), and the convergence verdict.
-- ``synthetic``: a known obstacle (the disc of radius 0.15 around (0.5, 0.5), penalty -10),
+- ``synthetic``: a known obstacle (the disc of radius ``--radius``, default 0.15, around
+  (0.5, 0.5), penalty -10),
   Boltzmann trajectories (beta ``--expert-beta``) simulated on a fine 41 x 41 point mass
   (speeds 0.025 and 0.05, so the paths are nearly continuous), recorded as the grid points'
   positions plus Gaussian noise (sd 0.005), every ``r``-th position for each rate ``r`` of
   ``--rates``. Printed per rate: the discretisation, top-k TPR with k the number of the
-  chosen grid's states inside the disc (issue 20 asks >= 0.8), and the verdict.
+  chosen grid's states inside the disc (issue 20 asks >= 0.8), the same among the states
+  inside that no pair enters (a coarse cell can straddle the disc's edge), and the verdict.
 
     .venv/bin/python benchmarks/positions_discretisation.py human
     .venv/bin/python benchmarks/positions_discretisation.py synthetic [--rates 2 4] [--seed 0]
@@ -58,6 +60,7 @@ def parse_arguments(argv=None):
     parser.add_argument("--rates", type=int, nargs="+", default=[2, 4], help="keep every r-th simulated position")
     parser.add_argument("--trajectories", type=int, default=20, help="synthetic trajectories")
     parser.add_argument("--expert-beta", type=float, default=2.0, help="rationality of the simulated expert")
+    parser.add_argument("--radius", type=float, default=SYNTHETIC_RADIUS, help="radius of the synthetic obstacle")
     parser.add_argument("--option", action="append", default=[], help="an extra bicrl infer argument (repeatable)")
     parser.add_argument("--out", type=Path, default=None, help="folder for the posteriors (default: temporary)")
     return parser.parse_args(argv)
@@ -121,7 +124,7 @@ def simulated_positions(options) -> list[np.ndarray]:
         n_grid=FINE_GRID,
         speeds=FINE_SPEEDS,
         constraint_center=tuple(OBSTACLE_CENTER),
-        constraint_radius=SYNTHETIC_RADIUS,
+        constraint_radius=options.radius,
         true_penalty=SYNTHETIC_PENALTY,
     )
     key_demos, key_noise = jax.random.split(jax.random.key(options.seed))
@@ -159,14 +162,23 @@ def synthetic(options, folder: Path) -> dict:
             {"type": "pointmass"}, str(data / "*.csv"), folder / f"rate{rate}.nc", options.seed, options.option
         )
         mean = np.asarray(posterior_mean_constraints(tree))
-        inside = np.linalg.norm(state_positions(tree) - OBSTACLE_CENTER, axis=-1) <= SYNTHETIC_RADIUS + _WITHIN
+        inside = np.linalg.norm(state_positions(tree) - OBSTACLE_CENTER, axis=-1) <= options.radius + _WITHIN
         k = int(inside.sum())
         top = np.argsort(-mean, kind="stable")[:k]
+        # A coarse cell whose grid point lies inside the disc can hold positions outside it: the data then
+        # walk through it. The states inside that no pair enters are what the data can show to be avoided.
+        walked = np.asarray(tree["observed_data"]["visits"].values).reshape(-1) > 0
+        unwalked_inside = inside & ~walked
+        top_unwalked = np.argsort(-mean, kind="stable")[: int(unwalked_inside.sum())]
         results["rates"][rate] = {
             "discretisation": tree.attrs["discretisation"],
             "seconds": round(seconds, 1),
             "k_states_inside": k,
             "top_k_tpr": round(float(inside[top].mean()), 3),
+            "inside_states_walked": int((inside & walked).sum()),
+            "top_k_tpr_of_the_unwalked_inside": round(float(unwalked_inside[top_unwalked].mean()), 3)
+            if unwalked_inside.any()
+            else None,
             "mean_p_inside": round(float(mean[inside].mean()), 3),
             "mean_p_outside": round(float(mean[~inside].mean()), 3),
             "verdict": verdict(tree),
