@@ -34,14 +34,14 @@ def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dic
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from workloads import PAPER_BETA, PAPER_STEPS, interleaved_median_seconds, paper_workload
 
-    from bicrl.model import make_problem
+    from bicrl.model import make_problem, paper_constraint_prior
     from bicrl.samplers import GridWalk
     from bicrl.samplers.run import run_kernel
     from bicrl.samplers.run_settings import make_run_settings
 
     environment, demonstrations = paper_workload()
     args = (environment.mdp, demonstrations)
-    problem = make_problem(*args)
+    problem = make_problem(*args, constraint_prior=paper_constraint_prior())
     runs = {}
     for chains in (1, *chain_counts):
         method = "vectorized" if chains == 1 else chain_method

@@ -43,7 +43,13 @@ import numpyro.distributions as dist
 
 from bicrl.compare import KernelComparison, markdown_table, measure_kernel
 from bicrl.io import atomic_write
-from bicrl.model import gridworld, make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import (
+    gridworld,
+    make_problem,
+    paper_constraint_prior,
+    paper_gridworld,
+    simulate_boltzmann_demonstrations,
+)
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, run_sampler
 from bicrl.samplers.run_settings import make_run_settings
@@ -148,7 +154,7 @@ def ridge_escape(environment, demonstrations, name, budget, margin, seed, per_it
     warmup = iterations // 4 if spec.hmc else 0
     mcmc = run_sampler(
         name,
-        make_problem(environment.mdp, demonstrations),
+        make_problem(environment.mdp, demonstrations, constraint_prior=paper_constraint_prior()),
         make_run_settings(num_samples=iterations - warmup, num_warmup=warmup, num_chains=4, seed=seed),
         init="prior",
         **(settings or {}),
@@ -237,7 +243,7 @@ def main():
     paper = paper_gridworld()
     paper_demos = _simulate(paper, paper.true_constraints, paper.true_penalty, 40, options.seed)
     paper_rows = _measure_all(
-        make_problem(paper.mdp, paper_demos),
+        make_problem(paper.mdp, paper_demos, constraint_prior=paper_constraint_prior()),
         paper,
         PAPER_DRAWS,
         quick,
@@ -254,8 +260,12 @@ def main():
     )
     small_demos = _simulate(small, small.true_constraints, small.true_penalty, 8, options.seed)
     penalty_prior = dist.Uniform(-20.0, 0.0)
-    exact = exact_posterior(small.mdp, small_demos, penalty_prior=penalty_prior)
-    small_problem = make_problem(small.mdp, small_demos, penalty_prior=penalty_prior)
+    exact = exact_posterior(
+        small.mdp, small_demos, penalty_prior=penalty_prior, constraint_prior=paper_constraint_prior()
+    )
+    small_problem = make_problem(
+        small.mdp, small_demos, penalty_prior=penalty_prior, constraint_prior=paper_constraint_prior()
+    )
     small_rows = _measure_all(small_problem, small, SMALL_DRAWS, quick, options.seed + 1, log, exact=exact)
 
     log(f"ridge: {n_layouts} random layouts, budget {budget:.0f} evaluations per chain")

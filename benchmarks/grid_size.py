@@ -29,13 +29,13 @@ def measure(rows: int, cols: int, steps: int) -> dict:
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from workloads import PAPER_BETA, scaled_workload
 
-    from bicrl.model import make_problem
+    from bicrl.model import make_problem, paper_constraint_prior
     from bicrl.samplers.run import run_grid_walk
     from bicrl.samplers.run_settings import make_run_settings
 
     environment, demonstrations = scaled_workload(rows, cols)
     started = time.perf_counter()
-    problem = make_problem(environment.mdp, demonstrations, beta=PAPER_BETA)
+    problem = make_problem(environment.mdp, demonstrations, beta=PAPER_BETA, constraint_prior=paper_constraint_prior())
     mcmc = run_grid_walk(problem, make_run_settings(num_samples=steps, seed=1))
     jax.block_until_ready(mcmc.get_samples())
     first = time.perf_counter() - started

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import MCMC
 
-from bicrl.model import constrained_rewards, dense_transitions, make_problem
+from bicrl.model import constrained_rewards, dense_transitions, make_problem, paper_constraint_prior
 from bicrl.model.planning import value_iteration
 from bicrl.samplers import GridWalk
 from bicrl.samplers.run import run_grid_walk
@@ -109,7 +109,10 @@ def main():
     steps = PAPER_STEPS
 
     started = time.perf_counter()
-    mcmc = run_grid_walk(make_problem(mdp, demonstrations), make_run_settings(num_samples=steps, seed=1))
+    mcmc = run_grid_walk(
+        make_problem(mdp, demonstrations, constraint_prior=paper_constraint_prior()),
+        make_run_settings(num_samples=steps, seed=1),
+    )
     jax.block_until_ready(mcmc.get_samples())
     first_run = time.perf_counter() - started
 

@@ -40,7 +40,7 @@ from bicrl.analysis.summary import (
 )
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
 
@@ -67,7 +67,7 @@ def sample(options, environment, demonstrations):
     """The paper's Grid-Walk chain, or with ``--default`` the library's default inference."""
     if not options.default:
         return run_grid_walk(
-            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
             make_run_settings(num_samples=STEPS, seed=options.seed),
             flip_ratio=FLIP_RATIO,
             step_size=STEP_SIZE,

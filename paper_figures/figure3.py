@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from bicrl.active import active_learning, boltzmann_expert
 from bicrl.analysis.plots import plot_constraint_map
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run_settings import make_run_settings
 
 N_TRAJECTORIES = 4
@@ -67,7 +67,7 @@ def main(argv=None) -> dict:
     expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, BETA)
     started = time.perf_counter()
     result = active_learning(
-        make_problem(environment.mdp, demonstrations, beta=BETA),
+        make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
         expert,
         make_run_settings(num_samples=STEPS, seed=int(jax.random.randint(key_active, (), 0, 2**31 - 1))),
         n_queries=N_QUERIES,

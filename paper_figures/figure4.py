@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 
 from bicrl.active import active_learning_batch, boltzmann_expert
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run_settings import make_run_settings
 
 N_EXPERIMENTS = 10
@@ -79,7 +79,10 @@ def main(argv=None) -> dict:
     ]
     seeds = np.asarray(jax.random.randint(key_seeds, (N_EXPERIMENTS,), 0, 2**31 - 1)).tolist()
     expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, BETA)
-    problems = [make_problem(environment.mdp, data, beta=BETA) for data in demonstrations]
+    problems = [
+        make_problem(environment.mdp, data, beta=BETA, constraint_prior=paper_constraint_prior())
+        for data in demonstrations
+    ]
     run_settings = [make_run_settings(num_samples=STEPS, seed=seed) for seed in seeds]
 
     results, seconds = {}, {}

@@ -43,7 +43,14 @@ from bicrl.analysis.summary import (
     top_m_constraints,
 )
 from bicrl.io import atomic_write
-from bicrl.model import bicrl_model, make_problem, model_keyword_arguments, pointmass, simulate_boltzmann_demonstrations
+from bicrl.model import (
+    bicrl_model,
+    make_problem,
+    model_keyword_arguments,
+    paper_constraint_prior,
+    pointmass,
+    simulate_boltzmann_demonstrations,
+)
 from bicrl.samplers import GridWalk
 from bicrl.samplers.run import run_grid_walk, run_kernel
 from bicrl.samplers.run_settings import make_run_settings
@@ -198,7 +205,7 @@ def long_chains(environment, demonstrations, seed, never_reached_goals) -> dict:
         started = time.perf_counter()
         mcmc = run_kernel(
             kernel,
-            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
             make_run_settings(num_samples=LONG_STEPS, num_chains=LONG_CHAINS_PER_INIT, seed=seed + 1 + offset),
             chain_method="sequential",  # vmapped chains wait for the slowest solve; one after the other is faster
         )
@@ -229,7 +236,7 @@ def time_kernel(environment, demonstrations, seed) -> dict:
     """Compile, then run, ``STEPS`` Grid-Walk steps as one ``lax.scan`` (what MCMC runs, without its wrapper)."""
     kernel = GridWalk(bicrl_model, flip_ratio=FLIP_RATIO, step_size=STEP_SIZE)
     model_args = (environment.mdp, demonstrations)
-    model_kwargs = model_keyword_arguments(BETA)
+    model_kwargs = model_keyword_arguments(BETA, constraint_prior=paper_constraint_prior())
     state = kernel.init(jax.random.key(seed), 0, None, model_args, model_kwargs)
 
     def steps(state):
@@ -283,7 +290,7 @@ def main(argv=None) -> dict:
     for init in ("all_off", "prior"):
         started = time.perf_counter()
         mcmc = run_grid_walk(
-            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
             make_run_settings(num_samples=STEPS, seed=options.seed),
             flip_ratio=FLIP_RATIO,
             step_size=STEP_SIZE,

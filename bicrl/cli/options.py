@@ -43,11 +43,11 @@ __all__ = [
     "temperature_ladder",
 ]
 
-DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
-# Hierarchical: the share p of constrained states is learnt, with prior mean 0.1 (see the README's
-# "Defaults" section: under Bernoulli(0.5) or Beta(1, 1) chains freeze in modes with dozens of bits on).
-DEFAULT_CONSTRAINT_PRIOR = "Beta(1, 9)"
-PAPER_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+# The priors' defaults are the Python API's (bicrl.model.priors), read from its source: importing
+# it would import JAX.
+DEFAULT_PENALTY_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_PENALTY_PRIOR")
+DEFAULT_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_CONSTRAINT_PRIOR")
+PAPER_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "PAPER_CONSTRAINT_PRIOR")
 DEFAULT_SAMPLER = "gibbs"
 DEFAULT_CHAINS = 4
 # The paper's Grid Walk (Section 4.1): bit flips per penalty move and the penalty proposal's sd.

@@ -28,8 +28,12 @@ from bicrl.model.planning import (
 from bicrl.model.pointmass import PointMassEnvironment, pointmass
 from bicrl.model.positions import positions_to_demonstrations
 from bicrl.model.priors import (
+    DEFAULT_CONSTRAINT_PRIOR,
+    DEFAULT_PENALTY_PRIOR,
+    PAPER_CONSTRAINT_PRIOR,
     default_constraint_prior,
     default_penalty_prior,
+    paper_constraint_prior,
     parse_distribution,
     validate_constraint_prior,
     validate_penalty_prior,
@@ -40,6 +44,9 @@ __all__ = [
     "ACTION_NAMES",
     "CONSTRAINT_PROBABILITY_SITE",
     "CONSTRAINTS_SITE",
+    "DEFAULT_CONSTRAINT_PRIOR",
+    "DEFAULT_PENALTY_PRIOR",
+    "PAPER_CONSTRAINT_PRIOR",
     "PAPER_CONSTRAINT_CELLS",
     "PENALTY_SITE",
     "Demonstrations",
@@ -63,6 +70,7 @@ __all__ = [
     "mdp_from_dense",
     "mdp_from_successors",
     "model_keyword_arguments",
+    "paper_constraint_prior",
     "paper_gridworld",
     "pointmass",
     "positions_to_demonstrations",

@@ -110,7 +110,9 @@ def bicrl_model(
         Prior of ``penalty``; its support must lie in ``(-inf, 0]``. Default ``Uniform(-30, 0)``.
     constraint_prior : numpyro Distribution, optional
         ``Bernoulli(p)`` (p scalar or shape (S,)) for independent bits, or ``Beta(a, b)``
-        for a shared, latent ``constraint_probability``. Default ``Bernoulli(0.5)``.
+        for a shared, latent ``constraint_probability``. Default ``Beta(1, 9)``
+        (:func:`~bicrl.model.priors.default_constraint_prior`, the command line's too); the
+        paper's ``Bernoulli(0.5)`` is :func:`~bicrl.model.priors.paper_constraint_prior`.
     warm_start : Array, shape (S,), optional
         Initial value function for value iteration. It changes nothing but speed (up to
         the solver tolerance). When given, the solved value function is recorded as the

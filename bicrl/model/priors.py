@@ -16,22 +16,47 @@ import numpy as np
 import numpyro.distributions as dist
 
 __all__ = [
+    "DEFAULT_CONSTRAINT_PRIOR",
+    "DEFAULT_PENALTY_PRIOR",
+    "PAPER_CONSTRAINT_PRIOR",
     "default_penalty_prior",
     "default_constraint_prior",
+    "paper_constraint_prior",
     "parse_distribution",
     "validate_penalty_prior",
     "validate_constraint_prior",
 ]
 
 
+# The defaults of the Python API and of the command line, stated once (the command line reads
+# these strings from this file's source, so that --help imports no JAX).
+DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
+# Hierarchical: the share p of constrained states is learnt, with prior mean 0.1. Under the
+# paper's Bernoulli(0.5) (or Beta(1, 1)) chains freeze in modes with dozens of bits on, and
+# exact enumeration puts real mass on that ridge when data are few (see the README's
+# "Defaults" section and benchmarks/README.md, "The ridge").
+DEFAULT_CONSTRAINT_PRIOR = "Beta(1, 9)"
+# The paper's prior (Section 4.1), for reproductions.
+PAPER_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+
+
 def default_penalty_prior() -> dist.Distribution:
-    """The default penalty prior, ``Uniform(-30, 0)``."""
-    return dist.Uniform(-30.0, 0.0)
+    """The default penalty prior, :data:`DEFAULT_PENALTY_PRIOR` (``Uniform(-30, 0)``)."""
+    return parse_distribution(DEFAULT_PENALTY_PRIOR, "default penalty prior")
 
 
 def default_constraint_prior() -> dist.Distribution:
-    """The default constraint prior, ``Bernoulli(0.5)`` independently per state."""
-    return dist.Bernoulli(probs=0.5)
+    """The default constraint prior, :data:`DEFAULT_CONSTRAINT_PRIOR`: a ``Beta(1, 9)`` share of constrained states.
+
+    Each state is constrained with a shared probability ``p``, itself a latent site
+    (``constraint_probability``) with this Beta prior.
+    """
+    return parse_distribution(DEFAULT_CONSTRAINT_PRIOR, "default constraint prior")
+
+
+def paper_constraint_prior() -> dist.Distribution:
+    """The paper's constraint prior, :data:`PAPER_CONSTRAINT_PRIOR`: ``Bernoulli(0.5)`` independently per state."""
+    return parse_distribution(PAPER_CONSTRAINT_PRIOR, "paper constraint prior")
 
 
 def _literal_number(node, text: str, name: str):

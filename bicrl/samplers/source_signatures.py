@@ -14,18 +14,35 @@ from __future__ import annotations
 import ast
 import functools
 import importlib.util
+import pathlib
 
 __all__ = ["keyword_defaults", "module_constant"]
 
 
 @functools.cache
 def _module_tree(module: str) -> ast.Module:
-    # find_spec imports the parent packages only (bicrl.samplers imports its kernels lazily).
-    spec = importlib.util.find_spec(module)
-    source = None if spec is None or spec.loader is None else spec.loader.get_source(module)
-    if source is None:
+    # The file is found from the top-level package alone: find_spec of "bicrl.model.priors"
+    # would import its parent package, and bicrl.model imports JAX.
+    top, *inner = module.split(".")
+    spec = importlib.util.find_spec(top)
+    if spec is not None and not inner and spec.submodule_search_locations is None:  # a top-level module
+        source = None if spec.loader is None else spec.loader.get_source(top)
+        if source is None:
+            raise ValueError(f"{module}: no source to read the signature from")
+        return ast.parse(source)
+    folders = [] if spec is None else list(spec.submodule_search_locations or [])
+    candidates = [
+        candidate
+        for folder in folders
+        for candidate in (
+            ([pathlib.Path(folder, *inner[:-1], f"{inner[-1]}.py")] if inner else [])
+            + [pathlib.Path(folder, *inner, "__init__.py")]
+        )
+    ]
+    path = next((candidate for candidate in candidates if candidate.is_file()), None)
+    if path is None:
         raise ValueError(f"{module}: no source to read the signature from")
-    return ast.parse(source)
+    return ast.parse(path.read_text(encoding="utf-8"))
 
 
 def _definition(tree: ast.Module, name: str, module: str) -> ast.FunctionDef | ast.ClassDef:

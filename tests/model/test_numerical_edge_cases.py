@@ -27,6 +27,7 @@ from bicrl.model import (
     gridworld,
     make_demonstrations,
     mdp_from_dense,
+    paper_constraint_prior,
     value_iteration,
 )
 from bicrl.model.bicrl_model import constraint_log_likelihood
@@ -252,12 +253,18 @@ def test_unreachable_states_converge_to_the_closed_form(float64, gamma):
 
 def test_unreachable_states_keep_their_prior(float64):
     # The demonstrations never reach states 3 and 4, and no Q of a demonstrated state depends on
-    # them: their bits' posterior marginals are the prior's 0.5, exactly.
+    # them: under independent bits their posterior marginals are the prior's 0.5, exactly.
     import numpyro.distributions as dist
 
     mdp = _unreachable_mdp(0.9)
     demonstrations = make_demonstrations([0, 1, 0], [0, 0, 0], None, n_states=5, n_actions=2)
-    exact = exact_posterior(mdp, demonstrations, beta=2.0, penalty_prior=dist.Uniform(-10.0, 0.0))
+    exact = exact_posterior(
+        mdp,
+        demonstrations,
+        beta=2.0,
+        penalty_prior=dist.Uniform(-10.0, 0.0),
+        constraint_prior=paper_constraint_prior(),
+    )
     np.testing.assert_allclose(exact.constraint_marginals[3:], 0.5, atol=1e-9)
     assert np.all(np.isfinite(exact.constraint_marginals)) and np.isfinite(exact.penalty_mean)
 
@@ -305,8 +312,10 @@ def test_gridwalk_rejects_every_proposal_whose_value_iteration_did_not_converge(
     demonstrations = _demonstrations()
     args = (environment.mdp, demonstrations)
     kernel = GridWalk(flip_ratio=1.0, step_size=2.0)
-    state = kernel.init(jax.random.key(0), 0, {"constraints": jnp.zeros(9, jnp.int32), "penalty": -5.0}, args, {})
-    one_sweep = {"max_iterations": 1}
+    independent_bits = {"constraint_prior": paper_constraint_prior()}  # no shared probability to carry
+    start = {"constraints": jnp.zeros(9, jnp.int32), "penalty": -5.0}
+    state = kernel.init(jax.random.key(0), 0, start, args, independent_bits)
+    one_sweep = {"max_iterations": 1, **independent_bits}
     step = jax.jit(lambda state: kernel.sample(state, args, one_sweep))
 
     def proposal_log_joint(z, warm_start):

@@ -58,3 +58,40 @@ def test_constraint_prior_kinds():
     validate_constraint_prior(dist.Beta(1.0, 4.0))
     with pytest.raises(ValueError, match="Bernoulli\\(p\\) or Beta\\(a, b\\)"):
         validate_constraint_prior(dist.Normal(0.0, 1.0))
+
+
+def test_the_python_default_priors_are_the_command_lines():
+    """One source of truth: a model built without priors is the one ``bicrl infer`` samples by default."""
+    import subprocess
+    import sys
+
+    import jax
+    from numpyro import handlers
+
+    from bicrl.model import (
+        CONSTRAINT_PROBABILITY_SITE,
+        DEFAULT_CONSTRAINT_PRIOR,
+        DEFAULT_PENALTY_PRIOR,
+        bicrl_prior,
+        paper_constraint_prior,
+        paper_gridworld,
+    )
+
+    # The command line's defaults, read (without importing JAX) from the same strings.
+    code = (
+        "import sys; from bicrl.cli.options import DEFAULT_CONSTRAINT_PRIOR as c, DEFAULT_PENALTY_PRIOR as p; "
+        "print(c); print(p); print('jax' in sys.modules)"
+    )
+    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert lines[:3] == [DEFAULT_CONSTRAINT_PRIOR, DEFAULT_PENALTY_PRIOR, "False"]
+    # The model without priors: Beta(1, 9) on the shared probability, Uniform(-30, 0) on the penalty.
+    with handlers.trace() as trace, handlers.seed(rng_seed=0):
+        bicrl_prior(paper_gridworld().mdp)
+    probability = trace[CONSTRAINT_PROBABILITY_SITE]["fn"]
+    assert isinstance(probability, dist.Beta)
+    assert (float(probability.concentration1), float(probability.concentration0)) == (1.0, 9.0)
+    penalty = trace["penalty"]["fn"]
+    assert isinstance(penalty, dist.Uniform) and (float(penalty.low), float(penalty.high)) == (-30.0, 0.0)
+    assert parse_distribution(DEFAULT_CONSTRAINT_PRIOR).concentration0 == probability.concentration0
+    paper = paper_constraint_prior()
+    assert isinstance(paper, dist.BernoulliProbs) and float(jax.numpy.asarray(paper.probs)) == 0.5

@@ -28,7 +28,7 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.registry import run_sampler
 from bicrl.samplers.run_settings import make_run_settings
 
@@ -145,7 +145,9 @@ def _hashes(case: str, problem) -> dict:
     name, num_samples, num_warmup, constraint_prior = CASES[case]
     mcmc = run_sampler(
         name,
-        make_problem(*problem, constraint_prior=dist.Beta(1.0, 1.0) if constraint_prior == "beta" else None),
+        make_problem(
+            *problem, constraint_prior=dist.Beta(1.0, 1.0) if constraint_prior == "beta" else paper_constraint_prior()
+        ),
         make_run_settings(num_samples=num_samples, num_warmup=num_warmup, num_chains=2, seed=3),
         # The recorded path: the chains batched in one program (on CPU the registry now
         # dispatches them one by one, whose draws are the same; tests/samplers/test_chunked.py).

@@ -31,7 +31,13 @@ import numpy as np
 import pytest
 
 from bicrl.analysis.convert import flat_constraints, mcmc_to_datatree
-from bicrl.model import make_demonstrations, make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import (
+    make_demonstrations,
+    make_problem,
+    paper_constraint_prior,
+    paper_gridworld,
+    simulate_boltzmann_demonstrations,
+)
 from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
 
@@ -60,7 +66,7 @@ def _posterior_summary(states, actions, seed):
     n_states = environment.mdp.n_states
     demonstrations = make_demonstrations(states, actions, None, n_states=n_states, n_actions=4)
     mcmc = run_grid_walk(
-        make_problem(environment.mdp, demonstrations),
+        make_problem(environment.mdp, demonstrations, constraint_prior=paper_constraint_prior()),
         make_run_settings(num_samples=N_SAMPLES, num_warmup=1000, num_chains=N_CHAINS, seed=seed),
         flip_ratio=3.0,
         step_size=4.0,
