@@ -70,6 +70,17 @@ from bicrl.samplers.mcmc_contract import (
     thinned_steps,
     vmap_over_chains,
 )
+from bicrl.samplers.numpyro_internals import (
+    collected_field_names,
+    kept_step_range,
+    record_run_arguments,
+    refresh_kept_step_range,
+    release_draws,
+    store_draws,
+    stored_draws,
+    stored_last_state,
+    warmup_state,
+)
 from bicrl.samplers.restore import restored_state
 
 __all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES"]
@@ -282,13 +293,13 @@ class ChunkedMCMC(MCMC):
             After Ctrl-C, once the draws made so far are stored (``interrupted`` is set).
         """
         check_not_traced(rng_key, args, kwargs, init_params)
-        self._args, self._kwargs = args, kwargs
+        record_run_arguments(self, args, kwargs)
         self.interrupted = False
-        lower = self._collection_params["lower"]
-        upper = self._collection_params["upper"]
-        if self._warmup_state is not None:
+        lower, upper = kept_step_range(self)
+        after_warmup = warmup_state(self)
+        if after_warmup is not None:
             lower, upper = 0, self.num_samples
-        collect_fields, remove_sites = collected_fields(self._sample_field, self._default_fields, extra_fields)
+        collect_fields, remove_sites = collected_fields(*collected_field_names(self), extra_fields)
 
         resume, self._resume = self._resume, None
         if resume is not None:
@@ -296,11 +307,11 @@ class ChunkedMCMC(MCMC):
             state = restored_state(resume.state, prototype)
             steps_done, lower, upper = resume.steps_done, resume.first_kept_step, resume.total_steps
             draws = [jax.tree.map(np.asarray, dict(resume.draws))] if resume.draws else []
-        elif self._warmup_state is not None:
+        elif after_warmup is not None:
             keys = self._chain_keys(rng_key)
             # An ensemble kernel's state holds one key for all its chains (as in NumPyro's run).
             keys = keys[0] if self.sampler.is_ensemble_kernel and self.num_chains > 1 else keys
-            state = self._warmup_state._replace(rng_key=keys)
+            state = after_warmup._replace(rng_key=keys)
             steps_done, draws = 0, []
         else:
             state = self._initial_state(rng_key, init_params, args, kwargs)
@@ -317,7 +328,7 @@ class ChunkedMCMC(MCMC):
         committed = (state, draws, steps_done)
         # The previous run's draws are replaced at the end; released now, they do not add
         # to this run's peak memory.
-        self._states = self._states_flat = None
+        release_draws(self)
 
         def dispatch(state, done):
             # A numpy trip count: a jnp scalar would cost an eager dispatch per chunk.
@@ -370,7 +381,7 @@ class ChunkedMCMC(MCMC):
                 bar.close()
             self._store(join(state), draws, collect_fields)
             self._position = (steps_done, upper, lower)
-            self._set_collection_params()
+            refresh_kept_step_range(self)
 
     def progress(self) -> ChunkProgress:
         """Where the last ``run`` stopped (complete or interrupted), as a checkpoint would hold it."""
@@ -378,9 +389,11 @@ class ChunkedMCMC(MCMC):
             raise RuntimeError("progress: run has not been called")
         steps_done, total_steps, first_kept_step = self._position
         draws = {
-            name: jax.tree.map(np.asarray, value) for name, value in (self._states or {}).items() if value is not None
+            name: jax.tree.map(np.asarray, value)
+            for name, value in (stored_draws(self) or {}).items()
+            if value is not None
         }
-        return ChunkProgress(steps_done, total_steps, first_kept_step, self._last_state, draws)
+        return ChunkProgress(steps_done, total_steps, first_kept_step, stored_last_state(self), draws)
 
     def _chain_check_steps(self, upper: int) -> tuple[int, ...]:
         """The steps after which the kernel's ``check_chains`` looks across the chains (warm-up only).
@@ -391,7 +404,7 @@ class ChunkedMCMC(MCMC):
         starts at the first kept draw.
         """
         steps_of = getattr(self.sampler, "chain_check_steps", None)
-        if steps_of is None or self.num_chains == 1 or self._warmup_state is not None:
+        if steps_of is None or self.num_chains == 1 or warmup_state(self) is not None:
             return ()
         return tuple(step for step in steps_of(self.num_warmup) if 0 < step < upper)
 
@@ -403,5 +416,4 @@ class ChunkedMCMC(MCMC):
         return tqdm(total=total, initial=done, desc="sample", unit="step", leave=False)
 
     def _store(self, state, draws, collect_fields):
-        self._last_state = state
-        self._states, self._states_flat = draws_on_device(draws, collect_fields)
+        store_draws(self, state, *draws_on_device(draws, collect_fields))
