@@ -54,6 +54,18 @@ class ChainBatchedKernel(MetropolisKernel):
     def sample(self, state, model_args, model_kwargs):
         return self._sample_fn(state, model_args, model_kwargs)
 
+    def _split_keys_and_redraw_probability(self, states, model_args, model_kwargs):
+        """Give every chain its step's key, after a conjugate Gibbs draw of ``constraint_probability``.
+
+        Under a Beta prior the shared probability is redrawn first, with a key of its own, by
+        the subclass's ``_resample_probability(keys, states, model_args, model_kwargs)``.
+        """
+        key_gibbs, key_step = jax.vmap(jax.random.split, out_axes=1)(states.rng_key)
+        states = states._replace(rng_key=key_step)
+        if self._beta_prior is not None:
+            states = self._resample_probability(key_gibbs, states, model_args, model_kwargs)
+        return states
+
     def _sample_one(self, state, model_args, model_kwargs):
         states = jax.tree.map(lambda x: x[None], state)
         return jax.tree.map(lambda x: x[0], self._sample_chains(states, model_args, model_kwargs))

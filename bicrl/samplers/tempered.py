@@ -256,10 +256,7 @@ class ReplicaExchange(ChainBatchedKernel):
 
     def _sample_chains(self, states, model_args, model_kwargs):
         """One step of every chain (leading chain dim); all replicas' solves in one flat batch."""
-        key_gibbs, key_step = jax.vmap(jax.random.split, out_axes=1)(states.rng_key)
-        states = states._replace(rng_key=key_step)
-        if self._beta_prior is not None:
-            states = self._resample_probability(key_gibbs, states, model_args, model_kwargs)
+        states = self._split_keys_and_redraw_probability(states, model_args, model_kwargs)
         moves = jax.vmap(self._propose)(states)
         parts = self._evaluate_chains(moves.proposal, states.replica_values, model_args, model_kwargs)
         return jax.vmap(self._finish)(states, moves, parts)
