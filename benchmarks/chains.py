@@ -41,7 +41,7 @@ def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dic
 
     environment, demonstrations = paper_workload()
     args = (environment.mdp, demonstrations)
-    problem = make_problem(*args, constraint_prior=paper_constraint_prior())
+    problem = make_problem(*args, beta=PAPER_BETA, constraint_prior=paper_constraint_prior())
     runs = {}
     for chains in (1, *chain_counts):
         method = "vectorized" if chains == 1 else chain_method
@@ -50,7 +50,12 @@ def measure(chain_counts, repeats: int, chain_method: str = "vectorized") -> dic
 
         def again(mcmc=mcmc):
             mcmc.post_warmup_state = mcmc.last_state
-            mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("potential_energy", "accept_prob"), beta=PAPER_BETA)
+            mcmc.run(
+                mcmc.last_state.rng_key,
+                *args,
+                extra_fields=("potential_energy", "accept_prob"),
+                **problem.model_kwargs(),
+            )
             return mcmc.get_samples()["penalty"]
 
         again()  # untimed: the timed runs then reuse everything compiled

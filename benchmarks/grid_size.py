@@ -46,7 +46,7 @@ def measure(rows: int, cols: int, steps: int) -> dict:
         environment.mdp,
         demonstrations,
         extra_fields=("potential_energy", "accept_prob"),
-        beta=PAPER_BETA,
+        **problem.model_kwargs(),
     )
     jax.block_until_ready(mcmc.get_samples())
     after = time.perf_counter() - started

@@ -108,18 +108,18 @@ def main():
     args = (mdp, demonstrations)
     steps = PAPER_STEPS
 
+    # The paper's prior, stated: the model's default is the library's Beta(1, 9).
+    problem = make_problem(mdp, demonstrations, beta=PAPER_BETA, constraint_prior=paper_constraint_prior())
+    model_kwargs = problem.model_kwargs()
     started = time.perf_counter()
-    mcmc = run_grid_walk(
-        make_problem(mdp, demonstrations, constraint_prior=paper_constraint_prior()),
-        make_run_settings(num_samples=steps, seed=1),
-    )
+    mcmc = run_grid_walk(problem, make_run_settings(num_samples=steps, seed=1))
     jax.block_until_ready(mcmc.get_samples())
     first_run = time.perf_counter() - started
 
     def continue_run(progress_bar: bool):
         mcmc.progress_bar = progress_bar
         mcmc.post_warmup_state = mcmc.last_state
-        mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("potential_energy", "accept_prob"), beta=PAPER_BETA)
+        mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("potential_energy", "accept_prob"), **model_kwargs)
         return mcmc.get_samples()["penalty"]
 
     def continue_run_with_bar():
@@ -134,13 +134,15 @@ def main():
     continue_run_with_bar()
 
     kernel = GridWalk()
-    state = kernel.init(jax.random.key(1), 0, None, args, {})
-    scan = jax.jit(lambda s: jax.lax.scan(lambda s, _: (kernel.sample(s, args, {}), s.z["penalty"]), s, None, steps))
+    state = kernel.init(jax.random.key(1), 0, None, args, model_kwargs)
+    scan = jax.jit(
+        lambda s: jax.lax.scan(lambda s, _: (kernel.sample(s, args, model_kwargs), s.z["penalty"]), s, None, steps)
+    )
     jax.block_until_ready(scan(state))
 
     # The states of one more continuation, with their value functions: the solves it made.
     mcmc.post_warmup_state = mcmc.last_state
-    mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("value_function",), beta=PAPER_BETA)
+    mcmc.run(mcmc.last_state.rng_key, *args, extra_fields=("value_function",), **model_kwargs)
     visited = mcmc.get_samples()
     solves, n_solves = warm_solves(
         mdp, visited["constraints"], visited["penalty"], mcmc.get_extra_fields()["value_function"]
@@ -161,7 +163,7 @@ def main():
 
     def plain_numpyro():
         plain = MCMC(GridWalk(), num_warmup=0, num_samples=steps, progress_bar=False)
-        plain.run(jax.random.key(1), *args)
+        plain.run(jax.random.key(1), *args, **model_kwargs)
         return plain.get_samples()["penalty"]
 
     numpyro_run = median_seconds(plain_numpyro, max(1, options.repeats // 2))
