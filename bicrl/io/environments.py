@@ -1,4 +1,4 @@
-"""ENV.json: the ``gridworld``, ``tabular`` and ``pointmass`` environments (format in :mod:`bicrl.io`).
+"""ENV.json: the ``gridworld``, ``tabular``, ``pointmass`` and ``gymnasium`` environments (format in :mod:`bicrl.io`).
 
 :data:`ENVIRONMENT_FORMATS` maps each ``"type"`` to its keys and builder; a new type is one
 entry there. Unknown or duplicate keys, missing keys, wrong types, NaN or inf, and
@@ -17,6 +17,7 @@ import numpy as np
 
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import load_npy, read_utf8_text
+from bicrl.io.gymnasium_environments import GYMNASIUM_KEYS, build_gymnasium
 from bicrl.io.values import (
     SpecError,
     has_non_number,
@@ -209,6 +210,8 @@ ENVIRONMENT_FORMATS: dict[str, EnvironmentFormat] = {
         build=_build_tabular,
     ),
     "pointmass": EnvironmentFormat(required=(), optional=_POINTMASS_KEYS, build=_build_pointmass),
+    # Gymnasium is imported only when a "gymnasium" file is built (an optional extra).
+    "gymnasium": EnvironmentFormat(**GYMNASIUM_KEYS, build=build_gymnasium),
 }
 """The ``"type"`` values of ENV.json and how to build each (add new types here)."""
 
