@@ -106,7 +106,13 @@ TABULAR_SPEC = {
     "true_penalty": -5.0,
 }
 POINTMASS_SPEC = {"type": "pointmass", "n_grid": 5, "speeds": [0.25, 0.5], "goal_radius": 0.3}
-BASE_SPECS = {"gridworld": GRID_SPEC, "tabular": TABULAR_SPEC, "pointmass": POINTMASS_SPEC}
+GYMNASIUM_SPEC = {"type": "gymnasium", "id": "CliffWalking-v1", "kwargs": {"is_slippery": True}, "gamma": 0.9}
+BASE_SPECS = {
+    "gridworld": GRID_SPEC,
+    "tabular": TABULAR_SPEC,
+    "pointmass": POINTMASS_SPEC,
+    "gymnasium": GYMNASIUM_SPEC,
+}
 # Cover every format the reader knows (the point-mass form is newer than this suite).
 FORMATS = [kind for kind in BASE_SPECS if kind in ENVIRONMENT_FORMATS]
 
