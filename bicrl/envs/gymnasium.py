@@ -59,8 +59,13 @@ REWARD_TOLERANCE = 1e-9
 REFUSED_KWARGS = ("render_mode",)
 
 
-def import_gymnasium():
+def import_gymnasium(purpose: str = "make_tabular_env"):
     """The ``gymnasium`` module.
+
+    Parameters
+    ----------
+    purpose : str
+        What needs it, for the message.
 
     Raises
     ------
@@ -70,12 +75,18 @@ def import_gymnasium():
     try:
         import gymnasium
     except ImportError as error:
-        raise ModuleNotFoundError(f"Gymnasium environments {MISSING_GYMNASIUM}", name="gymnasium") from error
+        raise ModuleNotFoundError(f"{purpose} {MISSING_GYMNASIUM}", name="gymnasium") from error
     return gymnasium
 
 
-def start_states_of_env(env) -> np.ndarray:
+def start_states_of_env(env, n_states: int) -> np.ndarray:
     """The states where ``env.unwrapped.initial_state_distrib`` is positive.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+    n_states : int
+        The number of states of its (validated) transition table.
 
     Returns
     -------
@@ -89,7 +100,6 @@ def start_states_of_env(env) -> np.ndarray:
     unwrapped = getattr(env, "unwrapped", env)
     if not hasattr(unwrapped, "initial_state_distrib"):
         raise ValueError(f"env: {type(unwrapped).__name__} has no unwrapped.initial_state_distrib: pass start_states")
-    n_states = len(unwrapped.P)
     try:
         distribution = np.asarray(unwrapped.initial_state_distrib, dtype=np.float64)
     except (TypeError, ValueError) as error:
@@ -252,7 +262,7 @@ def environment_of_env(env, gamma: float = 0.95, rewards=None, start_states=None
     those of :func:`bicrl.model.gridworld`) and the truth is unknown.
     """
     table = transition_table_of_env(env)
-    starts = start_states_of_env(env) if start_states is None else start_states
+    starts = start_states_of_env(env, table.n_states) if start_states is None else start_states
     return environment_of_table(table, starts, gamma=gamma, rewards=rewards)
 
 

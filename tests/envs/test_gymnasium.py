@@ -150,7 +150,7 @@ def test_without_gymnasium_the_error_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)  # makes `import gymnasium` raise ImportError
     with pytest.raises(
         ModuleNotFoundError,
-        match=r"^Gymnasium environments needs the gymnasium package: "
+        match=r"^make_tabular_env needs the gymnasium package: "
         r"pip install 'bicrl\[gymnasium\]'$",
     ):
         make_tabular_env("CliffWalking-v1")
@@ -166,3 +166,17 @@ def test_importing_bicrl_and_its_help_do_not_import_gymnasium():
         "assert 'gymnasium' not in sys.modules, 'gymnasium was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_start_states_come_from_a_valid_initial_distribution():
+    env = gymnasium.make("FrozenLake-v1")
+    env.unwrapped.initial_state_distrib = np.full(16, 0.5 / 16)
+    with pytest.raises(ValueError, match=r"^env.unwrapped.initial_state_distrib: must be finite, >= 0 and sum to 1"):
+        tabular_mdp(env)
+    env.unwrapped.initial_state_distrib = np.ones(3) / 3
+    with pytest.raises(ValueError, match=r"^env.unwrapped.initial_state_distrib: must have shape \(16,\)"):
+        tabular_mdp(env)
+    del env.unwrapped.initial_state_distrib
+    with pytest.raises(ValueError, match=r"has no unwrapped.initial_state_distrib: pass start_states"):
+        tabular_mdp(env)
+    assert environment_of_env(env, start_states=[4, 8]).start_states.tolist() == [4, 8]
