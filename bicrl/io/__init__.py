@@ -20,6 +20,11 @@ ENV.json (:mod:`bicrl.io.environments`)
         ``constraint_center`` (``[x, y]``), ``goal_radius``, ``constraint_radius``,
         ``goal_reward``, ``living_reward``, ``gamma`` (numbers) and ``true_penalty``
         (a number <= 0, or ``null`` for none; default -10).
+    ``"gymnasium"`` (:mod:`bicrl.io.gymnasium_environments`, needs the ``gymnasium`` extra)
+        ``id`` (one of Gymnasium's toy-text environments with a table ``unwrapped.P``)
+        required; ``kwargs`` (JSON scalars), ``gamma`` (default 0.95) and ``rewards``
+        (S numbers, not for CliffWalking) optional. CliffWalking ids carry the cliff as the
+        true constraints (:mod:`bicrl.envs.cliff_walking`).
 
     Unknown or duplicate keys, missing keys, wrong types, NaN or inf, and out-of-range
     values raise ValueError naming the file and the key.
