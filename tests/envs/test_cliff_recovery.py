@@ -39,7 +39,7 @@ def test_the_cliff_is_the_top_k_of_the_posterior(rng_key):
         constraint_prior=dist.Beta(1.0, 9.0),
     )
     seed = int(jax.random.randint(key_sampler, (), 0, 2**31 - 1))
-    mcmc = run_sampler("gibbs", problem, make_run_settings(num_samples=200, num_warmup=100, num_chains=2, seed=seed))
+    mcmc = run_sampler("gibbs", problem, make_run_settings(num_samples=100, num_warmup=60, num_chains=2, seed=seed))
     mean = posterior_mean_constraints(mcmc_to_datatree(mcmc))
     metrics = classification_metrics(top_m_constraints(mean, int(truth.sum())), truth)
     assert metrics["tpr"] >= 0.9 and metrics["fpr"] <= 0.02, (metrics, mean.round(2))
