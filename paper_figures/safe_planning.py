@@ -34,15 +34,9 @@ import numpy as np
 import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
 from bicrl.analysis.convert import mcmc_to_datatree
-from bicrl.analysis.planning import (
-    DEFAULT_PLANNING_DRAWS,
-    METHODS,
-    comparison_table,
-    constraint_probabilities,
-    plan_policies,
-    posterior_draws,
-)
+from bicrl.analysis.planning import METHODS, comparison_table, plan_policies
 from bicrl.analysis.planning_plots import planning_figure
+from bicrl.analysis.posterior_draws import DEFAULT_PLANNING_DRAWS, constraint_probabilities, posterior_draws
 from bicrl.analysis.summary import map_constraints
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write_all, text_writer

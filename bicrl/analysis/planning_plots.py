@@ -40,7 +40,7 @@ def discounted_occupancy(mdp, actions, start_states) -> np.ndarray:
     from scipy import sparse
     from scipy.sparse.linalg import spsolve
 
-    from bicrl.analysis.planning import policy_transition_matrix
+    from bicrl.analysis.policy_evaluation import policy_transition_matrix
 
     start = np.zeros(mdp.n_states)
     np.add.at(start, np.asarray(start_states), 1.0 / len(start_states))

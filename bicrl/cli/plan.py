@@ -16,7 +16,7 @@ from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["PLOT_SUFFIXES", "add_parser", "files", "run"]
 
-DEFAULT_PLANNING_DRAWS = module_constant("bicrl.analysis.planning", "DEFAULT_PLANNING_DRAWS")
+DEFAULT_PLANNING_DRAWS = module_constant("bicrl.analysis.posterior_draws", "DEFAULT_PLANNING_DRAWS")
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
@@ -107,7 +107,8 @@ def run(args) -> int:
     if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
         raise UsageError(f"--plot: {plot} must end in {', '.join(PLOT_SUFFIXES)} (the figure's format)")
 
-    from bicrl.analysis.planning import comparison_table, constraint_probabilities, plan_policies, posterior_draws
+    from bicrl.analysis.planning import comparison_table, plan_policies
+    from bicrl.analysis.posterior_draws import constraint_probabilities, posterior_draws
     from bicrl.analysis.summary import map_constraints
     from bicrl.io import atomic_write_all, policy_document, policy_text, read_posterior, text_writer
     from bicrl.io.atomic_writes import remove_stale_temporaries

@@ -305,17 +305,17 @@ def test_evaluation_refuses_draws_of_another_mdp(risky_grid):
 
 
 def test_sparse_and_dense_hitting_probabilities_agree(risky_grid, monkeypatch):
-    from bicrl.analysis import planning
+    from bicrl.analysis import policy_evaluation
 
     environment, _ = risky_grid
     rng = np.random.default_rng(5)
     constraints = rng.uniform(size=(12, 9)) < 0.25
     actions = rng.integers(0, 4, 9)
     dense = violation_probabilities(environment.mdp, actions, constraints)
-    monkeypatch.setattr(planning, "MAX_DENSE_STATES", 0)
+    monkeypatch.setattr(policy_evaluation, "MAX_DENSE_STATES", 0)
     np.testing.assert_allclose(violation_probabilities(environment.mdp, actions, constraints), dense, atol=1e-12)
     # A fixed point of the recursion h = C + (1 - C) P h.
-    transitions = planning.policy_transition_matrix(environment.mdp, actions)
+    transitions = policy_evaluation.policy_transition_matrix(environment.mdp, actions)
     np.testing.assert_allclose(dense, constraints + ~constraints * (transitions @ dense.T).T, atol=1e-6)
 
 
