@@ -54,6 +54,10 @@ return: the violation need not fall monotonically in ``lambda``).
 Returns are discounted (the MDP's gamma); violations are counted over the whole episode,
 undiscounted, until termination (or the horizon). Everything here is deterministic: the
 draws are thinned evenly, no random number is drawn.
+
+The module is about 400 lines because of this docstring (what is guaranteed and what is
+not) and the chance-constrained search; the draws (:mod:`bicrl.analysis.posterior_draws`)
+and the policy evaluation (:mod:`bicrl.analysis.policy_evaluation`) have modules of their own.
 """
 
 from __future__ import annotations
