@@ -26,6 +26,11 @@ are read. Which kernels have a setting, and the defaults ``--help`` shows, are r
 the constructor's source instead (:mod:`bicrl.samplers.source_signatures`), so a default
 must be a literal or a module constant bound to one.
 Adding a kernel is its module and one entry of :data:`KERNELS` (see :mod:`bicrl.samplers`).
+
+The module is about 400 lines on purpose: it is the one list of kernels, each entry with
+its cost model beside it (one source of truth), and every function below works from that
+list (to look a kernel up by name, build it or run it); split off, a kernel's facts would
+live in two places.
 """
 
 from __future__ import annotations
