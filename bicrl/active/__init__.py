@@ -6,9 +6,13 @@ current posterior (strategy ``"information"``, :mod:`~bicrl.active.information`)
 paper's rule, the state whose bit the posterior is least sure of, the largest posterior
 variance ``p (1 - p)`` with ``p = P(C_s = 1 | D)`` (``"variance"``); or a uniformly drawn
 state (``"random"``, the naive baseline). Only non-terminal states are asked about. The expert answers with
-``M_D`` actions at that state, the pairs join the data, and BICRL runs again, started
-from the previous round's MAP estimate (constraints and penalty): the warm start is part
-of the algorithm.
+``M_D`` actions at that state, the pairs join the data, and BICRL runs again. Each round
+runs several chains; after round 0 each chain starts from a draw of its own chain of the
+previous round (not from one MAP estimate, which would make the chains agree by
+construction), and each round gets the convergence verdict of ``bicrl infer``
+(:func:`bicrl.analysis.convergence.convergence`). A stopping rule may end the queries
+early: when the best query's information falls below ``min_information`` nats, or when
+every state's posterior mean is within ``until_confident`` of 0 or 1.
 
 The expert is any callable ``expert(state, n, rng_key) -> actions`` (``n`` action ids);
 :func:`boltzmann_expert` simulates one from known constraints, :func:`replay_expert`
@@ -18,8 +22,8 @@ answers from a recorded run. Several independent experiments run in lockstep
 final length, so all rounds share one compilation.
 
 Randomness: experiment ``b``'s seed (``run_settings[b].seed``) gives ``n_queries + 1``
-round keys, each split into the sampler's key, the key that breaks ties or draws the
-random state, and the expert's key.
+round keys, each split into the sampler's key (one per chain), the key that breaks ties or
+draws the random state, the expert's key and the key that picks the chains' starting draws.
 
 Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.query` (which
 state is asked), :mod:`~bicrl.active.information` (what an answer would tell),
@@ -30,6 +34,7 @@ drives a sampler, so it lives above :mod:`bicrl.samplers`, not in :mod:`bicrl.an
 from bicrl.lazy_exports import lazy_exports
 
 __all__ = [
+    "STOP_REASONS",
     "STRATEGIES",
     "ActiveLearningResult",
     "Expert",
@@ -51,6 +56,7 @@ _MODULE_OF = {
     "boltzmann_expert": "experts",
     "replay_expert": "experts",
     "ActiveLearningResult": "loop",
+    "STOP_REASONS": "loop",
     "RoundMetrics": "loop",
     "active_learning": "loop",
     "active_learning_batch": "loop",

@@ -11,7 +11,13 @@ from bicrl.model.problem import Problem
 from bicrl.samplers.registry import kernel_run_settings
 from bicrl.samplers.run_settings import RunSettings, validate_count
 
-__all__ = ["check_shared_model", "lockstep_settings", "validate_count", "validate_truths"]
+__all__ = [
+    "check_shared_model",
+    "lockstep_settings",
+    "validate_count",
+    "validate_stopping_rule",
+    "validate_truths",
+]
 
 
 def validate_truths(true_constraints, n_experiments: int, n_states: int) -> list:
@@ -68,20 +74,22 @@ def _same_tree(a, b) -> bool:
     )
 
 
-def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, list[int]]:
-    """The shared Grid-Walk steps per round and each experiment's seed, from one RunSettings each.
+def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, int, list[int]]:
+    """The shared Grid-Walk steps and chains per round and each experiment's seed, from one RunSettings each.
 
     Returns
     -------
     num_samples : int
         Grid Walk's default where the settings leave it None.
+    num_chains : int
+        Chains per experiment and round (the same for all experiments).
     seeds : list of int
 
     Raises
     ------
     ValueError
-        Naming ``run_settings`` or its entry: not one per experiment, several chains, a
-        warm-up, or draws that differ between experiments.
+        Naming ``run_settings`` or its entry: not one per experiment, a warm-up, or draws or
+        chains that differ between experiments.
     """
     if isinstance(run_settings, RunSettings):
         raise ValueError(f"run_settings must be a sequence of {n_experiments} RunSettings, one per experiment")
@@ -95,17 +103,43 @@ def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, list[int]]
                 f"run_settings[{index}] must be a RunSettings (bicrl.samplers.make_run_settings), "
                 f"got {type(settings).__name__}"
             )
-        if settings.num_chains != 1 or settings.num_warmup not in (None, 0):
+        if settings.num_warmup not in (None, 0):
             raise ValueError(
-                f"run_settings[{index}]: active learning runs one Grid-Walk chain per round without warm-up, "
-                f"got num_chains={settings.num_chains} and num_warmup={settings.num_warmup}"
+                f"run_settings[{index}]: active learning runs Grid Walk without warm-up (later rounds start "
+                f"from the previous round's draws), got num_warmup={settings.num_warmup}"
             )
         resolved.append(kernel_run_settings("gridwalk", settings))
-    num_samples = resolved[0].num_samples
+    first = resolved[0]
     for index, settings in enumerate(resolved):
-        if settings.num_samples != num_samples:
-            raise ValueError(
-                f"run_settings[{index}]: num_samples {settings.num_samples} differs from run_settings[0]'s "
-                f"{num_samples} (the experiments run in lockstep)"
-            )
-    return num_samples, [settings.seed for settings in resolved]
+        for name in ("num_samples", "num_chains"):
+            if getattr(settings, name) != getattr(first, name):
+                raise ValueError(
+                    f"run_settings[{index}]: {name} {getattr(settings, name)} differs from run_settings[0]'s "
+                    f"{getattr(first, name)} (the experiments run in lockstep)"
+                )
+    return first.num_samples, first.num_chains, [settings.seed for settings in resolved]
+
+
+def validate_stopping_rule(min_information, until_confident) -> tuple[float | None, float | None]:
+    """Check the stopping thresholds of :func:`bicrl.active.active_learning_batch`; return them as floats.
+
+    Raises
+    ------
+    ValueError
+        Naming ``min_information`` (a finite number >= 0 of nats) or ``until_confident``
+        (a number in (0, 0.5)).
+    """
+    checked = []
+    for name, value, valid, what in (
+        ("min_information", min_information, lambda x: 0.0 <= x < np.inf, "a finite number of nats >= 0"),
+        ("until_confident", until_confident, lambda x: 0.0 < x < 0.5, "a number in (0, 0.5)"),
+    ):
+        if value is None:
+            checked.append(None)
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{name} must be {what} or None, got {value!r:.60}")
+        if not valid(float(value)):  # also refuses nan
+            raise ValueError(f"{name} must be {what} or None, got {value!r:.60}")
+        checked.append(float(value))
+    return checked[0], checked[1]

@@ -1,8 +1,10 @@
 """The rounds of active learning (Algorithm 2): sample, query, answer, sample again.
 
 Several independent experiments run in lockstep (:func:`active_learning_batch`), their
-chains batched by :func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads
-the data to the final length, so all rounds share one compilation.
+chains (``num_chains`` per experiment, each a problem of the batch) batched by
+:func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads the data to the
+final length, so all rounds share one compilation. The batch sampler's ``init_params``
+(one start per problem) is the whole warm-start hook: no sampler code changed for it.
 """
 
 from __future__ import annotations
@@ -15,10 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicrl.active.checks import check_shared_model, lockstep_settings, validate_truths
+from bicrl.active.checks import check_shared_model, lockstep_settings, validate_stopping_rule, validate_truths
 from bicrl.active.experts import Expert, checked_answer
 from bicrl.active.information import information_scores
 from bicrl.active.query import STRATEGIES, select_query_state
+from bicrl.analysis.convergence import convergence
 from bicrl.analysis.convert import samples_to_datatree
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
 from bicrl.io.queries import QueryRecord
@@ -38,11 +41,18 @@ __all__ = [
 
 
 INFORMATION_DRAWS = 256
-"""Evenly thinned draws of a round that score the queries of the ``"information"`` strategy."""
+"""Evenly thinned draws of a round (pooled over its chains) that score the queries of ``"information"``."""
+
+STOP_REASONS = ("budget", "until_confident", "min_information")
+"""Why an experiment stopped: it asked ``n_queries``; every posterior mean came within
+``until_confident`` of 0 or 1; or the best query's information fell below ``min_information``."""
 
 
 class RoundMetrics(NamedTuple):
     """One entry per round: round 0 is BICRL on the initial data, round ``q`` follows query ``q``.
+
+    ``R`` is the number of queries the experiment asked (``n_queries``, or fewer where a
+    stopping rule ended it).
 
     Attributes
     ----------
@@ -52,15 +62,25 @@ class RoundMetrics(NamedTuple):
     n_pairs : ndarray, shape (R + 1,), int
         State-action pairs the round's posterior is conditioned on.
     map_tpr, map_fpr, map_fnr : ndarray, shape (R + 1,)
-        Rates of the round's MAP estimate against the true constraints (NaN without them).
+        Rates of the round's MAP estimate (the best state any chain visited) against the
+        true constraints (NaN without them).
     top_m_tpr, top_m_fpr, top_m_fnr : ndarray, shape (R + 1,)
         Rates of the ``m`` states of largest posterior mean, ``m`` = the true count.
     variance_sum : ndarray, shape (R + 1,)
         ``sum_s p_s (1 - p_s)`` over all states.
     map_penalty, penalty_mean : ndarray, shape (R + 1,)
         The MAP's penalty and the posterior mean penalty.
+    best_information : ndarray, shape (R + 1,)
+        Nats of information of the best query under the round's draws, what the next query
+        would score; NaN where it was not computed (the last round, or strategies other
+        than ``"information"`` without ``min_information``).
+    converged : ndarray, shape (R + 1,), bool
+        The round's convergence verdict (:func:`bicrl.analysis.convergence.convergence`,
+        the verdict of ``bicrl infer``) over its chains.
+    max_rhat, min_ess_bulk, min_ess_tail : ndarray, shape (R + 1,)
+        The verdict's worst split R-hat and smallest bulk and tail ESS.
     wall_time : ndarray, shape (R + 1,)
-        Seconds the round took (query, expert and sampling; for the whole batch in
+        Seconds the round took (query, expert, sampling and verdict; for the whole batch in
         :func:`active_learning_batch`; round 0 includes compilation).
     """
 
@@ -76,7 +96,16 @@ class RoundMetrics(NamedTuple):
     variance_sum: np.ndarray
     map_penalty: np.ndarray
     penalty_mean: np.ndarray
+    best_information: np.ndarray
+    converged: np.ndarray
+    max_rhat: np.ndarray
+    min_ess_bulk: np.ndarray
+    min_ess_tail: np.ndarray
     wall_time: np.ndarray
+
+
+_METRIC_DTYPES = {"round": np.int64, "queried_state": np.int64, "n_pairs": np.int64, "converged": bool}
+"""The columns of :class:`RoundMetrics` that are not float64."""
 
 
 class ActiveLearningResult(NamedTuple):
@@ -90,24 +119,37 @@ class ActiveLearningResult(NamedTuple):
         The initial pairs followed by the queried ones; query round ``q``'s pairs carry the
         trajectory id ``max(initial ids) + q``.
     posterior_mean : ndarray, shape (R + 1, S)
-        ``P(C_s = 1 | D)`` after each round.
+        ``P(C_s = 1 | D)`` after each round (over all its chains).
+    convergence : tuple of Convergence
+        Each round's full verdict (cause and remedy included), ``R + 1`` of them.
+    stop_reason : str
+        One of :data:`STOP_REASONS`.
     final_samples : dict
-        The last round's draws: ``constraints`` (num_samples, S), ``penalty`` (num_samples,).
-    final_log_joint, final_accept_prob : ndarray, shape (num_samples,)
+        The last round's draws: ``constraints`` (num_chains, num_samples, S), ``penalty``
+        (num_chains, num_samples).
+    final_log_joint, final_accept_prob : ndarray, shape (num_chains, num_samples)
     final_map : dict
-        The last round's MAP estimate (site -> value).
-    final_map_log_joint : float
+        The last round's MAP estimate of each chain (site -> value, leading dim num_chains),
+        as ``bicrl infer``'s ``map_estimate`` group; the metrics use the best of them.
+    final_map_log_joint : ndarray, shape (num_chains,)
     """
 
     metrics: RoundMetrics
     queries: QueryRecord
     demonstrations: Demonstrations
     posterior_mean: np.ndarray
+    convergence: tuple
+    stop_reason: str
     final_samples: dict
     final_log_joint: np.ndarray
     final_accept_prob: np.ndarray
     final_map: dict
-    final_map_log_joint: float
+    final_map_log_joint: np.ndarray
+
+    @property
+    def n_queries_asked(self) -> int:
+        """Queries the experiment asked: ``n_queries`` unless a stopping rule ended it sooner."""
+        return int(self.metrics.round.size - 1)
 
 
 def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajectory: int) -> Demonstrations:
@@ -119,10 +161,10 @@ def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajector
     )
 
 
-def _query_information(mdp, run, experiment: int, beta: float, pairs_per_query: int) -> np.ndarray:
-    """The information of a query at each state under experiment ``experiment``'s draws of this round (thinned)."""
-    constraints = np.asarray(run.samples[CONSTRAINTS_SITE][experiment])
-    penalty = np.asarray(run.samples[PENALTY_SITE][experiment])
+def _query_information(mdp, samples: dict, beta: float, pairs_per_query: int) -> np.ndarray:
+    """The information of a query at each state under one experiment's draws (chain, draw), pooled and thinned."""
+    constraints = np.asarray(samples[CONSTRAINTS_SITE]).reshape(-1, mdp.n_states)
+    penalty = np.asarray(samples[PENALTY_SITE]).reshape(-1)
     keep = np.unique(np.linspace(0, constraints.shape[0] - 1, min(INFORMATION_DRAWS, constraints.shape[0])).astype(int))
     return information_scores(mdp, constraints[keep], penalty[keep], beta, pairs_per_query)
 
@@ -134,6 +176,40 @@ def _rates(predicted, truth) -> tuple[float, float, float]:
     return metrics["tpr"], metrics["fpr"], metrics["fnr"]
 
 
+def _starting_draws(samples: dict, rng_key) -> dict:
+    """One draw of each chain's second half, picked with ``rng_key``: where that chain starts the next round.
+
+    Each chain goes on from its own draws, so chains that sat in different modes stay apart
+    and the next round's R-hat still shows it (a single MAP start would hide it); the second
+    half keeps the transient of round 0's start out.
+
+    Parameters
+    ----------
+    samples : dict
+        Site -> draws of one experiment, leading dims (num_chains, num_samples).
+    rng_key : jax.random key
+
+    Returns
+    -------
+    dict
+        Site -> one value per chain, leading dim num_chains.
+    """
+    n_chains, n_draws = np.shape(samples[CONSTRAINTS_SITE])[:2]
+    picks = np.asarray(jax.random.randint(rng_key, (n_chains,), n_draws // 2, n_draws))
+    return {name: np.asarray(value)[np.arange(n_chains), picks] for name, value in samples.items()}
+
+
+def _round_verdict(samples: dict, log_joint, accept_prob):
+    """The convergence verdict of one experiment's round (site -> (chain, draw, ...) arrays)."""
+    tree = samples_to_datatree(samples, {"lp": log_joint, "acceptance_rate": accept_prob})
+    return convergence(tree)
+
+
+def _is_confident(mean, epsilon: float) -> bool:
+    """Whether every state's posterior mean lies within ``epsilon`` of 0 or 1."""
+    return bool(np.all((mean <= epsilon) | (mean >= 1.0 - epsilon)))
+
+
 def active_learning_batch(
     problems: Sequence[Problem],
     experts: Sequence[Expert],
@@ -143,6 +219,8 @@ def active_learning_batch(
     pairs_per_query: int,
     strategy: str = STRATEGIES[0],
     true_constraints: Sequence | None = None,
+    min_information: float | None = None,
+    until_confident: float | None = None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
     init: str = "all_off",
@@ -152,7 +230,12 @@ def active_learning_batch(
 
     Experiment ``b`` is ``problems[b]`` (its initial data), ``experts[b]`` and
     ``run_settings[b]`` (its seed); all share one MDP, ``beta`` and priors, and one
-    compiled sampler.
+    compiled sampler, which runs ``num_chains`` Grid-Walk chains per experiment.
+
+    Round 0 starts every chain from ``init`` (each from its own key). Each later round
+    starts chain ``c`` from a draw of the previous round's chain ``c``, picked with the
+    seed (:func:`_starting_draws`), not from a single MAP, and every round is judged by
+    the convergence verdict of ``bicrl infer`` (:func:`bicrl.analysis.convergence.convergence`).
 
     Parameters
     ----------
@@ -162,10 +245,12 @@ def active_learning_batch(
     experts : sequence of callable
         Each experiment's expert, ``expert(state, n, rng_key) -> n action ids``.
     run_settings : sequence of RunSettings
-        Each experiment's seed; the same ``num_samples``, Grid-Walk steps per round (None:
-        Grid Walk's default), one chain and no warm-up (``num_warmup`` None or 0) for all.
+        Each experiment's seed; the same ``num_samples`` (Grid-Walk steps per round and
+        chain; None: Grid Walk's default) and ``num_chains`` for all, no warm-up
+        (``num_warmup`` None or 0). Several chains (``bicrl active`` runs 4) are what lets
+        the verdict tell whether a round has converged.
     n_queries : int
-        ``M_Q``, queries per experiment (>= 0).
+        ``M_Q``, the most queries per experiment (>= 0).
     pairs_per_query : int
         ``M_D``, pairs the expert gives per query (>= 1).
     strategy : {"information", "variance", "random"}
@@ -174,32 +259,49 @@ def active_learning_batch(
         round with ``pairs_per_query`` answers.
     true_constraints : sequence of array_like (S,), optional
         Each experiment's true constraints, for the metrics (NaN without them).
+    min_information : float, optional
+        Stop an experiment, before asking, once the best query's information under the
+        round's draws is below this many nats (scored as for ``"information"``, whatever
+        the strategy).
+    until_confident : float, optional
+        Stop an experiment once every state's posterior mean lies within this distance of
+        0 or 1 (in (0, 0.5)).
     flip_ratio, step_size, init, method
         As in :func:`bicrl.samplers.batch.grid_walk_batch_sampler` (``init`` applies to
-        round 0; later rounds start from the previous MAP).
+        round 0).
 
     Returns
     -------
     list of ActiveLearningResult
-        One per experiment.
+        One per experiment; ``stop_reason`` and ``n_queries_asked`` say when each stopped.
 
     Raises
     ------
     ValueError
         Naming the argument, before anything is compiled; ``"expert: ..."`` if an expert
         answers with something other than ``pairs_per_query`` valid action ids.
+
+    Notes
+    -----
+    Randomness: experiment ``b``'s seed gives ``n_queries + 1`` round keys; round ``r``'s
+    key splits into the sampler's (split again, one per chain), the one that breaks ties or
+    draws the random state, the expert's, and the one that picks the chains' starting draws.
+    A stopped experiment's chains go on running with the others (one compiled shape) but
+    nothing of them is recorded.
     """
     n_queries = validate_count(n_queries, "n_queries", 0)
     pairs_per_query = validate_count(pairs_per_query, "pairs_per_query", 1)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    min_information, until_confident = validate_stopping_rule(min_information, until_confident)
     check_shared_model(problems)
     n_experiments = len(problems)
     experts = list(experts)
     if len(experts) != n_experiments or not all(callable(expert) for expert in experts):
         raise ValueError(f"experts must be {n_experiments} callables (state, n, rng_key) -> actions")
-    num_samples, seeds = lockstep_settings(run_settings, n_experiments)
+    num_samples, num_chains, seeds = lockstep_settings(run_settings, n_experiments)
     mdp = problems[0].mdp
+    beta = problems[0].beta
     truths = validate_truths(true_constraints, n_experiments, mdp.n_states)
     data = [problem.demonstrations for problem in problems]
     candidates = ~np.asarray(mdp.terminal)
@@ -218,40 +320,66 @@ def active_learning_batch(
     length = max(problem.n_pairs for problem in data) + n_queries * pairs_per_query
     round_keys = [jax.random.split(jax.random.key(seed), n_queries + 1) for seed in seeds]
     trajectory_base = [int(np.max(np.asarray(problem.trajectory))) for problem in data]
+    scores_needed = strategy == "information" or min_information is not None
 
     rows = [[] for _ in range(n_experiments)]
     queried = [[] for _ in range(n_experiments)]
     means = [[] for _ in range(n_experiments)]
-    init_params = None
+    verdicts = [[] for _ in range(n_experiments)]
+    information = [None] * n_experiments  # each experiment's scores under its last round, for the next query
+    stop_reasons = [None] * n_experiments  # None while the experiment goes on
+    final = [None] * n_experiments  # each experiment's last recorded round (draws, MAP)
+    starts = None
     run = None
     for round_ in range(n_queries + 1):
         started = time.perf_counter()
-        keys = [jax.random.split(round_keys[b][round_], 3) for b in range(n_experiments)]
+        # Per experiment: the sampler's, the query's, the expert's and the starting draws' key.
+        keys = [jax.random.split(round_keys[b][round_], 4) for b in range(n_experiments)]
         asked = [-1] * n_experiments
         if round_ > 0:
-            counts = np.asarray(jnp.sum(run.samples[CONSTRAINTS_SITE], axis=1))
+            counts = np.asarray(jnp.sum(run.samples[CONSTRAINTS_SITE], axis=1))  # (B * chains, S)
             for b in range(n_experiments):
-                information = None
-                if strategy == "information":
-                    information = _query_information(mdp, run, b, problems[0].beta, pairs_per_query)
-                state = select_query_state(counts[b], num_samples, candidates, strategy, keys[b][1], information)
+                if stop_reasons[b] is not None:
+                    continue
+                experiment_counts = counts[b * num_chains : (b + 1) * num_chains].sum(axis=0)
+                state = select_query_state(
+                    experiment_counts, num_chains * num_samples, candidates, strategy, keys[b][1], information[b]
+                )
                 answer = checked_answer(
                     experts[b](state, pairs_per_query, keys[b][2]), pairs_per_query, mdp.n_actions, state
                 )
                 data[b] = _append_pairs(data[b], state, answer, trajectory_base[b] + round_)
                 queried[b].append((np.full(pairs_per_query, round_), np.full(pairs_per_query, state), answer))
                 asked[b] = state
-        run = sample(jnp.stack([key[0] for key in keys]), data, init_params=init_params, length=length)
-        # Algorithm 2: the next round starts from this round's MAP (constraints and penalty).
-        init_params = run.map_estimate
-        constraints = np.asarray(run.samples[CONSTRAINTS_SITE])
-        penalty_mean = np.asarray(jnp.mean(run.samples[PENALTY_SITE], axis=1))
-        map_constraints = np.asarray(run.map_estimate[CONSTRAINTS_SITE]).astype(bool)
-        map_penalty = np.asarray(run.map_estimate[PENALTY_SITE])
-        elapsed = time.perf_counter() - started
+            starts = _stack_starts(
+                [_starting_draws(_chains_of(run.samples, b, num_chains), keys[b][3]) for b in range(n_experiments)]
+            )
+        chain_keys = jnp.concatenate([jax.random.split(keys[b][0], num_chains) for b in range(n_experiments)])
+        chain_data = [data[b] for b in range(n_experiments) for _ in range(num_chains)]
+        run = sample(chain_keys, chain_data, init_params=starts, length=length)
         for b in range(n_experiments):
-            mean = constraints[b].mean(axis=0)
+            if stop_reasons[b] is not None:
+                continue
+            samples = _chains_of(run.samples, b, num_chains)
+            log_joint = np.asarray(run.log_joint[b * num_chains : (b + 1) * num_chains])
+            accept_prob = np.asarray(run.accept_prob[b * num_chains : (b + 1) * num_chains])
+            chain_maps = _chains_of(run.map_estimate, b, num_chains)
+            chain_map_log_joint = np.asarray(run.map_log_joint[b * num_chains : (b + 1) * num_chains])
+            best_chain = int(np.argmax(chain_map_log_joint))
+            map_estimate = {name: value[best_chain] for name, value in chain_maps.items()}
+            final[b] = (samples, log_joint, accept_prob, chain_maps, chain_map_log_joint)
+            verdict = _round_verdict(samples, log_joint, accept_prob)
+            verdicts[b].append(verdict)
+            mean = samples[CONSTRAINTS_SITE].mean(axis=(0, 1))
             means[b].append(mean)
+            best_information = np.nan
+            if until_confident is not None and _is_confident(mean, until_confident):
+                stop_reasons[b] = "until_confident"
+            elif scores_needed and round_ < n_queries:
+                information[b] = _query_information(mdp, samples, beta, pairs_per_query)
+                best_information = float(np.max(information[b][candidates]))
+                if min_information is not None and best_information < min_information:
+                    stop_reasons[b] = "min_information"
             truth = truths[b]
             top = None if truth is None else top_m_constraints(mean, int(truth.sum()))
             rows[b].append(
@@ -259,40 +387,66 @@ def active_learning_batch(
                     round_,
                     asked[b],
                     data[b].n_pairs,
-                    *_rates(map_constraints[b], truth),
+                    *_rates(map_estimate[CONSTRAINTS_SITE].astype(bool), truth),
                     *_rates(top, truth),
                     float(np.sum(mean * (1.0 - mean))),
-                    float(map_penalty[b]),
-                    float(penalty_mean[b]),
-                    elapsed,
+                    float(map_estimate[PENALTY_SITE]),
+                    float(samples[PENALTY_SITE].mean()),
+                    best_information,
+                    verdict.converged,
+                    verdict.max_rhat,
+                    verdict.min_ess_bulk,
+                    verdict.min_ess_tail,
                 )
             )
+        elapsed = time.perf_counter() - started
+        for b in range(n_experiments):
+            if len(rows[b]) == round_ + 1:  # recorded this round
+                rows[b][-1] = (*rows[b][-1], elapsed)
+        if all(reason is not None for reason in stop_reasons):
+            break
 
     results = []
     for b in range(n_experiments):
         columns = list(zip(*rows[b], strict=True))
         metrics = RoundMetrics(
-            *(np.asarray(column, dtype=np.int64) for column in columns[:3]),
-            *(np.asarray(column, dtype=np.float64) for column in columns[3:]),
+            *(
+                np.asarray(column, dtype=_METRIC_DTYPES.get(name, np.float64))
+                for name, column in zip(RoundMetrics._fields, columns, strict=True)
+            )
         )
         if queried[b]:
             record = QueryRecord(*(np.concatenate(part).astype(np.int64) for part in zip(*queried[b], strict=True)))
         else:
             record = QueryRecord(*(np.zeros(0, np.int64) for _ in range(3)))
+        samples, log_joint, accept_prob, map_estimate, map_log_joint = final[b]
         results.append(
             ActiveLearningResult(
                 metrics=metrics,
                 queries=record,
                 demonstrations=data[b],
                 posterior_mean=np.stack(means[b]),
-                final_samples={name: np.asarray(value[b]) for name, value in run.samples.items()},
-                final_log_joint=np.asarray(run.log_joint[b]),
-                final_accept_prob=np.asarray(run.accept_prob[b]),
-                final_map={name: np.asarray(value[b]) for name, value in run.map_estimate.items()},
-                final_map_log_joint=float(run.map_log_joint[b]),
+                convergence=tuple(verdicts[b]),
+                stop_reason=stop_reasons[b] or "budget",
+                final_samples=samples,
+                final_log_joint=log_joint,
+                final_accept_prob=accept_prob,
+                final_map=map_estimate,
+                final_map_log_joint=map_log_joint,
             )
         )
     return results
+
+
+def _chains_of(samples: dict, experiment: int, num_chains: int) -> dict:
+    """Experiment ``experiment``'s chains of a batch's arrays (site -> (B * chains, ...)), as NumPy arrays."""
+    chains = slice(experiment * num_chains, (experiment + 1) * num_chains)
+    return {name: np.asarray(value[chains]) for name, value in samples.items()}
+
+
+def _stack_starts(starts: list) -> dict:
+    """The experiments' starting draws (each site -> (chains, ...)) as one batch (site -> (B * chains, ...))."""
+    return {name: np.concatenate([start[name] for start in starts]) for name in starts[0]}
 
 
 def active_learning(
@@ -304,6 +458,8 @@ def active_learning(
     pairs_per_query: int,
     strategy: str = STRATEGIES[0],
     true_constraints=None,
+    min_information: float | None = None,
+    until_confident: float | None = None,
     flip_ratio: float = 20.0,
     step_size: float = 1.0,
     init: str = "all_off",
@@ -317,12 +473,16 @@ def active_learning(
     expert : callable
         ``expert(state, n, rng_key) -> n action ids`` (see :func:`boltzmann_expert`).
     run_settings : RunSettings
-        Grid-Walk steps per round (``num_samples``; None: Grid Walk's default) and the
-        seed; one chain, no warm-up.
+        Grid-Walk steps per round and chain (``num_samples``; None: Grid Walk's default),
+        chains (``bicrl active`` runs 4) and the seed; no warm-up.
     n_queries, pairs_per_query, strategy
-        ``M_Q``, ``M_D`` and ``"information"`` (default), ``"variance"`` or ``"random"``.
+        ``M_Q`` (the most queries), ``M_D`` and ``"information"`` (default), ``"variance"``
+        or ``"random"``.
     true_constraints : array_like, shape (S,), optional
         For the metrics.
+    min_information, until_confident : float, optional
+        The stopping rule (see :func:`active_learning_batch`): ``result.n_queries_asked``
+        and ``result.stop_reason`` say when and why it stopped.
     flip_ratio, step_size, init
         As in :func:`active_learning_batch`.
 
@@ -339,8 +499,8 @@ def active_learning(
     --------
     >>> env = paper_gridworld()  # doctest: +SKIP
     >>> expert = boltzmann_expert(env.mdp, env.true_constraints, env.true_penalty, beta=1.0)  # doctest: +SKIP
-    >>> result = active_learning(make_problem(env.mdp, demos), expert, make_run_settings(seed=0),
-    ...                          n_queries=10, pairs_per_query=10,
+    >>> result = active_learning(make_problem(env.mdp, demos), expert, make_run_settings(num_chains=4, seed=0),
+    ...                          n_queries=10, pairs_per_query=10, until_confident=0.05,
     ...                          true_constraints=env.true_constraints)  # doctest: +SKIP
     >>> result.metrics.map_tpr  # doctest: +SKIP
     """
@@ -356,6 +516,8 @@ def active_learning(
         pairs_per_query=pairs_per_query,
         strategy=strategy,
         true_constraints=None if true_constraints is None else [true_constraints],
+        min_information=min_information,
+        until_confident=until_confident,
         flip_ratio=flip_ratio,
         step_size=step_size,
         init=init,
@@ -364,13 +526,12 @@ def active_learning(
 
 
 def final_posterior_datatree(result: ActiveLearningResult, grid_shape=None, attrs: dict | None = None):
-    """The last round's posterior as the DataTree of :mod:`bicrl.analysis.convert` (one chain).
+    """The last round's posterior as the DataTree of :mod:`bicrl.analysis.convert`, all its chains.
 
-    Groups ``posterior``, ``sample_stats`` (``lp``, ``acceptance_rate``) and ``map_estimate``,
-    as ``bicrl infer`` writes them.
+    Groups ``posterior``, ``sample_stats`` (``lp``, ``acceptance_rate``) and ``map_estimate``
+    (one per chain), as ``bicrl infer`` writes them.
     """
-    samples = {name: value[None] for name, value in result.final_samples.items()}
-    sample_stats = {"lp": result.final_log_joint[None], "acceptance_rate": result.final_accept_prob[None]}
-    map_estimate = {name: np.asarray(value)[None] for name, value in result.final_map.items()}
-    map_estimate["lp"] = np.asarray([result.final_map_log_joint])
-    return samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs)
+    sample_stats = {"lp": result.final_log_joint, "acceptance_rate": result.final_accept_prob}
+    map_estimate = {name: np.asarray(value) for name, value in result.final_map.items()}
+    map_estimate["lp"] = np.asarray(result.final_map_log_joint)
+    return samples_to_datatree(result.final_samples, sample_stats, map_estimate, grid_shape, attrs)

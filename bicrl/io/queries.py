@@ -3,7 +3,9 @@
 ``rounds.csv``
     One row per round (0 = the initial data): the queried state, the number of pairs, TPR,
     FPR and FNR of the MAP and of the top-m states by posterior mean, the summed posterior
-    variance, the MAP and mean penalty, the round's wall time.
+    variance, the MAP and mean penalty, the best query's information (NaN where not
+    scored), the round's convergence verdict (``converged`` 1 or 0, worst R-hat, smallest
+    bulk and tail ESS), the round's wall time.
 ``queries.csv``
     The expert's answers, one pair per row with its query round (``round,row,col,action``
     for gridworlds, ``round,state,action`` otherwise).
@@ -34,19 +36,9 @@ __all__ = [
     "write_rounds",
 ]
 
-_ROUND_COLUMNS = (
-    "n_pairs",
-    "map_tpr",
-    "map_fpr",
-    "map_fnr",
-    "top_m_tpr",
-    "top_m_fpr",
-    "top_m_fnr",
-    "variance_sum",
-    "map_penalty",
-    "penalty_mean",
-    "wall_time_s",
-)
+# rounds.csv's name of a RoundMetrics field where it differs (the unit in the name).
+_ROUND_COLUMN_NAMES = {"wall_time": "wall_time_s"}
+_COUNT_COLUMNS = ("n_pairs", "converged")  # written as integers (converged: 1 or 0)
 
 
 class QueryRecord(NamedTuple):
@@ -92,25 +84,23 @@ def write_rounds(path, metrics, environment) -> Path:
 
 
 def rounds_text(metrics, environment) -> str:
-    """``rounds.csv``: one row per round of :class:`~bicrl.active.RoundMetrics`."""
+    """``rounds.csv``: one row per round of :class:`~bicrl.active.RoundMetrics`, a column per field.
+
+    The columns follow the fields of ``metrics`` (``queried_state`` as ``queried_row,queried_col``
+    or ``queried_state``, ``wall_time`` as ``wall_time_s``, ``converged`` as 1 or 0), so that a
+    new field needs no edit here.
+    """
     names, cells = state_columns(metrics.queried_state, environment)
-    header = ["round", *(f"queried_{name}" for name in names), *_ROUND_COLUMNS]
-    values = [
-        metrics.n_pairs,
-        metrics.map_tpr,
-        metrics.map_fpr,
-        metrics.map_fnr,
-        metrics.top_m_tpr,
-        metrics.top_m_fpr,
-        metrics.top_m_fnr,
-        metrics.variance_sum,
-        metrics.map_penalty,
-        metrics.penalty_mean,
-        metrics.wall_time,
-    ]
+    fields = [name for name in metrics._fields if name not in ("round", "queried_state")]
+    header = ["round", *(f"queried_{name}" for name in names), *(_ROUND_COLUMN_NAMES.get(f, f) for f in fields)]
     rows = [header]
     for index, round_ in enumerate(metrics.round):
-        numbers = [int(values[0][index]), *(repr(float(column[index])) for column in values[1:])]
+        numbers = [
+            int(getattr(metrics, field)[index])
+            if field in _COUNT_COLUMNS
+            else repr(float(getattr(metrics, field)[index]))
+            for field in fields
+        ]
         rows.append([int(round_), *cells[index], *numbers])
     return _csv_text(rows)
 

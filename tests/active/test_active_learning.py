@@ -16,6 +16,7 @@ from bicrl.active import (
 )
 from bicrl.active.information import information_scores
 from bicrl.active.loop import INFORMATION_DRAWS
+from bicrl.analysis.convergence import convergence
 from bicrl.analysis.summary import map_constraints, posterior_mean_constraints
 from bicrl.model import (
     boltzmann_policy,
@@ -30,6 +31,7 @@ from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
 STEPS = 200
+CHAINS = 2
 QUERIES = 3
 PAIRS = 4
 
@@ -63,7 +65,7 @@ def experiment():
     result = active_learning(
         make_problem(environment.mdp, demonstrations),
         _expert(environment),
-        make_run_settings(num_samples=STEPS, seed=3),
+        make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=3),
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
         strategy="variance",  # the paper's Algorithm 2
@@ -196,15 +198,17 @@ def test_each_round_adds_one_query_of_pairs_at_a_non_terminal_state(experiment):
     base = int(np.max(np.asarray(demonstrations.trajectory)))
     np.testing.assert_array_equal(np.asarray(data.trajectory[n_initial:]), base + queries.round)
     assert result.posterior_mean.shape == (QUERIES + 1, 9)
-    assert result.final_samples["constraints"].shape == (STEPS, 9)
+    assert result.final_samples["constraints"].shape == (CHAINS, STEPS, 9)
+    assert result.stop_reason == "budget" and result.n_queries_asked == QUERIES
 
 
 def test_variance_queries_the_most_uncertain_state_of_the_previous_round(experiment):
     environment, _, result = experiment
     terminal = np.asarray(environment.mdp.terminal)
     for round_ in range(1, QUERIES + 1):
-        counts = np.rint(result.posterior_mean[round_ - 1] * STEPS).astype(np.int64)
-        score = np.where(terminal, -1, counts * (STEPS - counts))
+        draws = CHAINS * STEPS  # the query pools the round's chains
+        counts = np.rint(result.posterior_mean[round_ - 1] * draws).astype(np.int64)
+        score = np.where(terminal, -1, counts * (draws - counts))
         assert score[result.metrics.queried_state[round_]] == score.max()
 
 
@@ -216,11 +220,14 @@ def test_metrics_are_those_of_each_round_posterior(experiment):
     np.testing.assert_allclose(metrics.variance_sum, np.sum(mean * (1 - mean), axis=1))
     last_top = np.argsort(-mean[-1], kind="stable")[: int(truth.sum())]
     assert metrics.top_m_tpr[-1] == np.mean(truth[last_top])
-    map_mask = result.final_map["constraints"].astype(bool)
+    # The MAP is the best of the chains' MAP estimates.
+    best = int(np.argmax(result.final_map_log_joint))
+    assert result.final_map_log_joint.shape == (CHAINS,)
+    map_mask = result.final_map["constraints"][best].astype(bool)
     assert metrics.map_tpr[-1] == np.sum(map_mask & truth) / truth.sum()
     assert metrics.map_fpr[-1] == np.sum(map_mask & ~truth) / np.sum(~truth)
     np.testing.assert_allclose(metrics.map_tpr + metrics.map_fnr, 1.0)
-    assert metrics.map_penalty[-1] == pytest.approx(float(result.final_map["penalty"]))
+    assert metrics.map_penalty[-1] == pytest.approx(float(result.final_map["penalty"][best]))
     assert metrics.penalty_mean[-1] == pytest.approx(float(np.mean(result.final_samples["penalty"])), rel=1e-5)
     assert np.all(metrics.wall_time > 0)
 
@@ -230,7 +237,7 @@ def test_same_seed_same_result_and_replay_reproduces_it(experiment):
     replayed = active_learning(
         make_problem(environment.mdp, demonstrations),
         replay_expert(result.queries),
-        make_run_settings(num_samples=STEPS, seed=3),
+        make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=3),
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
         strategy="variance",
@@ -254,45 +261,107 @@ def test_replay_expert_refuses_answers_it_does_not_hold(experiment):
         expert(first_state, 5, jax.random.key(0))
 
 
-def test_rounds_are_warm_started_from_the_previous_map():
-    """Rebuild one query round by hand from the documented key schedule and compare bitwise."""
+@pytest.fixture(scope="module")
+def informed():
+    """The default strategy, several chains, no stopping rule: the run the stopping tests cut short."""
     environment = _environment()
     demonstrations = _demonstrations(environment, 2, seed=4)
+    problem = make_problem(environment.mdp, demonstrations)
+    settings = make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=8)
+    result = active_learning(problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS)
+    return environment, problem, settings, result
+
+
+def test_later_rounds_start_each_chain_from_a_draw_of_its_own_previous_chain(informed):
+    """Rebuild round 1 by hand from the documented key schedule and compare bitwise."""
+    environment, problem, _, result = informed
+    demonstrations = problem.demonstrations
     expert = _expert(environment)
-    result = active_learning(
-        make_problem(environment.mdp, demonstrations),
-        expert,
-        make_run_settings(num_samples=STEPS, seed=8),
-        n_queries=1,
-        pairs_per_query=PAIRS,
-    )
     sample = grid_walk_batch_sampler(environment.mdp, num_samples=STEPS)
-    round_keys = jax.random.split(jax.random.key(8), 2)
-    length = demonstrations.n_pairs + PAIRS
-    first = sample(jax.random.split(round_keys[0], 3)[:1], [demonstrations], length=length)
-    key_sampler, key_select, key_expert = jax.random.split(round_keys[1], 3)
-    counts = np.asarray(jnp.sum(first.samples["constraints"][0], axis=0))
-    # The default strategy scores every state on evenly thinned draws of the round.
-    keep = np.unique(np.linspace(0, STEPS - 1, min(INFORMATION_DRAWS, STEPS)).astype(int))
+    round_keys = jax.random.split(jax.random.key(8), QUERIES + 1)
+    length = demonstrations.n_pairs + QUERIES * PAIRS
+    key_sampler, *_ = jax.random.split(round_keys[0], 4)
+    first = sample(jax.random.split(key_sampler, CHAINS), [demonstrations] * CHAINS, length=length)
+    np.testing.assert_array_equal(np.asarray(first.samples["constraints"]).mean(axis=(0, 1)), result.posterior_mean[0])
+    key_sampler, key_select, key_expert, key_start = jax.random.split(round_keys[1], 4)
+    draws = {name: np.asarray(value) for name, value in first.samples.items()}
+    counts = draws["constraints"].sum(axis=(0, 1))
+    # The default strategy scores every state on evenly thinned draws of the round, pooled over its chains.
+    pooled = CHAINS * STEPS
+    keep = np.unique(np.linspace(0, pooled - 1, min(INFORMATION_DRAWS, pooled)).astype(int))
     scores = information_scores(
         environment.mdp,
-        np.asarray(first.samples["constraints"][0])[keep],
-        np.asarray(first.samples["penalty"][0])[keep],
+        draws["constraints"].reshape(pooled, 9)[keep],
+        draws["penalty"].reshape(pooled)[keep],
         1.0,
         PAIRS,
     )
     candidates = ~np.asarray(environment.mdp.terminal)
-    state = select_query_state(counts, STEPS, candidates, "information", key_select, scores)
-    assert scores[state] == scores[candidates].max() > 0
-    answer = expert(state, PAIRS, key_expert)
+    assert result.metrics.best_information[0] == pytest.approx(scores[candidates].max())
+    state = select_query_state(counts, pooled, candidates, "information", key_select, scores)
     assert state == result.metrics.queried_state[1]
-    np.testing.assert_array_equal(answer, result.queries.action)
-    second = sample(key_sampler[None], [result.demonstrations], init_params=first.map_estimate, length=length)
-    for name in ("constraints", "penalty"):
-        np.testing.assert_array_equal(result.final_samples[name], np.asarray(second.samples[name][0]))
-    # ... and not what a cold start from every bit off would give.
-    cold = sample(key_sampler[None], [result.demonstrations], length=length)
-    assert not np.array_equal(np.asarray(cold.samples["penalty"][0]), result.final_samples["penalty"])
+    answer = expert(state, PAIRS, key_expert)
+    np.testing.assert_array_equal(answer, result.queries.action[:PAIRS])
+    # The initial pairs and round 1's answers, for every chain.
+    data = [jax.tree.map(lambda field: field[: demonstrations.n_pairs + PAIRS], result.demonstrations)] * CHAINS
+    # Chain c goes on from a draw of its own chain's second half, picked with the round's key.
+    picks = np.asarray(jax.random.randint(key_start, (CHAINS,), STEPS // 2, STEPS))
+    starts = {name: value[np.arange(CHAINS), picks] for name, value in draws.items()}
+    second = sample(jax.random.split(key_sampler, CHAINS), data, init_params=starts, length=length)
+    np.testing.assert_array_equal(np.asarray(second.samples["constraints"]).mean(axis=(0, 1)), result.posterior_mean[1])
+    # ... and not what a start from the previous round's MAP (every chain at one point) would give.
+    best = int(np.argmax(np.asarray(first.map_log_joint)))
+    at_map = {
+        name: np.repeat(np.asarray(value)[best : best + 1], CHAINS, axis=0)
+        for name, value in first.map_estimate.items()
+    }
+    from_map = sample(jax.random.split(key_sampler, CHAINS), data, init_params=at_map, length=length)
+    assert not np.array_equal(np.asarray(from_map.samples["penalty"]), np.asarray(second.samples["penalty"]))
+
+
+def _confidence_level(mean):
+    """The smallest EPS for which every posterior mean lies within EPS of 0 or 1."""
+    return float(np.max(np.minimum(mean, 1.0 - mean)))
+
+
+def _assert_same_rounds(short, full, n_rounds):
+    # The round a stopping rule ends scores no next query (best_information); all else is the full run's.
+    for field in short.metrics._fields:
+        if field not in ("wall_time", "best_information"):
+            np.testing.assert_array_equal(getattr(short.metrics, field), getattr(full.metrics, field)[:n_rounds])
+    np.testing.assert_array_equal(short.metrics.best_information[:-1], full.metrics.best_information[: n_rounds - 1])
+    np.testing.assert_array_equal(short.posterior_mean, full.posterior_mean[:n_rounds])
+    np.testing.assert_array_equal(short.queries.action, full.queries.action[: (n_rounds - 1) * PAIRS])
+
+
+def test_until_confident_stops_at_the_first_round_whose_means_are_all_within_eps(informed):
+    environment, problem, settings, full = informed
+    levels = [_confidence_level(mean) for mean in full.posterior_mean]
+    epsilon = min(levels[1:])  # reached after at least one query (checked next), so the run stops early
+    assert levels[0] > epsilon and 0 < epsilon < 0.5, levels
+    stop = next(round_ for round_, level in enumerate(levels) if level <= epsilon)
+    result = active_learning(
+        problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS, until_confident=epsilon
+    )
+    assert (result.stop_reason, result.n_queries_asked) == ("until_confident", stop)
+    _assert_same_rounds(result, full, stop + 1)
+    assert np.isnan(result.metrics.best_information[-1])  # confident: no query scored
+    assert result.convergence == full.convergence[: stop + 1]
+
+
+def test_min_information_stops_before_a_query_worth_less_than_the_threshold(informed):
+    environment, problem, settings, full = informed
+    best = full.metrics.best_information
+    assert np.all(np.isfinite(best[:-1])) and np.isnan(best[-1])  # the last round scores no next query
+    threshold = float(best[0])  # round 0's best query is asked; the first later one below it is not
+    stop = next((round_ for round_ in range(1, QUERIES) if best[round_] < threshold), None)
+    assert stop is not None, best
+    result = active_learning(
+        problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS, min_information=threshold
+    )
+    assert (result.stop_reason, result.n_queries_asked) == ("min_information", stop)
+    _assert_same_rounds(result, full, stop + 1)
+    assert result.metrics.best_information[-1] == best[stop] < threshold  # the query it did not ask
 
 
 def test_random_strategy_and_a_batch_of_experiments():
@@ -327,7 +396,7 @@ def test_a_hierarchical_prior_is_carried_through_the_rounds():
         pairs_per_query=2,
     )
     probability = result.final_samples["constraint_probability"]
-    assert probability.shape == (50,) and np.all((probability > 0) & (probability < 1))
+    assert probability.shape == (1, 50) and np.all((probability > 0) & (probability < 1))
     assert "constraint_probability" in result.final_map
     tree = final_posterior_datatree(result, environment.grid_shape)
     assert tree["posterior"]["constraint_probability"].shape == (1, 50)
@@ -336,13 +405,31 @@ def test_a_hierarchical_prior_is_carried_through_the_rounds():
 def test_final_posterior_datatree_matches_the_result(experiment):
     environment, _, result = experiment
     tree = final_posterior_datatree(result, environment.grid_shape, {"strategy": "variance"})
-    assert tree["posterior"]["constraints"].shape == (1, STEPS, 3, 3)
+    assert tree["posterior"]["constraints"].shape == (CHAINS, STEPS, 3, 3)
     np.testing.assert_allclose(posterior_mean_constraints(tree), result.posterior_mean[-1])
     mask, penalty = map_constraints(tree)
-    np.testing.assert_array_equal(mask, result.final_map["constraints"].astype(bool))
-    assert penalty == pytest.approx(float(result.final_map["penalty"]))
+    best = int(np.argmax(result.final_map_log_joint))
+    np.testing.assert_array_equal(mask, result.final_map["constraints"][best].astype(bool))
+    assert penalty == pytest.approx(float(result.final_map["penalty"][best]))
     assert tree.attrs["strategy"] == "variance"
-    np.testing.assert_allclose(tree["sample_stats"]["lp"].values[0], result.final_log_joint)
+    np.testing.assert_allclose(tree["sample_stats"]["lp"].values, result.final_log_joint)
+
+
+def test_every_round_gets_the_verdict_of_bicrl_infer_over_its_chains(experiment):
+    _, _, result = experiment
+    assert len(result.convergence) == QUERIES + 1
+    last = convergence(final_posterior_datatree(result))  # states by id, as the loop names them
+    assert result.convergence[-1] == last and last.n_chains == CHAINS and last.n_draws == STEPS
+    metrics = result.metrics
+    assert metrics.converged.dtype == bool
+    for index, verdict in enumerate(result.convergence):
+        assert (metrics.converged[index], metrics.max_rhat[index]) == (verdict.converged, verdict.max_rhat)
+        assert (metrics.min_ess_bulk[index], metrics.min_ess_tail[index]) == (
+            verdict.min_ess_bulk,
+            verdict.min_ess_tail,
+        )
+    # The variance strategy scores no query and has no stopping rule: no information recorded.
+    assert np.all(np.isnan(metrics.best_information))
 
 
 def _bad_expert(state, n, rng_key):
@@ -361,8 +448,13 @@ BAD_ARGUMENTS = [
     ({"expert": _bad_expert}, "expert: must return 2 integer"),
     ({"penalty_prior": dist.Normal(0.0, 1.0)}, "penalty"),
     ({"num_samples": 0}, "num_samples"),
-    ({"num_chains": 2}, r"run_settings\[0\]: active learning runs one Grid-Walk chain"),
-    ({"num_warmup": 5}, r"run_settings\[0\]: active learning runs one Grid-Walk chain per round without warm-up"),
+    ({"num_warmup": 5}, r"run_settings\[0\]: active learning runs Grid Walk without warm-up"),
+    ({"min_information": -0.1}, "min_information must be a finite number of nats >= 0"),
+    ({"min_information": np.inf}, "min_information must be"),
+    ({"min_information": "0.1"}, "min_information must be"),
+    ({"until_confident": 0.5}, r"until_confident must be a number in \(0, 0.5\)"),
+    ({"until_confident": 0.0}, "until_confident must be"),
+    ({"until_confident": np.nan}, "until_confident must be"),
     ({"problem": "a grid"}, "problem must be a Problem"),
 ]
 _PROBLEM_ARGUMENTS = ("beta", "penalty_prior", "constraint_prior")
@@ -412,6 +504,10 @@ def test_batch_argument_counts_must_agree():
         active_learning_batch(problems, experts, settings[0], **common)
     with pytest.raises(ValueError, match=r"run_settings\[1\]: num_samples 6 differs from run_settings\[0\]'s 5"):
         active_learning_batch(problems, experts, [settings[0], make_run_settings(num_samples=6)], **common)
+    with pytest.raises(ValueError, match=r"run_settings\[1\]: num_chains 2 differs from run_settings\[0\]'s 1"):
+        active_learning_batch(
+            problems, experts, [settings[0], make_run_settings(num_samples=5, num_chains=2)], **common
+        )
 
 
 def test_batch_experiments_share_one_model():
