@@ -16,7 +16,8 @@ every state's posterior mean is within ``until_confident`` of 0 or 1.
 
 The expert is any callable ``expert(state, n, rng_key) -> actions`` (``n`` action ids);
 :func:`boltzmann_expert` simulates one from known constraints, :func:`replay_expert`
-answers from a recorded run. Several independent experiments run in lockstep
+answers from a recorded run, :func:`answer_file_expert` reads a person's answers from a CSV
+file (and with ``ask=True`` asks for them and waits). Several independent experiments run in lockstep
 (:func:`active_learning_batch`), their chains batched by
 :func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads the data to the
 final length, so all rounds share one compilation.
@@ -25,7 +26,8 @@ Randomness: experiment ``b``'s seed (``run_settings[b].seed``) gives ``n_queries
 round keys, each split into the sampler's key (one per chain), the key that breaks ties or
 draws the random state, the expert's key and the key that picks the chains' starting draws.
 
-Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.query` (which
+Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.answer_file` (a
+person, through a file), :mod:`~bicrl.active.query` (which
 state is asked), :mod:`~bicrl.active.information` (what an answer would tell),
 :mod:`~bicrl.active.loop` (the rounds), :mod:`~bicrl.active.checks` (its arguments). It
 drives a sampler, so it lives above :mod:`bicrl.samplers`, not in :mod:`bicrl.analysis`.
@@ -42,6 +44,7 @@ __all__ = [
     "RoundMetrics",
     "active_learning",
     "active_learning_batch",
+    "answer_file_expert",
     "boltzmann_expert",
     "final_posterior_datatree",
     "information_scores",
@@ -51,6 +54,7 @@ __all__ = [
 
 # Imported when first used (PEP 562), so that the command line reads STRATEGIES without JAX.
 _MODULE_OF = {
+    "answer_file_expert": "answer_file",
     "Expert": "experts",
     "QueryRecord": "experts",
     "boltzmann_expert": "experts",

@@ -54,7 +54,7 @@ def _cell_integer(text: str, column: str, source: str, line: int) -> int:
     return -int(digits) if text.startswith("-") else int(digits)
 
 
-def read_demonstrations(path, environment: Environment) -> Demonstrations:
+def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool = False) -> Demonstrations | None:
     """Read DEMOS.csv as :class:`~bicrl.model.demonstrations.Demonstrations` for ``environment``.
 
     Parameters
@@ -65,6 +65,10 @@ def read_demonstrations(path, environment: Environment) -> Demonstrations:
         Blank lines are ignored.
     environment : Environment
         The environment the pairs belong to (ids are checked against it).
+    allow_no_pairs : bool
+        Return None for a file that holds no pair yet (empty, blank or a header alone)
+        instead of refusing it: a file of answers that a person is about to write
+        (:mod:`bicrl.active.answer_file`).
 
     Raises
     ------
@@ -108,6 +112,8 @@ def read_demonstrations(path, environment: Environment) -> Demonstrations:
                 columns[name].append(values[name])
     except csv.Error as error:
         raise ValueError(f"{source}: line {reader.line_num}: malformed CSV: {error}") from error
+    if allow_no_pairs and (names is None or not columns["action"]):
+        return None
     if names is None:
         raise ValueError(f"{source}: line 1: the file is empty (expected a header such as 'state,action')")
     if not columns["action"]:
