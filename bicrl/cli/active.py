@@ -11,11 +11,23 @@ they were:
     The initial pairs followed by the queried ones (query round ``q`` as trajectory
     ``max(initial ids) + q``), in DEMOS.csv format: ``bicrl infer`` replays the last round.
 ``posterior.nc``
-    The last round's posterior, as ``bicrl infer`` writes it.
+    The last round's posterior (all its chains), as ``bicrl infer`` writes it, with the
+    verdict of its convergence, the queries asked and why the run stopped.
+
+Each round runs ``--chains`` Grid-Walk chains (later rounds each from a draw of its own
+chain of the round before) and prints its convergence verdict (``conv``: yes or no, with
+the worst R-hat), which ``rounds.csv`` records in full. ``--queries`` is the most queries:
+``--min-information`` and ``--until-confident`` stop sooner.
+
+The expert is simulated from the environment's truth, replayed from a ``queries.csv``
+(``--replay``), or a person: ``--expert-file ANSWERS.csv`` (DEMOS.csv's columns) holds their
+answers, and with ``--ask`` the command prints each state to demonstrate at and waits for
+the file to grow (:mod:`bicrl.active.answer_file`).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from pathlib import Path
@@ -25,6 +37,7 @@ import numpy as np
 from bicrl.active import STRATEGIES
 from bicrl.cli.files import environment_inputs
 from bicrl.cli.options import (
+    DEFAULT_CHAINS,
     PAPER_FLIP_RATIO,
     PAPER_STEP_SIZE,
     HelpFormatter,
@@ -36,10 +49,24 @@ from bicrl.cli.options import (
     seed,
 )
 from bicrl.cli.report import run_record
+from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
 
 OUTPUT_FILES = ("rounds.csv", "queries.csv", "demonstrations.csv", "posterior.nc")
+# bicrl.active.answer_file's default, read from its source: importing it would import JAX.
+DEFAULT_ASK_TIMEOUT = module_constant("bicrl.active.answer_file", "DEFAULT_ASK_TIMEOUT")
+
+
+def confidence_margin(text: str) -> float:
+    """The argparse type of ``--until-confident``: a number in (0, 0.5)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r:.40}") from None
+    if not 0.0 < value < 0.5:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must lie in (0, 0.5), got {text!r:.40}")
+    return value
 
 
 def add_parser(commands) -> None:
@@ -59,13 +86,49 @@ def add_parser(commands) -> None:
     )
     active.add_argument("--out", required=True, metavar="DIR", help="output folder (rounds, queries, posterior)")
     active.add_argument("--seed", type=seed, default=0, help="seed of the sampler, ties and the expert")
-    active.add_argument("--steps", type=integer_at_least(1), default=4000, help="Grid-Walk steps per round")
+    active.add_argument("--steps", type=integer_at_least(1), default=4000, help="Grid-Walk steps per round and chain")
+    active.add_argument(
+        "--chains",
+        type=integer_at_least(1),
+        default=DEFAULT_CHAINS,
+        help="Grid-Walk chains per round, so that each round's R-hat can tell whether they agree",
+    )
+    active.add_argument(
+        "--min-information",
+        type=finite_float(positive=False),
+        default=None,
+        metavar="NATS",
+        help="stop once the best query would tell less than this (scored as for --strategy information)",
+    )
+    active.add_argument(
+        "--until-confident",
+        type=confidence_margin,
+        default=None,
+        metavar="EPS",
+        help="stop once every state's posterior mean is within EPS of 0 or 1",
+    )
     active.add_argument("--beta", type=finite_float(positive=False), default=1.0, help="demonstrator rationality")
     active.add_argument(
         "--expert-beta", type=finite_float(positive=False), default=None, help="simulated expert's (default --beta)"
     )
     active.add_argument(
         "--replay", default=None, metavar="QUERIES.csv", help="answer from a recorded queries.csv instead"
+    )
+    active.add_argument(
+        "--expert-file",
+        default=None,
+        metavar="ANSWERS.csv",
+        help="a person's answers, DEMOS.csv's columns, used by state in file order",
+    )
+    active.add_argument(
+        "--ask", action="store_true", help="print each state to demonstrate at and wait for --expert-file to grow"
+    )
+    active.add_argument(
+        "--ask-timeout",
+        type=finite_float(positive=True),
+        default=DEFAULT_ASK_TIMEOUT,
+        metavar="SECONDS",
+        help="with --ask: how long to wait for one query's answers",
     )
     add_prior_options(active)
     active.add_argument(
@@ -84,6 +147,8 @@ def files(args):
     inputs = [*environment_inputs(args.env), NamedPath("--demos", Path(args.demos))]
     if args.replay is not None:
         inputs.append(NamedPath("--replay", Path(args.replay)))
+    if args.expert_file is not None:
+        inputs.append(NamedPath("--expert-file", Path(args.expert_file)))
     return [NamedPath("--out", Path(args.out) / name) for name in OUTPUT_FILES], inputs
 
 
@@ -101,17 +166,55 @@ def _format_rounds(metrics, environment) -> str:
     names, cells = state_columns(metrics.queried_state, environment)
     lines = [
         f"{'round':>5}  {'queried':>8}  {'pairs':>5}   MAP: TPR   FPR   FNR   top-m: TPR   FPR   FNR  "
-        f"{'sum var':>7}  {'time s':>6}"
+        f"{'sum var':>7}  {'info':>5}  {'conv (R-hat)':>12}  {'time s':>6}"
     ]
     for index, round_ in enumerate(metrics.round):
         cell = "-" if metrics.queried_state[index] < 0 else ",".join(str(value) for value in cells[index])
+        information = "-" if np.isnan(metrics.best_information[index]) else f"{metrics.best_information[index]:.2f}"
+        verdict = f"{'yes' if metrics.converged[index] else 'no'} ({metrics.max_rhat[index]:.2f})"
         lines.append(
             f"{int(round_):>5}  {cell:>8}  {int(metrics.n_pairs[index]):>5}  "
             f"{metrics.map_tpr[index]:9.2f} {metrics.map_fpr[index]:5.2f} {metrics.map_fnr[index]:5.2f}  "
             f"{metrics.top_m_tpr[index]:11.2f} {metrics.top_m_fpr[index]:5.2f} {metrics.top_m_fnr[index]:5.2f}  "
-            f"{metrics.variance_sum[index]:7.2f}  {metrics.wall_time[index]:6.2f}"
+            f"{metrics.variance_sum[index]:7.2f}  {information:>5}  {verdict:>12}  {metrics.wall_time[index]:6.2f}"
         )
     return "\n".join(lines)
+
+
+_STOPPED_BECAUSE = {
+    "budget": "asked all --queries",
+    "until_confident": "every posterior mean within --until-confident of 0 or 1",
+    "min_information": "the best query's information fell below --min-information",
+}
+
+
+def _check_expert_options(args) -> None:
+    """Refuse expert options that do not go together (before anything is read)."""
+    if args.ask and args.expert_file is None:
+        raise UsageError("--ask: needs --expert-file, the file the answers are written to")
+    if args.expert_file is not None and args.replay is not None:
+        raise UsageError("--expert-file: answer from --expert-file or from --replay, not both")
+
+
+def _check_expert_file(args, environment) -> None:
+    """Read and validate ``--expert-file`` before any work; with ``--ask`` it may not exist yet."""
+    from bicrl.io import read_demonstrations
+
+    path = Path(args.expert_file)
+    if args.ask and not path.exists():
+        if not path.parent.is_dir():
+            raise UsageError(f"--expert-file: folder {path.parent} does not exist")
+        return
+    # The same reader the expert uses at every query: errors name the file and the line.
+    read_demonstrations(path, environment, allow_no_pairs=args.ask)
+
+
+def _expert_description(args, expert_beta) -> str:
+    if args.replay is not None:
+        return f"replay of {args.replay}"
+    if args.expert_file is not None:
+        return f"answers in {args.expert_file}" + (" (asked with --ask)" if args.ask else "")
+    return f"simulated Boltzmann, beta {expert_beta}"
 
 
 def run(args) -> int:
@@ -124,6 +227,7 @@ def run(args) -> int:
     """
     from bicrl.io import read_demonstrations, read_environment, read_queries
 
+    _check_expert_options(args)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     out = _prepare_out(Path(args.out))
     environment = read_environment(args.env)
@@ -131,15 +235,26 @@ def run(args) -> int:
     truth = environment.true_constraints
     if args.replay is not None:
         queries = read_queries(args.replay, environment)
+    elif args.expert_file is not None:
+        _check_expert_file(args, environment)
     elif truth is None or environment.true_penalty is None:
         missing = "true_constraints" if truth is None else "true_penalty"
-        raise UsageError(f"{args.env}: {missing}: needed to simulate the expert (add it, or answer with --replay)")
+        raise UsageError(
+            f"{args.env}: {missing}: needed to simulate the expert (add it, or answer with --replay or --expert-file)"
+        )
     if not np.any(~np.asarray(environment.mdp.terminal)):
         raise UsageError(f"{args.env}: every state is terminal, there is no state to query")
 
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
-    from bicrl.active import active_learning, boltzmann_expert, final_posterior_datatree, replay_expert
+    from bicrl.active import (
+        active_learning,
+        answer_file_expert,
+        boltzmann_expert,
+        final_posterior_datatree,
+        replay_expert,
+    )
+    from bicrl.cli.report import judge_convergence
     from bicrl.io import (
         atomic_write_all,
         demonstrations_text,
@@ -155,6 +270,8 @@ def run(args) -> int:
     expert_beta = args.beta if args.expert_beta is None else args.expert_beta
     if args.replay is not None:
         expert = replay_expert(queries)
+    elif args.expert_file is not None:
+        expert = answer_file_expert(args.expert_file, environment, ask=args.ask, timeout=args.ask_timeout)
     else:
         expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, expert_beta)
     out.mkdir(exist_ok=True)
@@ -164,8 +281,14 @@ def run(args) -> int:
     problem = make_problem(
         environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
     )
-    # One Grid-Walk chain per round, no warm-up (Algorithm 2).
-    run_settings = make_run_settings(num_samples=args.steps, num_warmup=0, num_chains=1, seed=args.seed)
+    # No warm-up: after round 0 each chain goes on from a draw of its own chain of the round before.
+    run_settings = make_run_settings(num_samples=args.steps, num_warmup=0, num_chains=args.chains, seed=args.seed)
+    n_true = "?" if truth is None else int(np.sum(truth))
+    print(
+        f"Active learning ({args.strategy}): at most {args.queries} queries x {args.per_query} pairs, "
+        f"{args.chains} Grid-Walk chain(s) x {args.steps} steps per round, seed {args.seed}; top-m with m = {n_true}",
+        flush=True,  # before --ask's first request
+    )
     started = time.perf_counter()
     result = active_learning(
         problem,
@@ -175,6 +298,8 @@ def run(args) -> int:
         pairs_per_query=args.per_query,
         strategy=args.strategy,
         true_constraints=truth,
+        min_information=args.min_information,
+        until_confident=args.until_confident,
         flip_ratio=args.flip_ratio,
         step_size=args.step_size,
         init=args.init,
@@ -186,6 +311,11 @@ def run(args) -> int:
         "init": args.init,
         **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior),
     }
+    stopping = {
+        name: value
+        for name, value in (("min_information", args.min_information), ("until_confident", args.until_confident))
+        if value is not None  # netCDF has no None
+    }
     extra = {
         "command": "bicrl active",
         "environment": str(args.env),
@@ -193,7 +323,10 @@ def run(args) -> int:
         "strategy": args.strategy,
         "queries": args.queries,
         "per_query": args.per_query,
-        "expert": f"replay of {args.replay}" if args.replay is not None else f"simulated Boltzmann, beta {expert_beta}",
+        "queries_asked": result.n_queries_asked,
+        "stop_reason": result.stop_reason,
+        **stopping,
+        "expert": _expert_description(args, expert_beta),
     }
     attrs = posterior_attributes(
         sampler="gridwalk",
@@ -204,6 +337,7 @@ def run(args) -> int:
         extra=extra,
     )
     tree = final_posterior_datatree(result, environment.grid_shape, attrs)
+    verdict_text = judge_convergence(tree, str(out / "posterior.nc"))
     writers = {
         "rounds.csv": text_writer(rounds_text(result.metrics, environment)),
         "queries.csv": text_writer(queries_text(result.queries, environment)),
@@ -212,12 +346,12 @@ def run(args) -> int:
     }
     atomic_write_all([(out / name, writers[name]) for name in OUTPUT_FILES])
 
-    n_true = "?" if truth is None else int(np.sum(truth))
-    print(
-        f"Active learning ({args.strategy}): {args.queries} queries x {args.per_query} pairs, "
-        f"Grid Walk {args.steps} steps per round, seed {args.seed}; top-m with m = {n_true}"
-    )
     print(_format_rounds(result.metrics, environment))
+    print(
+        f"Stopped after {result.n_queries_asked} of at most {args.queries} queries: "
+        f"{_STOPPED_BECAUSE[result.stop_reason]}"
+    )
+    print(f"Last round: {verdict_text}")
     print(f"Wall time: {elapsed:.2f} s (compilation included)")
     print(f"Wrote {', '.join(str(out / name) for name in OUTPUT_FILES)}")
     return 0

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
+import re
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -74,6 +78,11 @@ def test_active_writes_rounds_queries_demonstrations_and_posterior(files, defaul
     rounds = read_csv(out / "rounds.csv")
     assert [int(row["round"]) for row in rounds] == list(range(QUERIES + 1))
     assert [int(row["n_pairs"]) for row in rounds] == [initial.n_pairs + PER_QUERY * q for q in range(QUERIES + 1)]
+    # Each round's verdict over its chains is recorded; the default strategy scores the next query.
+    for row in rounds:
+        assert row["converged"] in ("0", "1") and float(row["max_rhat"]) >= 1.0
+        assert float(row["min_ess_bulk"]) >= 0 and float(row["min_ess_tail"]) >= 0
+    assert all(float(row["best_information"]) > 0 for row in rounds[:-1]) and rounds[-1]["best_information"] == "nan"
     assert (rounds[0]["queried_row"], rounds[0]["queried_col"]) == ("-1", "-1")
     for row in rounds:
         for name in ("map_tpr", "map_fpr", "map_fnr", "top_m_tpr", "top_m_fpr", "top_m_fnr"):
@@ -95,10 +104,13 @@ def test_active_writes_rounds_queries_demonstrations_and_posterior(files, defaul
     np.testing.assert_array_equal(np.asarray(demonstrations.action[initial.n_pairs :]), record.action)
 
     tree = read_posterior(out / "posterior.nc")
-    assert tree["posterior"]["constraints"].shape == (1, int(STEPS), 3, 3)
+    assert tree["posterior"]["constraints"].shape == (4, int(STEPS), 3, 3)  # 4 chains by default, as infer
     attrs = tree.attrs
     assert attrs["command"] == "bicrl active" and attrs["strategy"] == "information"  # the default
     assert (attrs["queries"], attrs["per_query"], attrs["seed"], attrs["steps"]) == (QUERIES, PER_QUERY, 4, int(STEPS))
+    assert (attrs["chains"], attrs["queries_asked"], attrs["stop_reason"]) == (4, QUERIES, "budget")
+    assert attrs["convergence"] == ("converged" if rounds[-1]["converged"] == "1" else "not converged")
+    assert attrs["convergence_max_rhat"] == float(rounds[-1]["max_rhat"])
     assert "map_estimate" in tree.children
 
 
@@ -110,7 +122,9 @@ def test_same_seed_replays_the_run_and_replay_file_reproduces_it(files, default_
     replayed = tmp_path / "replayed"
     status, stdout, err = run(capsys, *active_arguments(files, replayed, "--replay", out / "queries.csv"))
     assert status == 0, err
-    assert "round" in stdout and "TPR" in stdout
+    assert "round" in stdout and "TPR" in stdout and "conv (R-hat)" in stdout
+    assert f"Stopped after {QUERIES} of at most {QUERIES} queries: asked all --queries" in stdout
+    assert "Last round: Convergence: worst split R-hat" in stdout
     for folder in (again, replayed):
         assert (folder / "queries.csv").read_text() == (out / "queries.csv").read_text()
         assert (folder / "demonstrations.csv").read_text() == (out / "demonstrations.csv").read_text()
@@ -152,15 +166,23 @@ BAD_OPTIONS = [
     (["--constraint-prior", "Gamma(1, 1)"], "--constraint-prior: "),
     (["--expert-beta", "nan"], "--expert-beta: "),
     (["--seed", "-1"], "--seed: "),
+    (["--chains", "0"], "--chains: "),
+    (["--min-information", "-1"], "--min-information: "),
+    (["--min-information", "inf"], "--min-information: "),
+    (["--until-confident", "0.5"], "--until-confident: must lie in (0, 0.5)"),
+    (["--until-confident", "x"], "--until-confident: must be a number"),
+    (["--ask-timeout", "0"], "--ask-timeout: "),
+    (["--ask"], "--ask: needs --expert-file"),
+    (["--expert-file", "answers.csv", "--replay", "queries.csv"], "--expert-file: answer from --expert-file or"),
 ]
 
 
 @pytest.mark.parametrize(("extra", "fragment"), BAD_OPTIONS)
 def test_bad_options_are_one_line_errors(files, capsys, tmp_path, no_sampling, extra, fragment):
     arguments = active_arguments(files, tmp_path / "out")
-    option, value = extra
+    option, *value = extra
     if option in arguments:
-        arguments[arguments.index(option) + 1] = value
+        arguments[arguments.index(option) + 1] = value[0]
     else:
         arguments += extra
     status, _, err = run(capsys, *arguments)
@@ -214,3 +236,103 @@ def test_a_replay_that_does_not_fit_is_an_error(files, capsys, tmp_path):
     status, _, err = run(capsys, *active_arguments(files, out, "--replay", record))
     assert_one_line_error(status, err, "replay: round 1 asked 3 pairs at state")
     assert not (out / "rounds.csv").exists()
+
+
+def test_a_bad_expert_file_is_a_one_line_error_before_any_work(files, capsys, tmp_path, no_sampling):
+    answers = tmp_path / "answers.csv"
+    answers.write_text("row,col,action\n1,1,7\n")
+    before = answers.read_bytes()
+    status, _, err = run(capsys, *active_arguments(files, tmp_path / "out", "--expert-file", answers))
+    assert_one_line_error(status, err, "answers.csv: line 2: action 7 out of range")
+    assert answers.read_bytes() == before
+    missing = tmp_path / "missing.csv"
+    status, _, err = run(capsys, *active_arguments(files, tmp_path / "out", "--expert-file", missing))
+    assert_one_line_error(status, err, "missing.csv: cannot read")
+    status, _, err = run(
+        capsys, *active_arguments(files, tmp_path / "out", "--ask", "--expert-file", tmp_path / "no" / "a.csv")
+    )
+    assert_one_line_error(status, err, "--expert-file: folder")
+
+
+def test_min_information_stops_before_a_query_not_worth_asking(files, capsys, tmp_path):
+    # M_D answers among 4 actions carry at most M_D log 4 nats (4.2 here): no query is worth 100.
+    out = tmp_path / "out"
+    status, stdout, err = run(
+        capsys, *active_arguments(files, out, "--strategy", "random", "--min-information", "100", "--chains", "2")
+    )
+    assert status == 0, err
+    assert "Stopped after 0 of at most 2 queries: the best query's information fell below --min-information" in stdout
+    rounds = read_csv(out / "rounds.csv")
+    assert len(rounds) == 1 and 0 < float(rounds[0]["best_information"]) < 100
+    assert read_csv(out / "queries.csv") == []
+    attrs = read_posterior(out / "posterior.nc").attrs
+    assert (attrs["queries_asked"], attrs["stop_reason"], attrs["min_information"]) == (0, "min_information", 100.0)
+    assert (out / "demonstrations.csv").read_text().count("\n") == (files["demos"]).read_text().count("\n")
+
+
+class _Requests(io.TextIOBase):
+    """A stdout that keeps what is printed and counts ``--ask``'s requests as they come."""
+
+    def __init__(self):
+        self.text = io.StringIO()
+        self.changed = threading.Condition()
+
+    def write(self, text):
+        with self.changed:
+            self.text.write(text)
+            self.changed.notify_all()
+        return len(text)
+
+    def wait_for_request(self, number, timeout=120.0):
+        """The (row, col) of request ``number``, once it has been printed."""
+        pattern = re.compile(rf"Query {number}: demonstrate \d+ more action\(s\) at row (\d+), col (\d+)")
+        with self.changed:
+            self.changed.wait_for(lambda: pattern.search(self.text.getvalue()), timeout)
+            match = pattern.search(self.text.getvalue())
+        return None if match is None else (int(match[1]), int(match[2]))
+
+
+def test_ask_prints_each_state_waits_for_the_file_to_grow_and_resumes(files, tmp_path, monkeypatch):
+    """A person (a thread) appends the answers each request asks for; the run goes on with them."""
+    answers = tmp_path / "answers.csv"  # does not exist yet: the person creates it
+    stdout = _Requests()
+    monkeypatch.setattr(sys, "stdout", stdout)
+    written = []
+
+    def person():
+        for number in range(1, QUERIES + 1):
+            cell = stdout.wait_for_request(number)
+            if cell is None:
+                return
+            lines = [f"{cell[0]},{cell[1]},{(number + k) % 4}" for k in range(PER_QUERY)]
+            written.append((cell, [int(line.rsplit(",", 1)[1]) for line in lines]))
+            with open(answers, "a") as handle:
+                handle.write(("row,col,action\n" if number == 1 else "") + "\n".join(lines) + "\n")
+
+    thread = threading.Thread(target=person, daemon=True)
+    thread.start()
+    out = tmp_path / "out"
+    status = cli.main(
+        [str(arg) for arg in active_arguments(files, out, "--chains", "2", "--ask", "--expert-file", answers)]
+    )
+    thread.join(timeout=5)
+    assert status == 0, stdout.text.getvalue()
+    assert len(written) == QUERIES
+    assert "waiting up to 600 s" in stdout.text.getvalue()
+    queries = read_csv(out / "queries.csv")
+    for number, (cell, actions) in enumerate(written, start=1):
+        rows = [row for row in queries if int(row["round"]) == number]
+        assert [(int(row["row"]), int(row["col"])) for row in rows] == [cell] * PER_QUERY
+        assert [int(row["action"]) for row in rows] == actions
+    assert read_posterior(out / "posterior.nc").attrs["expert"] == f"answers in {answers} (asked with --ask)"
+
+
+def test_ask_gives_up_after_the_timeout_and_writes_nothing(files, capsys, tmp_path):
+    out = tmp_path / "out"
+    answers = tmp_path / "answers.csv"
+    arguments = active_arguments(files, out, "--chains", "1", "--ask", "--expert-file", answers, "--ask-timeout", "0.2")
+    status, stdout, err = run(capsys, *arguments)
+    assert_one_line_error(status, err, "answers.csv: no 3 answers at row")
+    assert "after 0.2 s (--ask-timeout)" in err and "Query 1: demonstrate 3 more action(s)" in stdout
+    assert not out.exists() or not any(out.iterdir())
+    assert not answers.exists()
