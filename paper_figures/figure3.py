@@ -6,7 +6,7 @@ constraints with reward -10); 4 Boltzmann demonstrations (beta 1); then active l
 variance strategy: 20 queries of 4 state-action pairs each from a simulated Boltzmann
 expert (beta 1) on the true constraints, every round Grid Walk for 4000 steps (library
 defaults: flip ratio 20, step size 1, priors Uniform(-30, 0) x Bernoulli(0.5); round 0
-starts with every bit off, later rounds from the previous MAP).
+starts with every bit off, later rounds from a draw of the previous round's one chain).
 
 Run from the repository root::
 
@@ -121,7 +121,10 @@ def main(argv=None) -> dict:
             "beta": BETA,
             "expert": "simulated Boltzmann on the true constraints, beta 1",
             "steps_per_round": STEPS,
-            "sampler": "GridWalk, flip ratio 20, step size 1, round 0 init all_off, later rounds from the previous MAP",
+            "sampler": (
+                "GridWalk, flip ratio 20, step size 1, one chain, round 0 init all_off, "
+                "later rounds from a draw of the previous round's chain"
+            ),
             "seed": options.seed,
         },
         "initial_state_action_pairs": demonstrations.n_pairs,

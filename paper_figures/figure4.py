@@ -9,7 +9,7 @@ carry the most information, :mod:`bicrl.active.information`), ``variance`` (the 
 and ``random``, from the same initial data and seed (a paired comparison). Every round
 runs Grid Walk for 4000 steps (library defaults: flip ratio 20, step size 1, priors
 Uniform(-30, 0) x Bernoulli(0.5); round 0 starts with every bit off, later rounds from
-the previous MAP). The 10 experiments of a strategy run in lockstep as one batch
+a draw of the previous round's one chain). The 10 experiments of a strategy run in lockstep as one batch
 (:func:`bicrl.active.active_learning_batch`, one compilation).
 
 Run from the repository root::
@@ -152,7 +152,10 @@ def main(argv=None) -> dict:
             "beta": BETA,
             "expert": "simulated Boltzmann on the true constraints, beta 1",
             "steps_per_round": STEPS,
-            "sampler": "GridWalk, flip ratio 20, step size 1, round 0 init all_off, later rounds from the previous MAP",
+            "sampler": (
+                "GridWalk, flip ratio 20, step size 1, one chain, round 0 init all_off, "
+                "later rounds from a draw of the previous round's chain"
+            ),
             "priors": "penalty Uniform(-30, 0), constraints Bernoulli(0.5)",
             "seed": options.seed,
             "experiment_seeds": seeds,

@@ -533,7 +533,7 @@ def test_batch_experiments_share_one_model():
 
 @pytest.mark.slow
 def test_a_warm_started_round_samples_the_exact_posterior(float64):
-    """The last round's chain, started from the previous MAP, targets the posterior of all its data."""
+    """The last round's chain, started from a draw of the previous round's, targets the posterior of all its data."""
     from bicrl.analysis.exact import exact_posterior
     from tests.samplers.posterior_checks import assert_matches_exact
 
