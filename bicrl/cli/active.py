@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from bicrl.active import STRATEGIES
-from bicrl.cli.files import environment_inputs
+from bicrl.cli.files import check_memory, environment_inputs
 from bicrl.cli.options import (
     DEFAULT_CHAINS,
     PAPER_FLIP_RATIO,
@@ -244,6 +244,13 @@ def run(args) -> int:
         )
     if not np.any(~np.asarray(environment.mdp.terminal)):
         raise UsageError(f"{args.env}: every state is terminal, there is no state to query")
+    # As infer's: a round's draws of S bits and a few float32 scalars, with copies for the verdict and the file.
+    n_states = environment.mdp.n_states
+    check_memory(
+        "--steps",
+        f"{args.steps} draws x {args.chains} chain(s) x {n_states} states",
+        3 * 4 * args.steps * args.chains * (n_states + 4),
+    )
 
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 

@@ -190,7 +190,16 @@ def test_bad_options_are_one_line_errors(files, capsys, tmp_path, no_sampling, e
     assert not (tmp_path / "out").exists()
 
 
-def test_an_environment_without_truth_needs_replay(files, capsys, tmp_path, no_sampling):
+def test_a_run_that_cannot_fit_in_memory_is_refused_before_any_work(files, capsys, tmp_path, no_sampling, monkeypatch):
+    import bicrl.io.bounded_reads
+
+    monkeypatch.setattr(bicrl.io.bounded_reads, "memory_limit", lambda: 2**30)
+    arguments = active_arguments(files, tmp_path / "out", "--chains", "1000000")
+    status, _, err = run(capsys, *arguments)
+    assert_one_line_error(status, err, "--steps: 150 draws x 1000000 chain(s) x 9 states need about")
+
+
+def test_an_environment_without_truth_needs_replay_or_an_expert_file(files, capsys, tmp_path, no_sampling):
     spec = {key: value for key, value in ENV_SPEC.items() if key != "true_constraints"}
     env = tmp_path / "env.json"
     env.write_text(json.dumps(spec))
