@@ -27,10 +27,11 @@ round keys, each split into the sampler's key (one per chain), the key that brea
 draws the random state, the expert's key and the key that picks the chains' starting draws.
 
 Modules: :mod:`~bicrl.active.experts` (who answers), :mod:`~bicrl.active.answer_file` (a
-person, through a file), :mod:`~bicrl.active.query` (which
-state is asked), :mod:`~bicrl.active.information` (what an answer would tell),
-:mod:`~bicrl.active.loop` (the rounds), :mod:`~bicrl.active.checks` (its arguments). It
-drives a sampler, so it lives above :mod:`bicrl.samplers`, not in :mod:`bicrl.analysis`.
+person, through a file), :mod:`~bicrl.active.query` (which state is asked),
+:mod:`~bicrl.active.information` (what an answer would tell), :mod:`~bicrl.active.loop`
+(the rounds), :mod:`~bicrl.active.results` (what they return), :mod:`~bicrl.active.checks`
+(its arguments). It drives a sampler, so it lives above :mod:`bicrl.samplers`, not in
+:mod:`bicrl.analysis`.
 """
 
 from bicrl.lazy_exports import lazy_exports
@@ -59,12 +60,12 @@ _MODULE_OF = {
     "QueryRecord": "experts",
     "boltzmann_expert": "experts",
     "replay_expert": "experts",
-    "ActiveLearningResult": "loop",
-    "STOP_REASONS": "loop",
-    "RoundMetrics": "loop",
+    "ActiveLearningResult": "results",
+    "STOP_REASONS": "results",
+    "RoundMetrics": "results",
     "active_learning": "loop",
     "active_learning_batch": "loop",
-    "final_posterior_datatree": "loop",
+    "final_posterior_datatree": "results",
     "information_scores": "information",
     "STRATEGIES": "query",
     "select_query_state": "query",
