@@ -21,7 +21,7 @@ from bicrl.checkpoint_checks import ExpectedRun, validate_checkpoint
 
 # Re-exported: the file format lived here before it had a module of its own.
 from bicrl.checkpoint_file import Checkpoint, payload_digest, read_checkpoint, write_checkpoint
-from bicrl.samplers.chunked import ChunkProgress
+from bicrl.samplers.chunk_progress import ChunkProgress
 from bicrl.samplers.hooks import RunHooks
 
 __all__ = [

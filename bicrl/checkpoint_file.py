@@ -41,7 +41,7 @@ import numpy as np
 
 from bicrl.io import atomic_write
 from bicrl.io.bounded_reads import check_declared_bytes, npy_header, open_input
-from bicrl.samplers.chunked import ChunkProgress
+from bicrl.samplers.chunk_progress import ChunkProgress
 from bicrl.samplers.restore import is_key
 
 __all__ = [

@@ -44,7 +44,6 @@ the callee a :class:`~bicrl.samplers.hooks.RunHooks` (``run_kernel(..., hooks=..
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +60,7 @@ from bicrl.samplers.chain_dispatch import (
     concatenate_blocks,
     draws_on_device,
 )
+from bicrl.samplers.chunk_progress import DEFAULT_PROGRESS_UPDATES, ChunkProgress
 from bicrl.samplers.mcmc_contract import (
     check_not_traced,
     check_settings,
@@ -84,33 +84,6 @@ from bicrl.samplers.numpyro_internals import (
 from bicrl.samplers.restore import restored_state
 
 __all__ = ["ChunkedMCMC", "ChunkProgress", "DEFAULT_PROGRESS_UPDATES"]
-
-DEFAULT_PROGRESS_UPDATES = 10
-"""Chunks per run when no ``chunk_size`` is given (the progress bar's resolution)."""
-
-
-class ChunkProgress(NamedTuple):
-    """Where a chunked run stands after a chunk (what a checkpoint holds).
-
-    Attributes
-    ----------
-    steps_done : int
-        Kernel steps done since the start of the run (warm-up included).
-    total_steps : int
-        Kernel steps the run will do.
-    first_kept_step : int
-        Steps before this one are discarded (warm-up).
-    state
-        The kernel state after ``steps_done`` steps (leading chain dimension with several chains).
-    draws : dict
-        Collected field -> array of shape ``(num_chains, kept_draws, ...)``, host (numpy) arrays.
-    """
-
-    steps_done: int
-    total_steps: int
-    first_kept_step: int
-    state: Any
-    draws: dict
 
 
 class ChunkedMCMC(MCMC):
