@@ -79,7 +79,12 @@ def paper_spec() -> dict:
 def run_problem(name: str, spec: dict, seed: int, folder: Path, environment_variables: dict, infer_args: list) -> dict:
     import numpyro  # noqa: F401  # before arviz
 
-    from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints
+    from bicrl.analysis.summary import (
+        classification_metrics,
+        posterior_mean_constraints,
+        state_vector,
+        top_m_constraints,
+    )
     from bicrl.io import read_posterior
 
     env_path, demos_path, posterior_path = folder / f"{name}.json", folder / f"{name}.csv", folder / f"{name}.nc"
@@ -97,7 +102,7 @@ def run_problem(name: str, spec: dict, seed: int, folder: Path, environment_vari
     truth = np.zeros(spec["rows"] * spec["cols"], dtype=bool)
     for r, c in spec["true_constraints"]:
         truth[r * spec["cols"] + c] = True
-    mean = posterior_mean_constraints(tree)
+    mean = state_vector(posterior_mean_constraints(tree))
     metrics = classification_metrics(top_m_constraints(mean, int(truth.sum())), truth)
     return {
         "problem": name,

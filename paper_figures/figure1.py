@@ -36,6 +36,7 @@ from bicrl.analysis.summary import (
     map_constraints,
     posterior_mean_constraints,
     posterior_mean_penalty,
+    state_vector,
     top_m_constraints,
 )
 from bicrl.compilation_cache import enable_compilation_cache
@@ -110,9 +111,10 @@ def main(argv=None) -> dict:
     sampling_seconds = time.perf_counter() - started
 
     tree = mcmc_to_datatree(mcmc, environment.grid_shape)
-    posterior_mean = posterior_mean_constraints(tree)
+    posterior_mean = state_vector(posterior_mean_constraints(tree))
     penalty = tree["posterior"]["penalty"].values.reshape(-1)
-    map_mask, map_penalty = map_constraints(tree)
+    map_constraints_grid, map_penalty = map_constraints(tree)
+    map_mask = state_vector(map_constraints_grid)
     top_mask = top_m_constraints(posterior_mean, int(truth.sum()))
 
     figure = figure1(posterior_mean, environment, demonstrations)

@@ -57,7 +57,7 @@ from matplotlib.figure import Figure
 
 from bicrl.analysis.convergence import convergence
 from bicrl.analysis.convert import mcmc_to_datatree
-from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints
+from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, state_vector, top_m_constraints
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
 from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
@@ -259,7 +259,9 @@ def default_inference(environment, demonstrations, seed: int) -> dict:
     kept_energy = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"])
     seconds = time.perf_counter() - started
     verdict = convergence(tree)
-    library_top = top_m_constraints(posterior_mean_constraints(tree), int(np.sum(environment.true_constraints)))
+    library_top = top_m_constraints(
+        state_vector(posterior_mean_constraints(tree)), int(np.sum(environment.true_constraints))
+    )
 
     # The warm-up again, from the same key and starting point: the same steps as the run's own.
     started = time.perf_counter()

@@ -40,6 +40,7 @@ from bicrl.analysis.summary import (
     classification_metrics,
     map_constraints,
     posterior_mean_constraints,
+    state_vector,
     top_m_constraints,
 )
 from bicrl.io import atomic_write
@@ -299,7 +300,7 @@ def main(argv=None) -> dict:
         mcmc.get_samples()["penalty"].block_until_ready()
         seconds = time.perf_counter() - started
         tree = mcmc_to_datatree(mcmc, environment.grid_shape, state_coords=environment_state_coords(environment))
-        posterior_mean = posterior_mean_constraints(tree)
+        posterior_mean = state_vector(posterior_mean_constraints(tree))
         map_mask, _ = map_constraints(tree)
         runs[init] = {
             "tree": tree,

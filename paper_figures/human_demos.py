@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
-from bicrl.analysis.summary import map_constraints, posterior_mean_constraints, summary_table
+from bicrl.analysis.summary import map_constraints, posterior_mean_constraints, state_vector, summary_table
 from bicrl.io import atomic_write, read_position_files
 from bicrl.model import make_problem, pointmass, positions_to_demonstrations
 from bicrl.model.demonstrations import state_visitation_counts
@@ -185,7 +185,7 @@ def main(argv=None) -> dict:
     mcmc.get_samples()["penalty"].block_until_ready()
     sampling_seconds = time.perf_counter() - started
     tree = mcmc_to_datatree(mcmc, environment.grid_shape, state_coords=environment_state_coords(environment))
-    posterior_mean = posterior_mean_constraints(tree)
+    posterior_mean = state_vector(posterior_mean_constraints(tree))
     penalty = tree["posterior"]["penalty"].values  # (chain, draw)
     summary = summary_table(tree).loc["penalty"]
     map_mask, map_penalty = map_constraints(tree)

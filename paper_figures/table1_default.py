@@ -38,7 +38,12 @@ from table1 import CONSTRAINT_COUNTS, PAPER, RATES, layout_problems  # noqa: E40
 
 from bicrl.analysis.convergence import convergence  # noqa: E402
 from bicrl.analysis.convert import mcmc_to_datatree  # noqa: E402
-from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints  # noqa: E402
+from bicrl.analysis.summary import (  # noqa: E402
+    classification_metrics,
+    posterior_mean_constraints,
+    state_vector,
+    top_m_constraints,
+)
 from bicrl.compilation_cache import enable_compilation_cache  # noqa: E402
 from bicrl.io.atomic_writes import atomic_write_all  # noqa: E402
 from bicrl.model import make_problem  # noqa: E402
@@ -82,7 +87,7 @@ def main(argv=None) -> dict:
         tree = mcmc_to_datatree(mcmc, grid_shape=(8, 10))
         seconds = time.perf_counter() - started
         verdict = convergence(tree)
-        mean = posterior_mean_constraints(tree)
+        mean = state_vector(posterior_mean_constraints(tree))
         layouts.append(
             {
                 "m": m,

@@ -287,10 +287,10 @@ def constraint_map_figure(tree, overlay: str = "auto") -> Figure:
     """
     if overlay not in OVERLAYS:
         raise ValueError(f"overlay must be one of {', '.join(OVERLAYS)}, got {overlay!r}")
-    from bicrl.analysis.summary import posterior_mean_constraints
+    from bicrl.analysis.summary import posterior_mean_constraints, state_vector
 
     size = n_states(tree)
-    mean = posterior_mean_constraints(tree)
+    mean = state_vector(posterior_mean_constraints(tree))
     marks = _marks(tree, size)
     layout = map_layout(tree)
     if layout is None:

@@ -654,8 +654,9 @@ def plan_policies(
     ----------
     environment : Environment
     draws : PosteriorDraws
-    map_estimate : (constraints (S,), penalty), optional
-        The MAP estimate (:func:`bicrl.analysis.summary.map_constraints`): adds ``"map"``.
+    map_estimate : (constraints, penalty), optional
+        The MAP estimate, as :func:`bicrl.analysis.summary.map_constraints` returns it
+        (constraints a DataArray over the state dims, or any array of shape (S,)): adds ``"map"``.
     risk : float, optional
         Adds ``"chance_constrained"`` with this ``delta``.
     horizon : int, optional
@@ -679,8 +680,10 @@ def plan_policies(
     if risk is not None:
         policies["chance_constrained"] = chance_constrained_policy(environment, draws, risk, horizon)
     if map_estimate is not None:
+        from bicrl.analysis.summary import state_vector
+
         constraints, penalty = map_estimate
-        policies["map"] = planned("map", plug_in_policy(mdp, constraints, penalty))
+        policies["map"] = planned("map", plug_in_policy(mdp, state_vector(constraints), penalty))
     threshold = constraint_probabilities(draws) > 0.5
     policies["mean_threshold"] = planned("mean_threshold", plug_in_policy(mdp, threshold, float(draws.penalty.mean())))
     if environment.true_constraints is not None and environment.true_penalty is not None:

@@ -1,5 +1,12 @@
 """Posterior summaries of a BICRL DataTree: mean map, MAP, classification metrics.
 
+The per-state results (:func:`posterior_mean_constraints`, :func:`map_constraints`,
+:func:`top_m_constraints` of a DataArray) are :class:`xarray.DataArray` objects with the
+posterior's state dims and coordinates: ``(row, col)`` for a gridworld, ``(state,)``
+otherwise, with a point mass's ``x`` and ``y``. :func:`state_vector` flattens any of them to
+the ``(S,)`` numpy array of state ids (row-major, ``s = row * cols + col``) that the MDP's
+arrays use.
+
 R-hat, ESS and MCSE come from ArviZ (:func:`summary_table` wraps ``az.summary``);
 nothing here re-implements them.
 """
@@ -9,6 +16,7 @@ from __future__ import annotations
 import arviz as az
 import numpy as np
 import pandas as pd
+import xarray as xr
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
 
@@ -17,20 +25,51 @@ __all__ = [
     "map_constraints",
     "posterior_mean_constraints",
     "posterior_mean_penalty",
+    "state_vector",
     "summary_table",
     "top_m_constraints",
 ]
 
+# The state dims of a gridworld's constraints, in the order of the state ids (row-major).
+_GRID_DIMS = ("row", "col")
 
-def _flat_state(values) -> np.ndarray:
-    """Stack the non-sample dims of a constraints DataArray into one state axis."""
+
+def state_vector(values) -> np.ndarray:
+    """Per-state values as a flat numpy array in state-id order.
+
+    Parameters
+    ----------
+    values : xarray.DataArray or array_like
+        A DataArray over the state dims ``(row, col)`` (in either order) or ``(state,)``,
+        or any array of the states' values in state order.
+
+    Returns
+    -------
+    numpy.ndarray, shape (S,)
+        Row-major for a grid: entry ``row * cols + col``.
+    """
+    if isinstance(values, xr.DataArray) and set(values.dims) == set(_GRID_DIMS):
+        # The state ids are row-major whatever order an operation left the dims in.
+        values = values.transpose(*_GRID_DIMS)
     return np.asarray(values).reshape(-1)
 
 
-def posterior_mean_constraints(tree) -> np.ndarray:
-    """Posterior probability of each state being a constraint, shape (S,) (row-major for grids)."""
+def posterior_mean_constraints(tree) -> xr.DataArray:
+    """Posterior probability of each state being a constraint.
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        With ``posterior.constraints``.
+
+    Returns
+    -------
+    xarray.DataArray, shape (rows, cols) or (S,)
+        The mean over chains and draws, with the posterior's state dims and coordinates
+        (``state_vector`` of it: shape (S,), in state order).
+    """
     constraints = tree["posterior"][CONSTRAINTS_SITE]
-    return _flat_state(constraints.mean(dim=("chain", "draw")).values)
+    return constraints.mean(dim=("chain", "draw")).rename("posterior_mean_constraints")
 
 
 def posterior_mean_penalty(tree) -> float:
@@ -38,32 +77,62 @@ def posterior_mean_penalty(tree) -> float:
     return float(tree["posterior"][PENALTY_SITE].mean().values)
 
 
-def map_constraints(tree) -> tuple[np.ndarray, float]:
-    """The MAP estimate (highest log joint visited by any chain): constraints (S,) and penalty.
+def map_constraints(tree) -> tuple[xr.DataArray, float]:
+    """The MAP estimate (highest log joint visited by any chain): constraints and penalty.
 
     Uses the ``map_estimate`` group that :func:`~bicrl.analysis.convert.mcmc_to_datatree`
     writes; without it, the draw with the highest ``sample_stats.lp``.
+
+    Returns
+    -------
+    constraints : xarray.DataArray of bool, shape (rows, cols) or (S,)
+        With the posterior's state dims and coordinates.
+    penalty : float
     """
     if "map_estimate" in tree.children:
         group = tree["map_estimate"]
         best = int(np.argmax(group["lp"].values))
-        constraints = group[CONSTRAINTS_SITE].isel(chain=best).values
-        return _flat_state(constraints).astype(bool), float(group[PENALTY_SITE].values[best])
-    lp = tree["sample_stats"]["lp"].values
-    chain, draw = np.unravel_index(int(np.argmax(lp)), lp.shape)
-    constraints = tree["posterior"][CONSTRAINTS_SITE].isel(chain=chain, draw=draw).values
-    return _flat_state(constraints).astype(bool), float(tree["posterior"][PENALTY_SITE].values[chain, draw])
+        constraints = group[CONSTRAINTS_SITE].isel(chain=best)
+        penalty = float(group[PENALTY_SITE].values[best])
+    else:
+        lp = tree["sample_stats"]["lp"].values
+        chain, draw = np.unravel_index(int(np.argmax(lp)), lp.shape)
+        constraints = tree["posterior"][CONSTRAINTS_SITE].isel(chain=chain, draw=draw)
+        penalty = float(tree["posterior"][PENALTY_SITE].values[chain, draw])
+    # The sample coordinates of the chosen draw say nothing about the states.
+    constraints = constraints.drop_vars([name for name in ("chain", "draw") if name in constraints.coords])
+    return constraints.astype(bool).rename("map_constraints"), penalty
 
 
-def top_m_constraints(posterior_mean, m: int) -> np.ndarray:
-    """Boolean mask of the ``m`` states of largest posterior mean (ties: lower state id first)."""
-    posterior_mean = np.asarray(posterior_mean)
-    if not 0 <= m <= posterior_mean.size:
-        raise ValueError(f"m must lie in [0, {posterior_mean.size}], got {m}")
-    order = np.argsort(-posterior_mean, kind="stable")
-    mask = np.zeros(posterior_mean.size, dtype=bool)
+def top_m_constraints(posterior_mean, m: int):
+    """Boolean mask of the ``m`` states of largest posterior mean (ties: lower state id first).
+
+    Parameters
+    ----------
+    posterior_mean : xarray.DataArray or array_like, shape (rows, cols) or (S,)
+        For instance :func:`posterior_mean_constraints`.
+    m : int
+
+    Returns
+    -------
+    xarray.DataArray or numpy.ndarray of bool
+        Of ``posterior_mean``'s dims and coordinates for a DataArray; otherwise shape (S,).
+
+    Raises
+    ------
+    ValueError
+        If ``m`` is not in ``[0, S]``.
+    """
+    flat = state_vector(posterior_mean)
+    if not 0 <= m <= flat.size:
+        raise ValueError(f"m must lie in [0, {flat.size}], got {m}")
+    order = np.argsort(-flat, kind="stable")
+    mask = np.zeros(flat.size, dtype=bool)
     mask[order[:m]] = True
-    return mask
+    if not isinstance(posterior_mean, xr.DataArray):
+        return mask
+    template = posterior_mean.transpose(*_GRID_DIMS) if set(posterior_mean.dims) == set(_GRID_DIMS) else posterior_mean
+    return template.copy(data=mask.reshape(template.shape)).rename("top_m_constraints")
 
 
 def classification_metrics(predicted, truth) -> dict[str, float]:
@@ -71,14 +140,23 @@ def classification_metrics(predicted, truth) -> dict[str, float]:
 
     Parameters
     ----------
-    predicted, truth : array_like, shape (S,), bool
+    predicted, truth : xarray.DataArray or array_like of bool
+        Arrays of the same shape, or DataArrays over the state dims (compared in state
+        order through :func:`state_vector`, so a ``(row, col)`` DataArray matches an
+        ``(S,)`` truth).
 
     Returns
     -------
     dict
         ``tpr = TP / (TP + FN)``, ``fpr = FP / (FP + TN)``, ``fnr = 1 - tpr``,
         ``precision = TP / (TP + FP)`` (NaN where a denominator is 0).
+
+    Raises
+    ------
+    ValueError
+        If the shapes differ.
     """
+    predicted, truth = (state_vector(x) if isinstance(x, xr.DataArray) else x for x in (predicted, truth))
     predicted = np.asarray(predicted, dtype=bool)
     truth = np.asarray(truth, dtype=bool)
     if predicted.shape != truth.shape:

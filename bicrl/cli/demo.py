@@ -59,7 +59,7 @@ def run(args) -> int:
 
     from bicrl.analysis.convergence import convergence, format_convergence
     from bicrl.analysis.plots import figure1
-    from bicrl.analysis.summary import posterior_mean_constraints, summary_table
+    from bicrl.analysis.summary import posterior_mean_constraints, state_vector, summary_table
     from bicrl.io import atomic_write_all, posterior_writer
     from bicrl.model.demonstrations import simulate_boltzmann_demonstrations
     from bicrl.model.gridworld import paper_gridworld
@@ -150,7 +150,7 @@ def run(args) -> int:
     print(f"  verdict: {'converged' if paper_verdict.converged else 'NOT converged: ' + paper_verdict.cause}")
     print(f"  ({paper_time:.2f} s sampling, compilation included)")
 
-    figure = figure1(posterior_mean_constraints(tree), environment, demonstrations)
+    figure = figure1(state_vector(posterior_mean_constraints(tree)), environment, demonstrations)
     table = summary_table(tree)
     writers = (posterior_writer(tree), table.to_csv, lambda temporary: figure.savefig(temporary, dpi=150))
     atomic_write_all([(out / name, write) for name, write in zip(OUTPUT_FILES, writers, strict=True)])

@@ -168,9 +168,9 @@ def report(tree, grid_shape, truth) -> str:
     The map is printed as numbers, a grid's rows as lines; a large one (:func:`is_large`) as
     :func:`format_compact`: counts, a shaded map and the most probable states.
     """
-    from bicrl.analysis.summary import posterior_mean_constraints, summary_table
+    from bicrl.analysis.summary import posterior_mean_constraints, state_vector, summary_table
 
-    mean = posterior_mean_constraints(tree)
+    mean = state_vector(posterior_mean_constraints(tree))
     heading = "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]})" if grid_shape else "")
     if is_large(grid_shape, mean.size):
         positions = _positions(tree)

@@ -160,7 +160,12 @@ def measure_kernel(
     import numpyro.distributions as dist
 
     from bicrl.analysis.convert import mcmc_to_datatree
-    from bicrl.analysis.summary import classification_metrics, posterior_mean_constraints, top_m_constraints
+    from bicrl.analysis.summary import (
+        classification_metrics,
+        posterior_mean_constraints,
+        state_vector,
+        top_m_constraints,
+    )
     from bicrl.samplers.registry import (
         KERNELS,
         kernel_run_settings,
@@ -187,7 +192,7 @@ def measure_kernel(
     evaluations = log_likelihood_evaluations(name, problem.mdp.n_states, settings, mean_steps, beta_prior)
     total_evaluations = evaluations * (num_samples + warmup) * num_chains
 
-    marginals = posterior_mean_constraints(tree)
+    marginals = state_vector(posterior_mean_constraints(tree))
     penalty_mean = float(tree["posterior"]["penalty"].mean())
     max_error = penalty_error = tpr = fpr = float("nan")
     if exact is not None:

@@ -16,7 +16,7 @@ from bicrl.active import (
 )
 from bicrl.active.information import information_scores
 from bicrl.active.loop import INFORMATION_DRAWS
-from bicrl.analysis.summary import map_constraints, posterior_mean_constraints
+from bicrl.analysis.summary import map_constraints, posterior_mean_constraints, state_vector
 from bicrl.model import (
     boltzmann_policy,
     constrained_rewards,
@@ -337,9 +337,9 @@ def test_final_posterior_datatree_matches_the_result(experiment):
     environment, _, result = experiment
     tree = final_posterior_datatree(result, environment.grid_shape, {"strategy": "variance"})
     assert tree["posterior"]["constraints"].shape == (1, STEPS, 3, 3)
-    np.testing.assert_allclose(posterior_mean_constraints(tree), result.posterior_mean[-1])
+    np.testing.assert_allclose(state_vector(posterior_mean_constraints(tree)), result.posterior_mean[-1])
     mask, penalty = map_constraints(tree)
-    np.testing.assert_array_equal(mask, result.final_map["constraints"].astype(bool))
+    np.testing.assert_array_equal(state_vector(mask), result.final_map["constraints"].astype(bool))
     assert penalty == pytest.approx(float(result.final_map["penalty"]))
     assert tree.attrs["strategy"] == "variance"
     np.testing.assert_allclose(tree["sample_stats"]["lp"].values[0], result.final_log_joint)

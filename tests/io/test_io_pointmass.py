@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bicrl.analysis.convert import environment_state_coords, samples_to_datatree
-from bicrl.analysis.summary import posterior_mean_constraints, summary_table
+from bicrl.analysis.summary import posterior_mean_constraints, state_vector, summary_table
 from bicrl.io import (
     ENVIRONMENT_FORMATS,
     environment_from_spec,
@@ -214,7 +214,10 @@ def test_positions_survive_the_netcdf_round_trip(tmp_path, layout):
     np.testing.assert_array_equal(
         back["posterior"]["constraints"].values.reshape(2, 6, -1), samples["constraints"].astype(np.int32)
     )
-    np.testing.assert_allclose(posterior_mean_constraints(back), samples["constraints"].mean(axis=(0, 1)))
+    mean = posterior_mean_constraints(back)
+    # The mean keeps the posterior's state dims and the positions as coordinates.
+    assert mean.dims == state_dims and set(mean.coords) >= {"x", "y"}
+    np.testing.assert_allclose(state_vector(mean), samples["constraints"].mean(axis=(0, 1)))
     assert list(summary_table(back).index) == ["penalty"]
 
 
