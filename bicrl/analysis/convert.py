@@ -11,7 +11,24 @@ Layout of the DataTree
     :class:`~bicrl.samplers.gibbs.GibbsSweep`, ``conditional_probability`` (dims of
     ``constraints``): each bit's ``P(C_k = 1 | rest)`` at its visit, and per move type the
     share of a sweep's moves taken (``flip_rate``, ``pair_flip_rate``,
-    ``penalty_accept_prob``; ``joint_flip_rate`` when collected).
+    ``penalty_accept_prob``; ``joint_flip_rate`` when collected). From a run that
+    collected the kernel's diagnostic fields (``bicrl infer`` does:
+    :func:`bicrl.samplers.registry.extra_fields` with ``diagnostics=True``):
+
+    - Grid Walk, ``informed``, ``multiflip``: ``flip_rate`` and ``penalty_accept_rate``,
+      the share of the bit-flip and of the penalty moves made since the previous kept draw
+      that were accepted (NaN where there was none);
+    - ``tempered``: ``swap_rate`` (dims ``chain, draw, swap_pair``), the same for the swaps
+      of the replicas ``k`` and ``k + 1`` (``swap_pair = k``): with the even-odd scheme a
+      pair is offered a swap every second step, so with no thinning half of its entries
+      are NaN, and its mean over the draws (NaN skipped) is the pair's swap rate;
+    - the HMC kernels (``dhmcgibbs``, ``mixedhmc``): NumPyro's ``diverging``, ``energy``
+      (the Hamiltonian in the unconstrained space, for ``az.plot_energy`` and the BFMI) and
+      ``step_size``, and ``n_steps`` (leapfrog steps; for NUTS the tree depth is
+      ``floor(log2(n_steps)) + 1``).
+
+    The rates come from the cumulative counters of the kernel's state, differenced between
+    kept draws; the first draw of a run with a warm-up has no count before it and is NaN.
 ``map_estimate``
     Per chain, the highest log-joint state the chain visited (``lp`` and the sites).
 
@@ -35,11 +52,28 @@ from bicrl.model.bicrl_model import CONSTRAINTS_SITE
 CONDITIONAL_FIELD = "conditional_probability"
 # Per-draw acceptance rates of each move type (GibbsSweep's), kept in sample_stats under these names.
 MOVE_RATE_FIELDS = ("flip_rate", "pair_flip_rate", "joint_flip_rate", "penalty_accept_prob")
+# sample_stats name -> (accepted, proposed) cumulative counters (registry.MOVE_COUNTER_FIELDS and
+# SWAP_COUNTER_FIELDS), turned into the acceptance rate of the moves between two kept draws.
+COUNTER_RATE_FIELDS = {
+    "flip_rate": ("stats.flip_accepts", "stats.flip_proposals"),
+    "penalty_accept_rate": ("stats.penalty_accepts", "stats.penalty_proposals"),
+    "swap_rate": ("swaps.accepts", "swaps.proposals"),
+}
+# sample_stats name of each of NumPyro's HMC fields (registry.HMC_FIELDS, num_steps), as ArviZ names them.
+HMC_STAT_FIELDS = {
+    "inner.hmc_state.diverging": "diverging",
+    "inner.hmc_state.energy": "energy",
+    "inner.hmc_state.adapt_state.step_size": "step_size",
+    "num_steps": "n_steps",
+}
+SWAP_DIM = "swap_pair"
 # Attributes of a run whose kernel restarted trapped chains in its warm-up (one entry per chain).
 RESTARTS_ATTRIBUTE = "warmup_restarts"
 MASS_BOUND_ATTRIBUTE = "warmup_log_mass_bound"
 
 __all__ = [
+    "COUNTER_RATE_FIELDS",
+    "HMC_STAT_FIELDS",
     "MASS_BOUND_ATTRIBUTE",
     "MOVE_RATE_FIELDS",
     "RESTARTS_ATTRIBUTE",
@@ -48,6 +82,7 @@ __all__ = [
     "flat_constraints",
     "grid_constraints",
     "mcmc_to_datatree",
+    "rates_between_draws",
     "samples_to_datatree",
 ]
 
@@ -151,7 +186,8 @@ def samples_to_datatree(
             groups["sample_stats"][CONDITIONAL_FIELD] = grid_constraints(
                 groups["sample_stats"][CONDITIONAL_FIELD], grid_shape
             )
-    tree = az.from_dict(groups, dims={CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims}, coords=coords)
+    stat_dims = {CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims, "swap_rate": [SWAP_DIM]}
+    tree = az.from_dict(groups, dims=stat_dims, coords=coords)
     if coordinates:
         tree["posterior"] = tree["posterior"].to_dataset().assign_coords(coordinates)
     if map_estimate:
@@ -207,6 +243,14 @@ def mcmc_to_datatree(
     for name in MOVE_RATE_FIELDS:
         if name in extra:
             sample_stats[name] = np.asarray(extra[name])
+    # Counted from zero only when the first kept draw follows the kernel's initial state.
+    counted_from_zero = getattr(mcmc, "num_warmup", 0) == 0 and getattr(mcmc, "post_warmup_state", None) is None
+    for name, (accepted, proposed) in COUNTER_RATE_FIELDS.items():
+        if accepted in extra and proposed in extra:
+            sample_stats[name] = rates_between_draws(extra[accepted], extra[proposed], counted_from_zero)
+    for field, name in HMC_STAT_FIELDS.items():
+        if field in extra:
+            sample_stats[name] = np.asarray(extra[field])
     map_estimate = None
     last_state = mcmc.last_state
     if hasattr(last_state, "map_estimate"):
@@ -233,6 +277,35 @@ def mcmc_to_datatree(
 
         add_model_groups(tree, environment, demonstrations, getattr(mcmc, "_kwargs", None) or {}, seed=prior_seed)
     return tree
+
+
+def rates_between_draws(accepted, proposed, counted_from_zero: bool) -> np.ndarray:
+    """Acceptance rate of the moves made between consecutive kept draws, from cumulative counters.
+
+    Parameters
+    ----------
+    accepted, proposed : array_like, shape (chain, draw, ...), int
+        A kernel's running counts of accepted and proposed moves of one kind, at each kept draw.
+    counted_from_zero : bool
+        Whether the counts started at 0 just before the first kept draw (no warm-up);
+        otherwise the first draw's rate is unknown (NaN).
+
+    Returns
+    -------
+    numpy.ndarray, shape (chain, draw, ...), float64
+        ``Δaccepted / Δproposed`` since the previous kept draw (over ``thinning`` steps),
+        NaN where no such move was proposed.
+    """
+    accepted = np.asarray(accepted, dtype=np.int64)
+    proposed = np.asarray(proposed, dtype=np.int64)
+    zero = np.zeros_like(accepted[:, :1])
+    new_accepted = np.diff(accepted, axis=1, prepend=zero)
+    new_proposed = np.diff(proposed, axis=1, prepend=zero)
+    rates = new_accepted / np.where(new_proposed > 0, new_proposed, 1)
+    rates = np.where(new_proposed > 0, rates, np.nan)
+    if not counted_from_zero:
+        rates[:, 0] = np.nan
+    return rates
 
 
 def flat_constraints(values, grid_shape=None) -> np.ndarray:

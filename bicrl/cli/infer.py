@@ -201,10 +201,15 @@ def _run_settings(args):
 
 
 def _sample(args, problem, run_settings, hooks):
-    """Run the chosen sampler on the problem, with the checkpoints' ``hooks``; the NumPyro MCMC it ran."""
+    """Run the chosen sampler on the problem, with the checkpoints' ``hooks``; the NumPyro MCMC it ran.
+
+    The kernel's diagnostic fields are collected (per-move-type and swap rates, HMC
+    statistics in ``sample_stats``); they do not change the draws.
+    """
     from bicrl.samplers.registry import run_sampler
 
-    return run_sampler(args.sampler, problem, run_settings, hooks=hooks, **kernel_settings(args.sampler, args))
+    settings = kernel_settings(args.sampler, args)
+    return run_sampler(args.sampler, problem, run_settings, hooks=hooks, diagnostics=True, **settings)
 
 
 def _check_checkpoint_interval(args) -> None:

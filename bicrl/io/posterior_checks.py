@@ -134,7 +134,8 @@ def validate_posterior_tree(tree, source) -> None:
                 _fail(
                     source, where, f"shape {variable.shape}, but the posterior has {sizes['chain']} x {sizes['draw']}"
                 )
-            if not np.issubdtype(variable.dtype, np.number):
+            # Booleans too: NumPyro's ``diverging`` flags.
+            if not (np.issubdtype(variable.dtype, np.number) or variable.dtype == np.bool_):
                 _fail(source, where, f"dtype {variable.dtype}, expected numbers")
         if "lp" in stats.data_vars:
             _check_real(source, "sample_stats/lp", stats["lp"])

@@ -61,6 +61,13 @@ __all__ = [
 
 BASE_FIELDS = ("potential_energy", "accept_prob")
 
+# Diagnostic state fields (KernelSpec.diagnostic_fields), collected only when asked for:
+# reading them does not change a draw, but the pinned fields of tests/samplers/test_draw_hashes.py
+# are the default ones. bicrl.analysis.convert turns them into sample_stats.
+MOVE_COUNTER_FIELDS = ("stats.flip_proposals", "stats.flip_accepts", "stats.penalty_proposals", "stats.penalty_accepts")
+SWAP_COUNTER_FIELDS = ("swaps.proposals", "swaps.accepts")
+HMC_FIELDS = ("inner.hmc_state.diverging", "inner.hmc_state.energy", "inner.hmc_state.adapt_state.step_size")
+
 
 class KernelSpec(NamedTuple):
     """One registered kernel.
@@ -85,6 +92,11 @@ class KernelSpec(NamedTuple):
         Grid-Walk step one).
     extra_fields : tuple of str
         State fields collected beside :data:`BASE_FIELDS` (and ``num_steps`` for HMC).
+    diagnostic_fields : tuple of str
+        State fields collected only with ``diagnostics=True`` (:func:`extra_fields`): the
+        cumulative move or swap counters, or NumPyro's HMC statistics, from which
+        :func:`bicrl.analysis.convert.mcmc_to_datatree` writes per-move-type acceptance
+        rates, swap rates, ``diverging``, ``energy`` and ``step_size`` to ``sample_stats``.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -99,6 +111,7 @@ class KernelSpec(NamedTuple):
     default_samples: int = 4000
     extra_fields: tuple = ()
     solves: Callable | None = None
+    diagnostic_fields: tuple = ()
 
     @property
     def build(self):
@@ -171,6 +184,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=0,
         hmc=False,
         solves=_one_point_solves,
+        diagnostic_fields=MOVE_COUNTER_FIELDS,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
@@ -179,6 +193,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=200,
         hmc=True,
         solves=_discrete_hmc_gibbs_solves,
+        diagnostic_fields=HMC_FIELDS,
     ),
     "mixedhmc": KernelSpec(
         summary="NumPyro MixedHMC(HMC): bit updates interleaved with HMC sub-trajectories",
@@ -187,6 +202,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=200,
         hmc=True,
         solves=_mixed_hmc_solves,
+        diagnostic_fields=HMC_FIELDS,
     ),
     "informed": KernelSpec(
         summary="informed single-bit flips (Zanella 2020, sqrt-balanced, all neighbours in one batch)",
@@ -195,6 +211,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=0,
         hmc=False,
         solves=_neighbourhood_solves,
+        diagnostic_fields=MOVE_COUNTER_FIELDS,
     ),
     "tempered": KernelSpec(
         summary="replica exchange over likelihood temperatures, Grid-Walk moves",
@@ -203,6 +220,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=0,
         hmc=False,
         solves=_replica_solves,
+        diagnostic_fields=SWAP_COUNTER_FIELDS,
     ),
     "multiflip": KernelSpec(
         summary="informed multi-bit flips (each bit from its scaled Gibbs probability) and prior penalty jumps",
@@ -211,6 +229,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=0,
         hmc=False,
         solves=_neighbourhood_solves,
+        diagnostic_fields=MOVE_COUNTER_FIELDS,
     ),
 }
 """Name -> :class:`KernelSpec` of every kernel ``bicrl infer --sampler`` accepts."""
@@ -288,10 +307,15 @@ def chain_method(name: str):
     return jax.vmap
 
 
-def extra_fields(name: str) -> tuple[str, ...]:
-    """State fields to collect: ``potential_energy``, ``accept_prob``, ``num_steps`` (HMC), and the kernel's own."""
+def extra_fields(name: str, diagnostics: bool = False) -> tuple[str, ...]:
+    """State fields to collect: ``potential_energy``, ``accept_prob``, ``num_steps`` (HMC), and the kernel's own.
+
+    With ``diagnostics``, also the kernel's :attr:`KernelSpec.diagnostic_fields` (move and
+    swap counters, HMC statistics); the draws are the same either way.
+    """
     spec = _spec(name)
-    return BASE_FIELDS + (("num_steps",) if spec.hmc else ()) + spec.extra_fields
+    fields = BASE_FIELDS + (("num_steps",) if spec.hmc else ()) + spec.extra_fields
+    return fields + (spec.diagnostic_fields if diagnostics else ())
 
 
 def recorded_settings(name: str, settings: dict) -> dict:
@@ -353,6 +377,7 @@ def run_sampler(
     model=None,
     chain_method_override=None,
     hooks: RunHooks | None = None,
+    diagnostics: bool = False,
     **settings,
 ):
     """Build the kernel ``name`` and sample ``problem`` with :func:`~bicrl.samplers.run.run_kernel`.
@@ -377,6 +402,9 @@ def run_sampler(
         last bits, since a batch of solves stops when its slowest member converges).
     hooks : RunHooks, optional
         Handed to :func:`~bicrl.samplers.run.run_kernel` (checkpoints, resumption, progress).
+    diagnostics : bool
+        Also collect the kernel's diagnostic fields (:func:`extra_fields`); ``bicrl infer``
+        does. The draws are the same either way.
     **settings
         The kernel's settings (see :data:`KERNELS`).
     Other parameters as in :func:`~bicrl.samplers.run.run_kernel`.
@@ -401,6 +429,6 @@ def run_sampler(
         chain_method=chain_method(name) if chain_method_override is None else chain_method_override,
         init_params=init_params,
         progress_bar=progress_bar,
-        extra_fields=extra_fields(name),
+        extra_fields=extra_fields(name, diagnostics),
         hooks=hooks,
     )

@@ -71,7 +71,8 @@ def _assert_same_posterior(path, reference):
     ours, theirs = read_posterior(path), read_posterior(reference)
     for name in ("constraints", "penalty"):
         np.testing.assert_array_equal(ours["posterior"][name].values, theirs["posterior"][name].values)
-    for name in ("lp", "acceptance_rate"):
+    # The per-move-type rates too: they difference counters that a resumed run must continue (NaN at draw 0).
+    for name in ("lp", "acceptance_rate", "flip_rate", "penalty_accept_rate"):
         np.testing.assert_array_equal(ours["sample_stats"][name].values, theirs["sample_stats"][name].values)
 
 
