@@ -186,3 +186,21 @@ def test_summarize_into_a_closed_pipe_exits_quietly(tmp_path):
         err = process.stderr.read()
     assert process.wait(timeout=120) == 141, err
     assert err == ""
+
+
+def test_boolean_and_nan_sample_stats_are_read_back(tmp_path):
+    # NumPyro's diverging flags are booleans; a per-move-type rate is NaN at a draw without that move.
+    tree = valid_tree()
+    diverging = np.zeros((CHAINS, DRAWS), bool)
+    diverging[1, 2] = True
+    flip_rate = np.where(np.arange(DRAWS) % 2 == 0, 1.0, np.nan) * np.ones((CHAINS, 1))
+    tree["sample_stats"] = (
+        tree["sample_stats"]
+        .to_dataset()
+        .assign(diverging=(("chain", "draw"), diverging), flip_rate=(("chain", "draw"), flip_rate))
+    )
+    path = tmp_path / "posterior.nc"
+    tree.to_netcdf(path)
+    stats = read_posterior(path)["sample_stats"]
+    assert stats["diverging"].dtype == bool and int(stats["diverging"].sum()) == 1
+    np.testing.assert_array_equal(stats["flip_rate"].values, flip_rate)
