@@ -41,6 +41,7 @@ from bicrl.analysis.summary import (
     classification_metrics,
     posterior_mean_constraints,
     posterior_mean_penalty,
+    state_vector,
     top_m_constraints,
 )
 from bicrl.io import atomic_write, environment_of_posterior, read_posterior, text_writer
@@ -77,7 +78,7 @@ def measure(seed: int, slippery: bool, folder: Path) -> dict:
     tree = read_posterior(posterior)
     environment = environment_of_posterior(tree, posterior)
     truth = np.asarray(environment.true_constraints, dtype=bool)
-    mean = posterior_mean_constraints(tree)
+    mean = state_vector(posterior_mean_constraints(tree))
     top_k = classification_metrics(top_m_constraints(mean, int(truth.sum())), truth)
     verdict = convergence(tree)
     print(format_convergence(verdict))
