@@ -36,11 +36,12 @@ from bicrl.analysis.summary import (
     map_constraints,
     posterior_mean_constraints,
     posterior_mean_penalty,
+    state_vector,
     top_m_constraints,
 )
 from bicrl.compilation_cache import enable_compilation_cache
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
 
@@ -67,7 +68,7 @@ def sample(options, environment, demonstrations):
     """The paper's Grid-Walk chain, or with ``--default`` the library's default inference."""
     if not options.default:
         return run_grid_walk(
-            make_problem(environment.mdp, demonstrations, beta=BETA),
+            make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
             make_run_settings(num_samples=STEPS, seed=options.seed),
             flip_ratio=FLIP_RATIO,
             step_size=STEP_SIZE,
@@ -110,9 +111,10 @@ def main(argv=None) -> dict:
     sampling_seconds = time.perf_counter() - started
 
     tree = mcmc_to_datatree(mcmc, environment.grid_shape)
-    posterior_mean = posterior_mean_constraints(tree)
+    posterior_mean = state_vector(posterior_mean_constraints(tree))
     penalty = tree["posterior"]["penalty"].values.reshape(-1)
-    map_mask, map_penalty = map_constraints(tree)
+    map_constraints_grid, map_penalty = map_constraints(tree)
+    map_mask = state_vector(map_constraints_grid)
     top_mask = top_m_constraints(posterior_mean, int(truth.sum()))
 
     figure = figure1(posterior_mean, environment, demonstrations)

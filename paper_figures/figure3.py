@@ -6,7 +6,7 @@ constraints with reward -10); 4 Boltzmann demonstrations (beta 1); then active l
 variance strategy: 20 queries of 4 state-action pairs each from a simulated Boltzmann
 expert (beta 1) on the true constraints, every round Grid Walk for 4000 steps (library
 defaults: flip ratio 20, step size 1, priors Uniform(-30, 0) x Bernoulli(0.5); round 0
-starts with every bit off, later rounds from the previous MAP).
+starts with every bit off, later rounds from a draw of the previous round's one chain).
 
 Run from the repository root::
 
@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from bicrl.active import active_learning, boltzmann_expert
 from bicrl.analysis.plots import plot_constraint_map
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run_settings import make_run_settings
 
 N_TRAJECTORIES = 4
@@ -67,7 +67,7 @@ def main(argv=None) -> dict:
     expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, BETA)
     started = time.perf_counter()
     result = active_learning(
-        make_problem(environment.mdp, demonstrations, beta=BETA),
+        make_problem(environment.mdp, demonstrations, beta=BETA, constraint_prior=paper_constraint_prior()),
         expert,
         make_run_settings(num_samples=STEPS, seed=int(jax.random.randint(key_active, (), 0, 2**31 - 1))),
         n_queries=N_QUERIES,
@@ -121,7 +121,10 @@ def main(argv=None) -> dict:
             "beta": BETA,
             "expert": "simulated Boltzmann on the true constraints, beta 1",
             "steps_per_round": STEPS,
-            "sampler": "GridWalk, flip ratio 20, step size 1, round 0 init all_off, later rounds from the previous MAP",
+            "sampler": (
+                "GridWalk, flip ratio 20, step size 1, one chain, round 0 init all_off, "
+                "later rounds from a draw of the previous round's chain"
+            ),
             "seed": options.seed,
         },
         "initial_state_action_pairs": demonstrations.n_pairs,

@@ -9,7 +9,7 @@ carry the most information, :mod:`bicrl.active.information`), ``variance`` (the 
 and ``random``, from the same initial data and seed (a paired comparison). Every round
 runs Grid Walk for 4000 steps (library defaults: flip ratio 20, step size 1, priors
 Uniform(-30, 0) x Bernoulli(0.5); round 0 starts with every bit off, later rounds from
-the previous MAP). The 10 experiments of a strategy run in lockstep as one batch
+a draw of the previous round's one chain). The 10 experiments of a strategy run in lockstep as one batch
 (:func:`bicrl.active.active_learning_batch`, one compilation).
 
 Run from the repository root::
@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 
 from bicrl.active import active_learning_batch, boltzmann_expert
 from bicrl.io import atomic_write
-from bicrl.model import make_problem, paper_gridworld, simulate_boltzmann_demonstrations
+from bicrl.model import make_problem, paper_constraint_prior, paper_gridworld, simulate_boltzmann_demonstrations
 from bicrl.samplers.run_settings import make_run_settings
 
 N_EXPERIMENTS = 10
@@ -79,7 +79,10 @@ def main(argv=None) -> dict:
     ]
     seeds = np.asarray(jax.random.randint(key_seeds, (N_EXPERIMENTS,), 0, 2**31 - 1)).tolist()
     expert = boltzmann_expert(environment.mdp, truth, environment.true_penalty, BETA)
-    problems = [make_problem(environment.mdp, data, beta=BETA) for data in demonstrations]
+    problems = [
+        make_problem(environment.mdp, data, beta=BETA, constraint_prior=paper_constraint_prior())
+        for data in demonstrations
+    ]
     run_settings = [make_run_settings(num_samples=STEPS, seed=seed) for seed in seeds]
 
     results, seconds = {}, {}
@@ -152,7 +155,10 @@ def main(argv=None) -> dict:
             "beta": BETA,
             "expert": "simulated Boltzmann on the true constraints, beta 1",
             "steps_per_round": STEPS,
-            "sampler": "GridWalk, flip ratio 20, step size 1, round 0 init all_off, later rounds from the previous MAP",
+            "sampler": (
+                "GridWalk, flip ratio 20, step size 1, one chain, round 0 init all_off, "
+                "later rounds from a draw of the previous round's chain"
+            ),
             "priors": "penalty Uniform(-30, 0), constraints Bernoulli(0.5)",
             "seed": options.seed,
             "experiment_seeds": seeds,

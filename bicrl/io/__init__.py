@@ -22,6 +22,11 @@ ENV.json (:mod:`bicrl.io.environments`)
         (a number <= 0, or ``null``). No ground truth unless given: without both
         ``constraint_center`` and ``constraint_radius`` there are no true constraints,
         and without ``true_penalty`` no true penalty.
+    ``"gymnasium"`` (:mod:`bicrl.io.gymnasium_environments`, needs the ``gymnasium`` extra)
+        ``id`` (one of Gymnasium's toy-text environments with a table ``unwrapped.P``)
+        required; ``kwargs`` (JSON scalars), ``gamma`` (default 0.95) and ``rewards``
+        (S numbers, not for CliffWalking) optional. CliffWalking ids carry the cliff as the
+        true constraints (:mod:`bicrl.envs.cliff_walking`).
 
     Unknown or duplicate keys, missing keys, wrong types, NaN or inf, and out-of-range
     values raise ValueError naming the file and the key.
