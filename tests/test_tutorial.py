@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 TUTORIAL = Path(__file__).resolve().parent.parent / "docs" / "tutorial.md"
 
 
@@ -18,6 +20,8 @@ def test_the_tutorial_finds_its_blocks():
     ]
 
 
+# 1-2 minutes of compilation (each inference compiles afresh for its priors): with the slow tests, which CI runs.
+@pytest.mark.slow
 def test_the_tutorial_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     blocks = tutorial_blocks(TUTORIAL.read_text())
