@@ -74,6 +74,7 @@ def main(argv=None) -> dict:
         pairs_per_query=PAIRS_PER_QUERY,
         strategy="variance",
         true_constraints=truth,
+        sampler="gridwalk",  # the paper's Figure 4: Grid Walk, no warm-up
     )
     seconds = time.perf_counter() - started
     metrics = result.metrics

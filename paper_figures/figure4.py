@@ -96,6 +96,7 @@ def main(argv=None) -> dict:
             pairs_per_query=PAIRS_PER_QUERY,
             strategy=strategy,
             true_constraints=[truth] * N_EXPERIMENTS,
+            sampler="gridwalk",  # the paper's Figure 4: Grid Walk, no warm-up, all experiments in one batch
         )
         seconds[strategy] = time.perf_counter() - started
     # rates[strategy][name]: (experiments, rounds)

@@ -74,13 +74,20 @@ def _same_tree(a, b) -> bool:
     )
 
 
-def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, int, list[int]]:
-    """The shared Grid-Walk steps and chains per round and each experiment's seed, from one RunSettings each.
+def lockstep_settings(run_settings, n_experiments: int, sampler: str) -> tuple[int, int, int, list[int]]:
+    """The shared draws, warm-up and chains per round and each experiment's seed, from one RunSettings each.
+
+    Parameters
+    ----------
+    run_settings : sequence of RunSettings
+    n_experiments : int
+    sampler : str
+        The registry's name of the kernel (its defaults fill in None draws and warm-up).
 
     Returns
     -------
-    num_samples : int
-        Grid Walk's default where the settings leave it None.
+    num_samples, num_warmup : int
+        The kernel's defaults where the settings leave them None.
     num_chains : int
         Chains per experiment and round (the same for all experiments).
     seeds : list of int
@@ -88,8 +95,8 @@ def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, int, list[
     Raises
     ------
     ValueError
-        Naming ``run_settings`` or its entry: not one per experiment, a warm-up, or draws or
-        chains that differ between experiments.
+        Naming ``run_settings`` or its entry: not one per experiment, a warm-up for
+        ``gridwalk``, or draws, warm-up or chains that differ between experiments.
     """
     if isinstance(run_settings, RunSettings):
         raise ValueError(f"run_settings must be a sequence of {n_experiments} RunSettings, one per experiment")
@@ -103,21 +110,21 @@ def lockstep_settings(run_settings, n_experiments: int) -> tuple[int, int, list[
                 f"run_settings[{index}] must be a RunSettings (bicrl.samplers.make_run_settings), "
                 f"got {type(settings).__name__}"
             )
-        if settings.num_warmup not in (None, 0):
+        if sampler == "gridwalk" and settings.num_warmup not in (None, 0):
             raise ValueError(
                 f"run_settings[{index}]: active learning runs Grid Walk without warm-up (later rounds start "
                 f"from the previous round's draws), got num_warmup={settings.num_warmup}"
             )
-        resolved.append(kernel_run_settings("gridwalk", settings))
+        resolved.append(kernel_run_settings(sampler, settings))
     first = resolved[0]
     for index, settings in enumerate(resolved):
-        for name in ("num_samples", "num_chains"):
+        for name in ("num_samples", "num_warmup", "num_chains"):
             if getattr(settings, name) != getattr(first, name):
                 raise ValueError(
                     f"run_settings[{index}]: {name} {getattr(settings, name)} differs from run_settings[0]'s "
-                    f"{getattr(first, name)} (the experiments run in lockstep)"
+                    f"{getattr(first, name)} (the experiments share one sampler)"
                 )
-    return first.num_samples, first.num_chains, [settings.seed for settings in resolved]
+    return first.num_samples, first.num_warmup, first.num_chains, [settings.seed for settings in resolved]
 
 
 def validate_stopping_rule(min_information, until_confident) -> tuple[float | None, float | None]:

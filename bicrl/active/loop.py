@@ -1,10 +1,11 @@
 """The rounds of active learning (Algorithm 2): sample, query, answer, sample again.
 
-Several independent experiments run in lockstep (:func:`active_learning_batch`), their
-chains (``num_chains`` per experiment, each a problem of the batch) batched by
-:func:`bicrl.samplers.batch.grid_walk_batch_sampler`; every round pads the data to the
-final length, so all rounds share one compilation. The batch sampler's ``init_params``
-(one start per problem) is the whole warm-start hook: no sampler code changed for it.
+Several independent experiments run side by side (:func:`active_learning_batch`), each
+round sampled by :mod:`bicrl.active.rounds`: by default with the ``gibbs`` kernel, one
+:func:`~bicrl.samplers.registry.run_sampler` call per experiment with all its chains; with
+``sampler="gridwalk"`` (the paper's Figure 4) all experiments' chains in one Grid-Walk batch
+(:func:`bicrl.samplers.batch.grid_walk_batch_sampler`). The samplers' ``init_params`` (one
+start per chain) is the whole warm-start hook: no sampler code changed for it.
 """
 
 from __future__ import annotations
@@ -27,14 +28,13 @@ from bicrl.active.results import (
     final_posterior_datatree,
     metrics_from_rows,
 )
-from bicrl.analysis.convergence import convergence
-from bicrl.analysis.convert import samples_to_datatree
+from bicrl.active.rounds import GRID_WALK, grid_walk_rounds, kernel_rounds, starting_draws
 from bicrl.analysis.summary import classification_metrics, top_m_constraints
 from bicrl.io.queries import QueryRecord
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
 from bicrl.model.demonstrations import Demonstrations
 from bicrl.model.problem import Problem
-from bicrl.samplers.batch import grid_walk_batch_sampler
+from bicrl.samplers.registry import KERNEL_NAMES, kernel_settings
 from bicrl.samplers.run_settings import RunSettings, validate_count
 
 # The result types live in bicrl.active.results; re-exported here, where they were first.
@@ -50,6 +50,9 @@ __all__ = [
 
 INFORMATION_DRAWS = 256
 """Evenly thinned draws of a round (pooled over its chains) that score the queries of ``"information"``."""
+
+WARM_START_WARMUP = 0
+"""Warm-up sweeps of a round whose chains start from the previous round's draws (kernels other than ``gridwalk``)."""
 
 
 def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajectory: int) -> Demonstrations:
@@ -76,35 +79,6 @@ def _rates(predicted, truth) -> tuple[float, float, float]:
     return metrics["tpr"], metrics["fpr"], metrics["fnr"]
 
 
-def _starting_draws(samples: dict, rng_key) -> dict:
-    """One draw of each chain's second half, picked with ``rng_key``: where that chain starts the next round.
-
-    Each chain goes on from its own draws, so chains that sat in different modes stay apart
-    and the next round's R-hat still shows it (a single MAP start would hide it); the second
-    half keeps the transient of round 0's start out.
-
-    Parameters
-    ----------
-    samples : dict
-        Site -> draws of one experiment, leading dims (num_chains, num_samples).
-    rng_key : jax.random key
-
-    Returns
-    -------
-    dict
-        Site -> one value per chain, leading dim num_chains.
-    """
-    n_chains, n_draws = np.shape(samples[CONSTRAINTS_SITE])[:2]
-    picks = np.asarray(jax.random.randint(rng_key, (n_chains,), n_draws // 2, n_draws))
-    return {name: np.asarray(value)[np.arange(n_chains), picks] for name, value in samples.items()}
-
-
-def _round_verdict(samples: dict, log_joint, accept_prob):
-    """The convergence verdict of one experiment's round (site -> (chain, draw, ...) arrays)."""
-    tree = samples_to_datatree(samples, {"lp": log_joint, "acceptance_rate": accept_prob})
-    return convergence(tree)
-
-
 def _is_confident(mean, epsilon: float) -> bool:
     """Whether every state's posterior mean lies within ``epsilon`` of 0 or 1."""
     return bool(np.all((mean <= epsilon) | (mean >= 1.0 - epsilon)))
@@ -121,21 +95,25 @@ def active_learning_batch(
     true_constraints: Sequence | None = None,
     min_information: float | None = None,
     until_confident: float | None = None,
-    flip_ratio: float = 20.0,
-    step_size: float = 1.0,
-    init: str = "all_off",
+    sampler: str = "gibbs",
+    warm_start_warmup: int | None = None,
+    flip_ratio: float | None = None,
+    step_size: float | None = None,
+    init: str | None = None,
     method: str = "map",
 ) -> list[ActiveLearningResult]:
-    """Run independent active-learning experiments in lockstep (Algorithm 2).
+    """Run independent active-learning experiments side by side (Algorithm 2).
 
     Experiment ``b`` is ``problems[b]`` (its initial data), ``experts[b]`` and
     ``run_settings[b]`` (its seed); all share one MDP, ``beta`` and priors, and one
-    compiled sampler, which runs ``num_chains`` Grid-Walk chains per experiment.
+    sampler, which runs ``num_chains`` chains per experiment and round
+    (:mod:`bicrl.active.rounds`).
 
-    Round 0 starts every chain from ``init`` (each from its own key). Each later round
-    starts chain ``c`` from a draw of the previous round's chain ``c``, picked with the
-    seed (:func:`_starting_draws`), not from a single MAP, and every round is judged by
-    the convergence verdict of ``bicrl infer`` (:func:`bicrl.analysis.convergence.convergence`).
+    Round 0 starts every chain from the kernel's ``init`` (each from its own key). Each
+    later round starts chain ``c`` from a draw of the previous round's chain ``c``, picked
+    with the seed (:func:`~bicrl.active.rounds.starting_draws`), not from a single MAP, and
+    every round is judged by the convergence verdict of ``bicrl infer``
+    (:func:`bicrl.analysis.convergence.convergence`).
 
     Parameters
     ----------
@@ -145,10 +123,12 @@ def active_learning_batch(
     experts : sequence of callable
         Each experiment's expert, ``expert(state, n, rng_key) -> n action ids``.
     run_settings : sequence of RunSettings
-        Each experiment's seed; the same ``num_samples`` (Grid-Walk steps per round and
-        chain; None: Grid Walk's default) and ``num_chains`` for all, no warm-up
-        (``num_warmup`` None or 0). Several chains (``bicrl active`` runs 4) are what lets
-        the verdict tell whether a round has converged.
+        Each experiment's seed; the same ``num_samples``, ``num_warmup`` and ``num_chains``
+        for all. None draws or warm-up: the kernel's defaults in
+        :data:`bicrl.samplers.registry.KERNELS` (``gibbs``: 200 warm-up and 800 kept
+        sweeps; ``gridwalk``: 4000 steps). The warm-up is round 0's; ``gridwalk`` takes
+        none (``num_warmup`` None or 0). Several chains (``bicrl active`` runs 4) are what
+        lets the verdict tell whether a round has converged.
     n_queries : int
         ``M_Q``, the most queries per experiment (>= 0).
     pairs_per_query : int
@@ -166,9 +146,18 @@ def active_learning_batch(
     until_confident : float, optional
         Stop an experiment once every state's posterior mean lies within this distance of
         0 or 1 (in (0, 0.5)).
-    flip_ratio, step_size, init, method
-        As in :func:`bicrl.samplers.batch.grid_walk_batch_sampler` (``init`` applies to
-        round 0).
+    sampler : str
+        A kernel of :data:`bicrl.samplers.registry.KERNEL_NAMES`. Default ``"gibbs"``, the
+        kernel whose rounds converge; ``"gridwalk"`` (the paper's) runs all experiments'
+        chains in one batch, as the paper's Figure 4 does.
+    warm_start_warmup : int, optional
+        Warm-up of the rounds after round 0, whose chains start from the previous round's
+        draws (>= 0; not for ``gridwalk``). Default :data:`WARM_START_WARMUP`.
+    flip_ratio, step_size, init
+        The kernel's settings of those names, where it has them (None: its defaults;
+        ``init`` applies to round 0).
+    method : {"map", "vmap"}
+        ``gridwalk`` only: as in :func:`bicrl.samplers.batch.grid_walk_batch_sampler`.
 
     Returns
     -------
@@ -184,22 +173,41 @@ def active_learning_batch(
     Notes
     -----
     Randomness: experiment ``b``'s seed gives ``n_queries + 1`` round keys; round ``r``'s
-    key splits into the sampler's (split again, one per chain), the one that breaks ties or
-    draws the random state, the expert's, and the one that picks the chains' starting draws.
-    A stopped experiment's chains go on running with the others (one compiled shape) but
-    nothing of them is recorded.
+    key splits into the sampler's (split again, one per chain, for ``gridwalk``; the run's
+    seed otherwise), the one that breaks ties or draws the random state, the expert's, and
+    the one that picks the chains' starting draws. A stopped experiment is no longer
+    sampled, except that with ``gridwalk`` its chains go on running with the others (one
+    compiled shape); nothing of it is recorded.
     """
     n_queries = validate_count(n_queries, "n_queries", 0)
     pairs_per_query = validate_count(pairs_per_query, "pairs_per_query", 1)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    if sampler not in KERNEL_NAMES:
+        raise ValueError(f"sampler must be one of {', '.join(KERNEL_NAMES)}, got {sampler!r:.60}")
+    settings = {
+        name: value
+        for name, value in (("flip_ratio", flip_ratio), ("step_size", step_size), ("init", init))
+        if value is not None
+    }
+    if sampler == GRID_WALK:
+        if warm_start_warmup is not None:
+            raise ValueError("warm_start_warmup: gridwalk runs without warm-up (leave it None)")
+        settings["method"] = method
+    else:
+        kernel_settings(sampler, **settings)  # names a setting the kernel does not have
+        if method != "map":
+            raise ValueError(f"method: applies to sampler gridwalk only, not {sampler}")
+        warm_start_warmup = validate_count(
+            WARM_START_WARMUP if warm_start_warmup is None else warm_start_warmup, "warm_start_warmup", 0
+        )
     min_information, until_confident = validate_stopping_rule(min_information, until_confident)
     check_shared_model(problems)
     n_experiments = len(problems)
     experts = list(experts)
     if len(experts) != n_experiments or not all(callable(expert) for expert in experts):
         raise ValueError(f"experts must be {n_experiments} callables (state, n, rng_key) -> actions")
-    num_samples, num_chains, seeds = lockstep_settings(run_settings, n_experiments)
+    num_samples, num_warmup, num_chains, seeds = lockstep_settings(run_settings, n_experiments, sampler)
     mdp = problems[0].mdp
     beta = problems[0].beta
     truths = validate_truths(true_constraints, n_experiments, mdp.n_states)
@@ -207,17 +215,22 @@ def active_learning_batch(
     candidates = ~np.asarray(mdp.terminal)
     if not np.any(candidates):
         raise ValueError("mdp: every state is terminal, there is no state to query")
-    sample = grid_walk_batch_sampler(
-        mdp,
-        num_samples=num_samples,
-        **problems[0].model_kwargs(),
-        flip_ratio=flip_ratio,
-        step_size=step_size,
-        init=init,
-        method=method,
-    )
-    # One padded length for every round: all rounds reuse the first round's compilation.
-    length = max(problem.n_pairs for problem in data) + n_queries * pairs_per_query
+    if sampler == GRID_WALK:
+        # One padded length for every round: all rounds reuse the first round's compilation.
+        length = max(problem.n_pairs for problem in data) + n_queries * pairs_per_query
+        sample_round = grid_walk_rounds(
+            mdp, problems[0].model_kwargs(), num_samples=num_samples, num_chains=num_chains, length=length, **settings
+        )
+    else:
+        sample_round = kernel_rounds(
+            sampler,
+            problems[0],
+            num_samples=num_samples,
+            num_chains=num_chains,
+            num_warmup=num_warmup,
+            warm_start_warmup=warm_start_warmup,
+            **settings,
+        )
     round_keys = [jax.random.split(jax.random.key(seed), n_queries + 1) for seed in seeds]
     trajectory_base = [int(np.max(np.asarray(problem.trajectory))) for problem in data]
     scores_needed = strategy == "information" or min_information is not None
@@ -228,20 +241,19 @@ def active_learning_batch(
     verdicts = [[] for _ in range(n_experiments)]
     information = [None] * n_experiments  # each experiment's scores under its last round, for the next query
     stop_reasons = [None] * n_experiments  # None while the experiment goes on
-    final = [None] * n_experiments  # each experiment's last recorded round (draws, MAP)
-    starts = None
-    run = None
+    final = [None] * n_experiments  # each experiment's last recorded round (RoundDraws)
+    previous = None  # each experiment's RoundDraws of the last round (None where it was not run)
     for round_ in range(n_queries + 1):
         started = time.perf_counter()
         # Per experiment: the sampler's, the query's, the expert's and the starting draws' key.
         keys = [jax.random.split(round_keys[b][round_], 4) for b in range(n_experiments)]
         asked = [-1] * n_experiments
+        starts = None
         if round_ > 0:
-            counts = np.asarray(jnp.sum(run.samples[CONSTRAINTS_SITE], axis=1))  # (B * chains, S)
             for b in range(n_experiments):
                 if stop_reasons[b] is not None:
                     continue
-                experiment_counts = counts[b * num_chains : (b + 1) * num_chains].sum(axis=0)
+                experiment_counts = np.asarray(previous[b].samples[CONSTRAINTS_SITE]).sum(axis=(0, 1))
                 state = select_query_state(
                     experiment_counts, num_chains * num_samples, candidates, strategy, keys[b][1], information[b]
                 )
@@ -251,24 +263,20 @@ def active_learning_batch(
                 data[b] = _append_pairs(data[b], state, answer, trajectory_base[b] + round_)
                 queried[b].append((np.full(pairs_per_query, round_), np.full(pairs_per_query, state), answer))
                 asked[b] = state
-            starts = _stack_starts(
-                [_starting_draws(_chains_of(run.samples, b, num_chains), keys[b][3]) for b in range(n_experiments)]
-            )
-        chain_keys = jnp.concatenate([jax.random.split(keys[b][0], num_chains) for b in range(n_experiments)])
-        chain_data = [data[b] for b in range(n_experiments) for _ in range(num_chains)]
-        run = sample(chain_keys, chain_data, init_params=starts, length=length)
+            starts = [
+                None if draws is None else starting_draws(draws.samples, keys[b][3]) for b, draws in enumerate(previous)
+            ]
+        judged = [reason is None for reason in stop_reasons]
+        previous = sample_round([key[0] for key in keys], data, starts, judged)
         for b in range(n_experiments):
             if stop_reasons[b] is not None:
                 continue
-            samples = _chains_of(run.samples, b, num_chains)
-            log_joint = np.asarray(run.log_joint[b * num_chains : (b + 1) * num_chains])
-            accept_prob = np.asarray(run.accept_prob[b * num_chains : (b + 1) * num_chains])
-            chain_maps = _chains_of(run.map_estimate, b, num_chains)
-            chain_map_log_joint = np.asarray(run.map_log_joint[b * num_chains : (b + 1) * num_chains])
-            best_chain = int(np.argmax(chain_map_log_joint))
-            map_estimate = {name: value[best_chain] for name, value in chain_maps.items()}
-            final[b] = (samples, log_joint, accept_prob, chain_maps, chain_map_log_joint)
-            verdict = _round_verdict(samples, log_joint, accept_prob)
+            draws = previous[b]
+            samples = draws.samples
+            best_chain = int(np.argmax(draws.map_log_joint))
+            map_estimate = {name: value[best_chain] for name, value in draws.map_estimate.items()}
+            final[b] = draws
+            verdict = draws.verdict
             verdicts[b].append(verdict)
             mean = samples[CONSTRAINTS_SITE].mean(axis=(0, 1))
             means[b].append(mean)
@@ -313,7 +321,7 @@ def active_learning_batch(
             record = QueryRecord(*(np.concatenate(part).astype(np.int64) for part in zip(*queried[b], strict=True)))
         else:
             record = QueryRecord(*(np.zeros(0, np.int64) for _ in range(3)))
-        samples, log_joint, accept_prob, map_estimate, map_log_joint = final[b]
+        draws = final[b]
         results.append(
             ActiveLearningResult(
                 metrics=metrics,
@@ -322,25 +330,15 @@ def active_learning_batch(
                 posterior_mean=np.stack(means[b]),
                 convergence=tuple(verdicts[b]),
                 stop_reason=stop_reasons[b] or "budget",
-                final_samples=samples,
-                final_log_joint=log_joint,
-                final_accept_prob=accept_prob,
-                final_map=map_estimate,
-                final_map_log_joint=map_log_joint,
+                final_samples=draws.samples,
+                final_log_joint=draws.log_joint,
+                final_accept_prob=draws.accept_prob,
+                final_map=draws.map_estimate,
+                final_map_log_joint=draws.map_log_joint,
+                final_conditional_probability=draws.conditional_probability,
             )
         )
     return results
-
-
-def _chains_of(samples: dict, experiment: int, num_chains: int) -> dict:
-    """Experiment ``experiment``'s chains of a batch's arrays (site -> (B * chains, ...)), as NumPy arrays."""
-    chains = slice(experiment * num_chains, (experiment + 1) * num_chains)
-    return {name: np.asarray(value[chains]) for name, value in samples.items()}
-
-
-def _stack_starts(starts: list) -> dict:
-    """The experiments' starting draws (each site -> (chains, ...)) as one batch (site -> (B * chains, ...))."""
-    return {name: np.concatenate([start[name] for start in starts]) for name in starts[0]}
 
 
 def active_learning(
@@ -354,9 +352,11 @@ def active_learning(
     true_constraints=None,
     min_information: float | None = None,
     until_confident: float | None = None,
-    flip_ratio: float = 20.0,
-    step_size: float = 1.0,
-    init: str = "all_off",
+    sampler: str = "gibbs",
+    warm_start_warmup: int | None = None,
+    flip_ratio: float | None = None,
+    step_size: float | None = None,
+    init: str | None = None,
 ) -> ActiveLearningResult:
     """Active constraint learning (paper, Algorithm 2) for one experiment.
 
@@ -367,8 +367,8 @@ def active_learning(
     expert : callable
         ``expert(state, n, rng_key) -> n action ids`` (see :func:`boltzmann_expert`).
     run_settings : RunSettings
-        Grid-Walk steps per round and chain (``num_samples``; None: Grid Walk's default),
-        chains (``bicrl active`` runs 4) and the seed; no warm-up.
+        Kept draws per round and chain, round 0's warm-up (None: the kernel's defaults;
+        ``gridwalk`` takes none), chains (``bicrl active`` runs 4) and the seed.
     n_queries, pairs_per_query, strategy
         ``M_Q`` (the most queries), ``M_D`` and ``"information"`` (default), ``"variance"``
         or ``"random"``.
@@ -377,8 +377,8 @@ def active_learning(
     min_information, until_confident : float, optional
         The stopping rule (see :func:`active_learning_batch`): ``result.n_queries_asked``
         and ``result.stop_reason`` say when and why it stopped.
-    flip_ratio, step_size, init
-        As in :func:`active_learning_batch`.
+    sampler, warm_start_warmup, flip_ratio, step_size, init
+        As in :func:`active_learning_batch`: default the ``gibbs`` kernel.
 
     Returns
     -------
@@ -412,6 +412,8 @@ def active_learning(
         true_constraints=None if true_constraints is None else [true_constraints],
         min_information=min_information,
         until_confident=until_confident,
+        sampler=sampler,
+        warm_start_warmup=warm_start_warmup,
         flip_ratio=flip_ratio,
         step_size=step_size,
         init=init,

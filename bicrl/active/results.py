@@ -101,6 +101,9 @@ class ActiveLearningResult(NamedTuple):
         The last round's MAP estimate of each chain (site -> value, leading dim num_chains),
         as ``bicrl infer``'s ``map_estimate`` group; the metrics use the best of them.
     final_map_log_joint : ndarray, shape (num_chains,)
+    final_conditional_probability : ndarray, shape (num_chains, num_samples, S), or None
+        The last round's ``P(C_k = 1 | rest)`` at each draw, for a kernel that records it
+        (``gibbs``): what the verdict judges a bit by that never flips.
     """
 
     metrics: RoundMetrics
@@ -114,6 +117,7 @@ class ActiveLearningResult(NamedTuple):
     final_accept_prob: np.ndarray
     final_map: dict
     final_map_log_joint: np.ndarray
+    final_conditional_probability: np.ndarray | None = None
 
     @property
     def n_queries_asked(self) -> int:
@@ -135,10 +139,13 @@ def metrics_from_rows(rows) -> RoundMetrics:
 def final_posterior_datatree(result: ActiveLearningResult, grid_shape=None, attrs: dict | None = None):
     """The last round's posterior as the DataTree of :mod:`bicrl.analysis.convert`, all its chains.
 
-    Groups ``posterior``, ``sample_stats`` (``lp``, ``acceptance_rate``) and ``map_estimate``
-    (one per chain), as ``bicrl infer`` writes them.
+    Groups ``posterior``, ``sample_stats`` (``lp``, ``acceptance_rate``, and
+    ``conditional_probability`` where the kernel recorded it) and ``map_estimate`` (one per
+    chain), as ``bicrl infer`` writes them.
     """
     sample_stats = {"lp": result.final_log_joint, "acceptance_rate": result.final_accept_prob}
+    if result.final_conditional_probability is not None:
+        sample_stats["conditional_probability"] = result.final_conditional_probability
     map_estimate = {name: np.asarray(value) for name, value in result.final_map.items()}
     map_estimate["lp"] = np.asarray(result.final_map_log_joint)
     return samples_to_datatree(result.final_samples, sample_stats, map_estimate, grid_shape, attrs)

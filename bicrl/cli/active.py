@@ -14,9 +14,10 @@ they were:
     The last round's posterior (all its chains), as ``bicrl infer`` writes it, with the
     verdict of its convergence, the queries asked and why the run stopped.
 
-Each round runs ``--chains`` Grid-Walk chains (later rounds each from a draw of its own
-chain of the round before) and prints its convergence verdict (``conv``: yes or no, with
-the worst R-hat), which ``rounds.csv`` records in full. ``--queries`` is the most queries:
+Each round runs ``--chains`` chains of ``--sampler`` (default ``gibbs``; ``gridwalk`` is the
+paper's), later rounds each from a draw of its own chain of the round before (after
+``--warm-start-warmup`` discarded draws), and prints its convergence verdict (``conv``: yes
+or no, with the worst R-hat), which ``rounds.csv`` records in full. ``--queries`` is the most queries:
 ``--min-information`` and ``--until-confident`` stop sooner.
 
 The expert is simulated from the environment's truth, replayed from a ``queries.csv``
@@ -38,17 +39,23 @@ from bicrl.active import STRATEGIES
 from bicrl.cli.files import check_memory, environment_inputs
 from bicrl.cli.options import (
     DEFAULT_CHAINS,
-    PAPER_FLIP_RATIO,
-    PAPER_STEP_SIZE,
+    DEFAULT_SAMPLER,
+    INIT_STRATEGIES,
+    INIT_WORDS,
     HelpFormatter,
     UsageError,
     add_prior_options,
+    check_kernel_options,
     finite_float,
     integer_at_least,
+    kernel_option_help,
+    kernel_settings,
     parse_priors,
+    per_kernel,
     seed,
 )
 from bicrl.cli.report import run_record
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
@@ -56,6 +63,10 @@ __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
 OUTPUT_FILES = ("rounds.csv", "queries.csv", "demonstrations.csv", "posterior.nc")
 # bicrl.active.answer_file's default, read from its source: importing it would import JAX.
 DEFAULT_ASK_TIMEOUT = module_constant("bicrl.active.answer_file", "DEFAULT_ASK_TIMEOUT")
+# bicrl.active.loop's default warm-up of warm-started rounds, read from its source for the same reason.
+WARM_START_WARMUP = module_constant("bicrl.active.loop", "WARM_START_WARMUP")
+# The kernel that runs without warm-up, batched over experiments (the paper's Figure 4).
+GRID_WALK = module_constant("bicrl.active.rounds", "GRID_WALK")
 
 
 def confidence_margin(text: str) -> float:
@@ -86,12 +97,41 @@ def add_parser(commands) -> None:
     )
     active.add_argument("--out", required=True, metavar="DIR", help="output folder (rounds, queries, posterior)")
     active.add_argument("--seed", type=seed, default=0, help="seed of the sampler, ties and the expert")
-    active.add_argument("--steps", type=integer_at_least(1), default=4000, help="Grid-Walk steps per round and chain")
+    active.add_argument(
+        "--sampler",
+        choices=KERNEL_NAMES,
+        default=DEFAULT_SAMPLER,
+        help="MCMC kernel of every round (gridwalk is the paper's, run without warm-up)",
+    )
+    active.add_argument(
+        "--steps",
+        type=integer_at_least(1),
+        default=None,
+        help="kept draws per round and chain (default "
+        + per_kernel({name: str(spec.default_samples) for name, spec in KERNELS.items()})
+        + ")",
+    )
+    active.add_argument(
+        "--warmup",
+        type=integer_at_least(0),
+        default=None,
+        help="discarded draws per chain of round 0 (default "
+        + per_kernel({name: str(spec.default_warmup) for name, spec in KERNELS.items()})
+        + "; gridwalk takes none)",
+    )
+    active.add_argument(
+        "--warm-start-warmup",
+        type=integer_at_least(0),
+        default=None,
+        metavar="N",
+        help=f"discarded draws per chain of the rounds after round 0, which start from the round before's draws "
+        f"(default {WARM_START_WARMUP}; not for gridwalk)",
+    )
     active.add_argument(
         "--chains",
         type=integer_at_least(1),
         default=DEFAULT_CHAINS,
-        help="Grid-Walk chains per round, so that each round's R-hat can tell whether they agree",
+        help="chains per round, so that each round's R-hat can tell whether they agree",
     )
     active.add_argument(
         "--min-information",
@@ -132,12 +172,25 @@ def add_parser(commands) -> None:
     )
     add_prior_options(active)
     active.add_argument(
-        "--flip-ratio", type=finite_float(positive=True), default=PAPER_FLIP_RATIO, help="bit flips per penalty move"
+        "--flip-ratio",
+        type=finite_float(positive=True),
+        default=None,
+        help=kernel_option_help("flip_ratio", "bit flips per penalty move"),
     )
     active.add_argument(
-        "--step-size", type=finite_float(positive=True), default=PAPER_STEP_SIZE, help="sd of the penalty proposal"
+        "--step-size",
+        type=finite_float(positive=True),
+        default=None,
+        help=kernel_option_help("step_size", "sd of the penalty proposal"),
     )
-    active.add_argument("--init", choices=("all_off", "prior"), default="all_off", help="start of round 0")
+    active.add_argument(
+        "--init",
+        choices=INIT_STRATEGIES,
+        default=None,
+        help="start of round 0's chains (default: "
+        + per_kernel({name: INIT_WORDS[init] for name, init in setting_defaults("init").items()})
+        + ")",
+    )
 
 
 def files(args):
@@ -188,6 +241,16 @@ _STOPPED_BECAUSE = {
 }
 
 
+def _check_sampler_options(args) -> None:
+    """Refuse options that do not apply to ``--sampler``; fill in its draws and warm-up (before JAX is imported)."""
+    if args.sampler == GRID_WALK:
+        if args.warmup not in (None, 0):
+            raise UsageError(f"--warmup: gridwalk runs without warm-up, got {args.warmup}")
+        if args.warm_start_warmup is not None:
+            raise UsageError("--warm-start-warmup: applies to samplers other than gridwalk")
+    check_kernel_options(args)
+
+
 def _check_expert_options(args) -> None:
     """Refuse expert options that do not go together (before anything is read)."""
     if args.ask and args.expert_file is None:
@@ -227,6 +290,7 @@ def run(args) -> int:
     """
     from bicrl.io import read_demonstrations, read_environment, read_queries
 
+    _check_sampler_options(args)
     _check_expert_options(args)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     out = _prepare_out(Path(args.out))
@@ -272,6 +336,7 @@ def run(args) -> int:
         text_writer,
     )
     from bicrl.model.problem import make_problem
+    from bicrl.samplers.registry import recorded_settings
     from bicrl.samplers.run_settings import make_run_settings
 
     expert_beta = args.beta if args.expert_beta is None else args.expert_beta
@@ -288,14 +353,22 @@ def run(args) -> int:
     problem = make_problem(
         environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
     )
-    # No warm-up: after round 0 each chain goes on from a draw of its own chain of the round before.
-    run_settings = make_run_settings(num_samples=args.steps, num_warmup=0, num_chains=args.chains, seed=args.seed)
+    # The warm-up is round 0's: later rounds go on from a draw of each chain of the round before.
+    run_settings = make_run_settings(
+        num_samples=args.steps, num_warmup=args.warmup, num_chains=args.chains, seed=args.seed
+    )
+    warm_start_warmup = None
+    if args.sampler != GRID_WALK:
+        warm_start_warmup = WARM_START_WARMUP if args.warm_start_warmup is None else args.warm_start_warmup
     n_true = "?" if truth is None else int(np.sum(truth))
+    warmups = "" if warm_start_warmup is None else f" ({args.warmup} warm-up in round 0, {warm_start_warmup} after)"
     print(
         f"Active learning ({args.strategy}): at most {args.queries} queries x {args.per_query} pairs, "
-        f"{args.chains} Grid-Walk chain(s) x {args.steps} steps per round, seed {args.seed}; top-m with m = {n_true}",
+        f"{args.chains} {args.sampler} chain(s) x {args.steps} draws per round{warmups}, seed {args.seed}; "
+        f"top-m with m = {n_true}",
         flush=True,  # before --ask's first request
     )
+    settings = kernel_settings(args.sampler, args)
     started = time.perf_counter()
     result = active_learning(
         problem,
@@ -307,15 +380,14 @@ def run(args) -> int:
         true_constraints=truth,
         min_information=args.min_information,
         until_confident=args.until_confident,
-        flip_ratio=args.flip_ratio,
-        step_size=args.step_size,
-        init=args.init,
+        sampler=args.sampler,
+        warm_start_warmup=warm_start_warmup,
+        **settings,
     )
     elapsed = time.perf_counter() - started
     settings = {
-        "flip_ratio": args.flip_ratio,
-        "step_size": args.step_size,
-        "init": args.init,
+        **recorded_settings(args.sampler, settings),
+        **({} if warm_start_warmup is None else {"warm_start_warmup": warm_start_warmup}),
         **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior),
     }
     stopping = {
@@ -336,7 +408,7 @@ def run(args) -> int:
         "expert": _expert_description(args, expert_beta),
     }
     attrs = posterior_attributes(
-        sampler="gridwalk",
+        sampler=args.sampler,
         settings=settings,
         seed=args.seed,
         grid_shape=environment.grid_shape,

@@ -19,6 +19,7 @@ from bicrl.cli.options import (
     DEFAULT_CHAINS,
     DEFAULT_SAMPLER,
     INIT_STRATEGIES,
+    INIT_WORDS,
     HelpFormatter,
     UsageError,
     add_prior_options,
@@ -43,8 +44,6 @@ __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identit
 # Every checkpoint rewrites all draws so far, so that N checkpoints of a run cost ~N/2 full writes
 # (benchmarks/README.md).
 MAX_CHECKPOINTS_PER_RUN = 100
-# How --help says each start strategy (bicrl.samplers.initialization).
-_INIT_WORDS = {"prior": "prior draws", "all_off": "all bits off"}
 
 
 def add_parser(commands) -> None:
@@ -145,7 +144,7 @@ def add_parser(commands) -> None:
         choices=INIT_STRATEGIES,
         default=None,
         help="start of each chain (default: "
-        + per_kernel({name: _INIT_WORDS[init] for name, init in setting_defaults("init").items()})
+        + per_kernel({name: INIT_WORDS[init] for name, init in setting_defaults("init").items()})
         + ")",
     )
     infer.add_argument(

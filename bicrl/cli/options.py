@@ -22,6 +22,7 @@ __all__ = [
     "DEFAULT_SAMPLER",
     "HelpFormatter",
     "INIT_STRATEGIES",
+    "INIT_WORDS",
     "KERNEL_OPTIONS",
     "PAPER_CONSTRAINT_PRIOR",
     "PAPER_FLIP_RATIO",
@@ -55,6 +56,8 @@ PAPER_FLIP_RATIO = 20.0
 PAPER_STEP_SIZE = 1.0
 # bicrl.samplers.initialization.INIT_STRATEGIES, read from its source: importing it would import JAX.
 INIT_STRATEGIES = module_constant("bicrl.samplers.initialization", "INIT_STRATEGIES")
+# How --help says each start strategy (bicrl.samplers.initialization).
+INIT_WORDS = {"prior": "prior draws", "all_off": "all bits off"}
 _FLOAT32_MAX = 3.4028234663852886e38
 
 

@@ -30,6 +30,9 @@ from bicrl.samplers.batch import grid_walk_batch_sampler
 from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
+# The tests of today's Grid-Walk rounds (batched, pinned by rebuilding a round by hand) name the kernel;
+# the gibbs rounds (the default) have tests of their own below.
+GRID_WALK = "gridwalk"
 STEPS = 200
 CHAINS = 2
 QUERIES = 3
@@ -66,6 +69,7 @@ def experiment():
         make_problem(environment.mdp, demonstrations),
         _expert(environment),
         make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=3),
+        sampler=GRID_WALK,
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
         strategy="variance",  # the paper's Algorithm 2
@@ -238,6 +242,7 @@ def test_same_seed_same_result_and_replay_reproduces_it(experiment):
         make_problem(environment.mdp, demonstrations),
         replay_expert(result.queries),
         make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=3),
+        sampler=GRID_WALK,
         n_queries=QUERIES,
         pairs_per_query=PAIRS,
         strategy="variance",
@@ -268,7 +273,9 @@ def informed():
     demonstrations = _demonstrations(environment, 2, seed=4)
     problem = make_problem(environment.mdp, demonstrations)
     settings = make_run_settings(num_samples=STEPS, num_chains=CHAINS, seed=8)
-    result = active_learning(problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS)
+    result = active_learning(
+        problem, _expert(environment), settings, sampler=GRID_WALK, n_queries=QUERIES, pairs_per_query=PAIRS
+    )
     return environment, problem, settings, result
 
 
@@ -341,7 +348,13 @@ def test_until_confident_stops_at_the_first_round_whose_means_are_all_within_eps
     assert levels[0] > epsilon and 0 < epsilon < 0.5, levels
     stop = next(round_ for round_, level in enumerate(levels) if level <= epsilon)
     result = active_learning(
-        problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS, until_confident=epsilon
+        problem,
+        _expert(environment),
+        settings,
+        sampler=GRID_WALK,
+        n_queries=QUERIES,
+        pairs_per_query=PAIRS,
+        until_confident=epsilon,
     )
     assert (result.stop_reason, result.n_queries_asked) == ("until_confident", stop)
     _assert_same_rounds(result, full, stop + 1)
@@ -357,7 +370,13 @@ def test_min_information_stops_before_a_query_worth_less_than_the_threshold(info
     stop = next((round_ for round_ in range(1, QUERIES) if best[round_] < threshold), None)
     assert stop is not None, best
     result = active_learning(
-        problem, _expert(environment), settings, n_queries=QUERIES, pairs_per_query=PAIRS, min_information=threshold
+        problem,
+        _expert(environment),
+        settings,
+        sampler=GRID_WALK,
+        n_queries=QUERIES,
+        pairs_per_query=PAIRS,
+        min_information=threshold,
     )
     assert (result.stop_reason, result.n_queries_asked) == ("min_information", stop)
     _assert_same_rounds(result, full, stop + 1)
@@ -371,6 +390,7 @@ def test_random_strategy_and_a_batch_of_experiments():
         problems,
         [_expert(environment)] * 2,
         [make_run_settings(num_samples=100, seed=seed) for seed in (1, 2)],
+        sampler=GRID_WALK,
         n_queries=2,
         pairs_per_query=3,
         strategy="random",
@@ -392,6 +412,7 @@ def test_a_hierarchical_prior_is_carried_through_the_rounds():
         make_problem(environment.mdp, _demonstrations(environment, 2), constraint_prior=dist.Beta(1.0, 9.0)),
         _expert(environment),
         make_run_settings(num_samples=50, seed=0),
+        sampler=GRID_WALK,
         n_queries=1,
         pairs_per_query=2,
     )
@@ -465,7 +486,14 @@ _RUN_ARGUMENTS = ("num_samples", "num_warmup", "num_chains", "seed")
 def test_bad_arguments_are_value_errors(change, message):
     environment = _environment()
     demonstrations = _demonstrations(environment, 1)
-    arguments = {"expert": _expert(environment), "n_queries": 1, "pairs_per_query": 2, "num_samples": 5, **change}
+    arguments = {
+        "expert": _expert(environment),
+        "sampler": GRID_WALK,
+        "n_queries": 1,
+        "pairs_per_query": 2,
+        "num_samples": 5,
+        **change,
+    }
     expert = arguments.pop("expert")
     problem_arguments = {key: arguments.pop(key) for key in _PROBLEM_ARGUMENTS if key in arguments}
     run_arguments = {key: arguments.pop(key) for key in _RUN_ARGUMENTS if key in arguments}
@@ -491,7 +519,7 @@ def test_batch_argument_counts_must_agree():
     problems = [make_problem(environment.mdp, _demonstrations(environment, 1))] * 2
     settings = [make_run_settings(num_samples=5, seed=seed) for seed in (0, 1)]
     experts = [_expert(environment)] * 2
-    common = {"n_queries": 1, "pairs_per_query": 1}
+    common = {"sampler": GRID_WALK, "n_queries": 1, "pairs_per_query": 1}
     with pytest.raises(ValueError, match="experts must be 2"):
         active_learning_batch(problems, experts[:1], settings, **common)
     with pytest.raises(ValueError, match="run_settings has 1"):
@@ -519,7 +547,7 @@ def test_batch_experiments_share_one_model():
     same = make_problem(_environment().mdp, demonstrations, penalty_prior=dist.Uniform(-20.0, 0.0))
     settings = [make_run_settings(num_samples=5, seed=seed) for seed in (0, 1)]
     experts = [_expert(environment)] * 2
-    common = {"n_queries": 0, "pairs_per_query": 1}
+    common = {"sampler": GRID_WALK, "n_queries": 0, "pairs_per_query": 1}
     assert len(active_learning_batch([first, same], experts, settings, **common)) == 2
     for other in (
         first._replace(beta=2.0),
@@ -546,6 +574,7 @@ def test_a_warm_started_round_samples_the_exact_posterior(float64):
         make_problem(environment.mdp, demonstrations, penalty_prior=prior),
         _expert(environment),
         make_run_settings(num_samples=30000, seed=5),
+        sampler=GRID_WALK,
         n_queries=2,
         pairs_per_query=3,
         flip_ratio=1.0,

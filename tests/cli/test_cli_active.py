@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import re
+import subprocess
 import sys
 import threading
 
@@ -57,6 +58,9 @@ def active_arguments(files, out, *extra):
         STEPS,
         "--seed",
         "4",
+        # Grid Walk (no warm-up, one compilation) keeps these runs short; the default (gibbs) has tests of its own.
+        "--sampler",
+        "gridwalk",
         *extra,
     ]
 
@@ -174,6 +178,14 @@ BAD_OPTIONS = [
     (["--ask-timeout", "0"], "--ask-timeout: "),
     (["--ask"], "--ask: needs --expert-file"),
     (["--expert-file", "answers.csv", "--replay", "queries.csv"], "--expert-file: answer from --expert-file or"),
+    (["--sampler", "nuts"], "--sampler: invalid choice: 'nuts'"),
+    (["--warmup", "5"], "--warmup: gridwalk runs without warm-up, got 5"),
+    (["--warm-start-warmup", "3"], "--warm-start-warmup: applies to samplers other than gridwalk"),
+    (["--warm-start-warmup", "-1", "--sampler", "gibbs"], "--warm-start-warmup: "),
+    (
+        ["--flip-ratio", "3", "--sampler", "gibbs"],
+        "--flip-ratio: applies to --sampler gridwalk or informed or tempered or multiflip only, not gibbs",
+    ),
 ]
 
 
@@ -345,3 +357,34 @@ def test_ask_gives_up_after_the_timeout_and_writes_nothing(files, capsys, tmp_pa
     assert "after 0.2 s (--ask-timeout)" in err and "Query 1: demonstrate 3 more action(s)" in stdout
     assert not out.exists() or not any(out.iterdir())
     assert not answers.exists()
+
+
+@pytest.mark.slow  # over a minute on two CPU cores with a cold compilation cache (two gibbs programs)
+def test_the_default_sampler_is_gibbs_with_its_conditionals_in_the_posterior(files, capsys, tmp_path):
+    out = tmp_path / "gibbs"
+    arguments = active_arguments(files, out, "--warmup", "20", "--warm-start-warmup", "2", "--chains", "2")
+    at = arguments.index("--sampler")
+    del arguments[at : at + 2]  # the default
+    status, stdout, err = run(capsys, *arguments)
+    assert status == 0, err
+    assert "2 gibbs chain(s) x 150 draws per round (20 warm-up in round 0, 2 after)" in stdout
+    tree = read_posterior(out / "posterior.nc")
+    assert tree.attrs["sampler"] == "gibbs"
+    assert (tree.attrs["warmup"], tree.attrs["warm_start_warmup"]) == (20, 2)
+    assert tree.attrs["init"] == "prior"  # the kernel's own default, recorded
+    assert tree["sample_stats"]["conditional_probability"].shape == (2, int(STEPS), 3, 3)
+    rounds = read_csv(out / "rounds.csv")
+    assert tree.attrs["convergence_max_rhat"] == float(rounds[-1]["max_rhat"])
+
+
+def test_a_bad_sampler_is_refused_before_jax_is_imported():
+    code = (
+        "import contextlib, io, sys\n"
+        "from bicrl import cli\n"
+        "with contextlib.redirect_stderr(io.StringIO()):\n"
+        "    status = cli.main(['active', '--env', 'e.json', '--demos', 'd.csv', '--queries', '1', '--per-query', '1',"
+        " '--out', 'o', '--sampler', 'nuts'])\n"
+        "print('jax' in sys.modules, status)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["False", "2"]
