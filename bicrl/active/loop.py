@@ -52,7 +52,13 @@ INFORMATION_DRAWS = 256
 """Evenly thinned draws of a round (pooled over its chains) that score the queries of ``"information"``."""
 
 WARM_START_WARMUP = 0
-"""Warm-up sweeps of a round whose chains start from the previous round's draws (kernels other than ``gridwalk``)."""
+"""Warm-up sweeps of a round whose chains start from the previous round's draws (kernels other than ``gridwalk``).
+
+Zero by default: ``gibbs`` anneals the first half of any warm-up from a likelihood
+temperature of 1e-3, which undoes the warm start. Measured on the paper's grid (4 chains,
+800 sweeps, seed 1): with 50 warm-up sweeps round 1 had a chain fall to penalty -0.2
+(R-hat 1.78); with none the same round converged (R-hat 1.006) in less time.
+"""
 
 
 def _append_pairs(demonstrations: Demonstrations, state: int, actions, trajectory: int) -> Demonstrations:
