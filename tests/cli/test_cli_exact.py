@@ -75,5 +75,9 @@ def test_infer_reproduces_the_exact_posterior(tmp_path, environment, demonstrati
     with jax.enable_x64(True):
         env = read_environment(env_path)
         low = float(penalty_prior.split("(")[1].split(",")[0])
-        exact = exact_posterior(env.mdp, read_demonstrations(demos_path, env), penalty_prior=dist.Uniform(low, 0.0))
+        demonstrations = read_demonstrations(demos_path, env)
+        # PAPER_RUN's constraint prior, Bernoulli(0.5).
+        exact = exact_posterior(
+            env.mdp, demonstrations, penalty_prior=dist.Uniform(low, 0.0), constraint_prior=dist.Bernoulli(0.5)
+        )
     assert_matches_exact(tree, exact, env.grid_shape)

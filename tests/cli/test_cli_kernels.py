@@ -214,5 +214,6 @@ def test_infer_with_every_sampler_reproduces_the_exact_posterior(capsys, problem
     with jax.enable_x64(True):
         environment = read_environment(env_path)
         demonstrations = read_demonstrations(demos_path, environment)
-        exact = exact_posterior(environment.mdp, demonstrations, penalty_prior=dist.Uniform(-20.0, 0.0))
+        priors = {"penalty_prior": dist.Uniform(-20.0, 0.0), "constraint_prior": dist.Bernoulli(0.5)}  # PAPER_RUN's
+        exact = exact_posterior(environment.mdp, demonstrations, **priors)
     assert_close_to_exact(tree, exact, environment.grid_shape)
