@@ -34,7 +34,7 @@ from bicrl.io.queries import QueryRecord
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, PENALTY_SITE
 from bicrl.model.demonstrations import Demonstrations
 from bicrl.model.problem import Problem
-from bicrl.samplers.registry import KERNEL_NAMES, kernel_settings
+from bicrl.samplers.registry import DEFAULT_KERNEL, KERNEL_NAMES, kernel_settings
 from bicrl.samplers.run_settings import RunSettings, validate_count
 
 # The result types live in bicrl.active.results; re-exported here, where they were first.
@@ -101,7 +101,7 @@ def active_learning_batch(
     true_constraints: Sequence | None = None,
     min_information: float | None = None,
     until_confident: float | None = None,
-    sampler: str = "gibbs",
+    sampler: str = DEFAULT_KERNEL,
     warm_start_warmup: int | None = None,
     flip_ratio: float | None = None,
     step_size: float | None = None,
@@ -153,9 +153,10 @@ def active_learning_batch(
         Stop an experiment once every state's posterior mean lies within this distance of
         0 or 1 (in (0, 0.5)).
     sampler : str
-        A kernel of :data:`bicrl.samplers.registry.KERNEL_NAMES`. Default ``"gibbs"``, the
-        kernel whose rounds converge; ``"gridwalk"`` (the paper's) runs all experiments'
-        chains in one batch, as the paper's Figure 4 does.
+        A kernel of :data:`bicrl.samplers.registry.KERNEL_NAMES`. Default
+        :data:`~bicrl.samplers.registry.DEFAULT_KERNEL` (``"gibbs"``), the kernel whose rounds
+        converge; ``"gridwalk"`` (the paper's) runs all experiments' chains in one batch, as
+        the paper's Figure 4 does.
     warm_start_warmup : int, optional
         Warm-up of the rounds after round 0, whose chains start from the previous round's
         draws (>= 0; not for ``gridwalk``). Default :data:`WARM_START_WARMUP`.
@@ -358,7 +359,7 @@ def active_learning(
     true_constraints=None,
     min_information: float | None = None,
     until_confident: float | None = None,
-    sampler: str = "gibbs",
+    sampler: str = DEFAULT_KERNEL,
     warm_start_warmup: int | None = None,
     flip_ratio: float | None = None,
     step_size: float | None = None,

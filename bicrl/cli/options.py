@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with_setting, setting_defaults
+from bicrl.samplers.registry import DEFAULT_KERNEL, KERNEL_NAMES, KERNELS, kernels_with_setting, setting_defaults
 from bicrl.samplers.run_settings import MAX_SEED
 from bicrl.samplers.source_signatures import module_constant
 
@@ -49,7 +49,7 @@ __all__ = [
 DEFAULT_PENALTY_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_PENALTY_PRIOR")
 DEFAULT_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_CONSTRAINT_PRIOR")
 PAPER_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "PAPER_CONSTRAINT_PRIOR")
-DEFAULT_SAMPLER = "gibbs"
+DEFAULT_SAMPLER = DEFAULT_KERNEL
 DEFAULT_CHAINS = 4
 # The paper's Grid Walk (Section 4.1): bit flips per penalty move and the penalty proposal's sd.
 PAPER_FLIP_RATIO = 20.0

@@ -49,6 +49,7 @@ if TYPE_CHECKING:
     from bicrl.samplers.run_settings import RunSettings
 
 __all__ = [
+    "DEFAULT_KERNEL",
     "KERNELS",
     "KERNEL_NAMES",
     "KernelSpec",
@@ -240,6 +241,8 @@ KERNELS: dict[str, KernelSpec] = {
 """Name -> :class:`KernelSpec` of every kernel ``bicrl infer --sampler`` accepts."""
 
 KERNEL_NAMES = tuple(KERNELS)
+DEFAULT_KERNEL = "gibbs"
+"""The kernel of ``bicrl infer``, ``bicrl demo`` and ``bicrl active`` (and their Python functions) by default."""
 
 
 def _spec(name: str) -> KernelSpec:
