@@ -20,6 +20,7 @@ from bicrl.model import (
     simulate_boltzmann_demonstrations,
 )
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
+from bicrl.model.priors import paper_constraint_prior
 from bicrl.samplers.batch import grid_walk_batch_sampler, keys_from_seeds, pad_demonstrations, padding_log_likelihood
 from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
@@ -51,9 +52,13 @@ def _problems(environment, trajectories=(3, 5, 2)):
     ]
 
 
+# Independent bits (the paper's prior): the starting points below give no shared probability.
+PAPER_PRIOR = {"constraint_prior": paper_constraint_prior()}
+
+
 def _run_batch(mdp, problems, seeds, *, rewards=None, init_params=None, **settings):
     """One Grid-Walk chain per problem, problem ``b`` keyed by ``jax.random.key(seeds[b])``."""
-    sample = grid_walk_batch_sampler(mdp, **settings)
+    sample = grid_walk_batch_sampler(mdp, **PAPER_PRIOR, **settings)
     return sample(keys_from_seeds(seeds), problems, rewards=rewards, init_params=init_params)
 
 
@@ -75,7 +80,9 @@ def separate_runs():
     environment = _environment()
     problems = _problems(environment)
     runs = [
-        run_grid_walk(make_problem(environment.mdp, problem), make_run_settings(num_samples=STEPS, seed=seed))
+        run_grid_walk(
+            make_problem(environment.mdp, problem, **PAPER_PRIOR), make_run_settings(num_samples=STEPS, seed=seed)
+        )
         for problem, seed in zip(problems, SEEDS, strict=True)
     ]
     return environment, problems, runs
@@ -126,7 +133,7 @@ def test_batch_with_starting_points_and_rewards_matches_a_separate_run():
     mdp = environment.mdp._replace(rewards=jnp.asarray(rewards[1], environment.mdp.rewards.dtype))
     start = {name: jnp.asarray(value[1]) for name, value in init_params.items()}
     separate = run_grid_walk(
-        make_problem(mdp, problems[1]), make_run_settings(num_samples=STEPS, seed=6), init_params=start
+        make_problem(mdp, problems[1], **PAPER_PRIOR), make_run_settings(num_samples=STEPS, seed=6), init_params=start
     )
     _assert_same_chain(batch, 1, separate)
     assert batch.n_padding[1] > 0
@@ -143,7 +150,9 @@ def test_a_padding_pair_adds_exactly_minus_log_a(float64):
     assert np.all(np.asarray(padded_problem.state[5:]) == 0)  # the goal
     constant = padding_log_likelihood(mdp, 7)
     assert constant == pytest.approx(-7 * np.log(4))
-    density = jax.jit(lambda problem, z, beta: log_density(bicrl_model, (mdp, problem), {"beta": beta}, z)[0])
+    density = jax.jit(
+        lambda problem, z, beta: log_density(bicrl_model, (mdp, problem), {"beta": beta, **PAPER_PRIOR}, z)[0]
+    )
     terminal_q = jax.jit(
         lambda z: bellman_q_values(mdp, jnp.where(z["constraints"] == 1, z["penalty"], mdp.rewards), mdp.rewards)[0]
     )

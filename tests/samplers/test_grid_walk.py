@@ -11,10 +11,14 @@ from numpyro.infer import MCMC
 from numpyro.infer.util import log_density
 
 from bicrl.model import bicrl_model, gridworld, make_problem, simulate_boltzmann_demonstrations
+from bicrl.model.priors import paper_constraint_prior
 from bicrl.samplers import GridWalk
 from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
+
+# Independent bits (the paper's prior): these steps and starts carry no shared probability.
+PAPER_PRIOR = {"constraint_prior": paper_constraint_prior()}
 
 
 @pytest.fixture(scope="module")
@@ -33,10 +37,10 @@ def test_one_step_acceptance_probability_is_the_metropolis_ratio(data, float64):
     environment = gridworld(3, 3, goal=[(0, 0)], start=[(2, 2)], slip=0.1, gamma=0.9)  # float64 arrays
     args = (environment.mdp, demonstrations)
     kernel = GridWalk(flip_ratio=1.0, step_size=4.0)
-    state = kernel.init(jax.random.key(3), 0, None, args, {})
-    step = jax.jit(lambda state: kernel.sample(state, args, {}))
+    state = kernel.init(jax.random.key(3), 0, None, args, PAPER_PRIOR)
+    step = jax.jit(lambda state: kernel.sample(state, args, PAPER_PRIOR))
     # Cold solves from scratch: the warm start must not change the density.
-    cold_log_joint = jax.jit(lambda z: log_density(bicrl_model, args, {}, z)[0])
+    cold_log_joint = jax.jit(lambda z: log_density(bicrl_model, args, PAPER_PRIOR, z)[0])
     n_accepted = 0
     for _ in range(40):
         new_state = step(state)
@@ -107,15 +111,16 @@ def test_initialisation_strategies(data):
     environment, demonstrations = data
     args = (environment.mdp, demonstrations)
     keys = jax.random.split(jax.random.key(2), 16)
-    all_off = GridWalk().init(keys, 0, None, args, {})
+    all_off = GridWalk().init(keys, 0, None, args, PAPER_PRIOR)
     assert int(all_off.z["constraints"].sum()) == 0
     penalties = np.asarray(all_off.z["penalty"])
     assert penalties.shape == (16,) and np.all((penalties > -30) & (penalties < 0)) and np.unique(penalties).size == 16
-    prior = GridWalk(init="prior").init(keys, 0, None, args, {})
+    prior = GridWalk(init="prior").init(keys, 0, None, args, PAPER_PRIOR)
     assert 0 < int(prior.z["constraints"].sum()) < 16 * 9
     # Every kernel starts from the same prior draws for a seed: the penalty draw is shared.
     np.testing.assert_array_equal(penalties, np.asarray(prior.z["penalty"]))
-    explicit = GridWalk().init(jax.random.key(0), 0, {"constraints": jnp.ones(9, jnp.int32), "penalty": -4.0}, args, {})
+    start = {"constraints": jnp.ones(9, jnp.int32), "penalty": -4.0}
+    explicit = GridWalk().init(jax.random.key(0), 0, start, args, PAPER_PRIOR)
     assert int(explicit.z["constraints"].sum()) == 9 and float(explicit.z["penalty"]) == -4.0
     np.testing.assert_array_equal(np.asarray(explicit.map_estimate.z["constraints"]), np.ones(9))
 
@@ -137,7 +142,7 @@ def test_a_start_outside_the_prior_is_refused(data):
             0,
             {"constraints": jnp.zeros(9, jnp.int32), "penalty": 3.0},
             (environment.mdp, demonstrations),
-            {},
+            PAPER_PRIOR,
         )
 
 
