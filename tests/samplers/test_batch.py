@@ -112,7 +112,7 @@ def test_batch_gives_the_draws_of_separate_runs(separate_runs, mapped_batch, met
 def test_reported_log_joint_is_that_of_the_unpadded_problem(separate_runs, mapped_batch):
     environment, problems, _ = separate_runs
     batch = mapped_batch
-    density = jax.jit(lambda problem, z: log_density(bicrl_model, (environment.mdp, problem), {}, z)[0])
+    density = jax.jit(lambda problem, z: log_density(bicrl_model, (environment.mdp, problem), PAPER_PRIOR, z)[0])
     for index, problem in enumerate(problems):
         assert batch.n_padding[index] == 0 or abs(padding_log_likelihood(environment.mdp, batch.n_padding[index])) > 1
         for draw in (0, STEPS // 2, STEPS - 1):
@@ -173,7 +173,7 @@ def test_map_trace_is_the_running_best_state(float64):
     problems = _problems(environment, (3, 1))
     start = {"constraints": np.zeros((2, 9), np.int32), "penalty": np.array([-5.0, -20.0])}
     batch = _run_batch(environment.mdp, problems, (1, 2), num_samples=200, init_params=start, track_map=True)
-    density = jax.jit(lambda problem, z: log_density(bicrl_model, (environment.mdp, problem), {}, z)[0])
+    density = jax.jit(lambda problem, z: log_density(bicrl_model, (environment.mdp, problem), PAPER_PRIOR, z)[0])
     for index, problem in enumerate(problems):
         start_log_joint = float(density(problem, {name: value[index] for name, value in start.items()}))
         log_joint = np.asarray(batch.log_joint[index])
