@@ -48,6 +48,7 @@ from bicrl.cli.options import (
     check_kernel_options,
     finite_float,
     integer_at_least,
+    kernel_default,
     kernel_option_help,
     kernel_settings,
     parse_priors,
@@ -55,7 +56,7 @@ from bicrl.cli.options import (
     seed,
 )
 from bicrl.cli.report import run_record
-from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
+from bicrl.samplers.registry import KERNEL_NAMES, setting_defaults
 from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["OUTPUT_FILES", "add_parser", "files", "run"]
@@ -107,16 +108,14 @@ def add_parser(commands) -> None:
         "--steps",
         type=integer_at_least(1),
         default=None,
-        help="kept draws per round and chain (default "
-        + per_kernel({name: str(spec.default_samples) for name, spec in KERNELS.items()})
-        + ")",
+        help="kept draws per round and chain (default " + kernel_default("default_samples") + ")",
     )
     active.add_argument(
         "--warmup",
         type=integer_at_least(0),
         default=None,
         help="discarded draws per chain of round 0 (default "
-        + per_kernel({name: str(spec.default_warmup) for name, spec in KERNELS.items()})
+        + kernel_default("default_warmup")
         + "; gridwalk takes none)",
     )
     active.add_argument(

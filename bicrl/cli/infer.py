@@ -28,6 +28,7 @@ from bicrl.cli.options import (
     finite_float,
     fraction,
     integer_at_least,
+    kernel_default,
     kernel_option_help,
     kernel_settings,
     parse_priors,
@@ -78,17 +79,13 @@ def add_parser(commands) -> None:
         "--steps",
         type=integer_at_least(1),
         default=None,
-        help="kept draws per chain (default "
-        + per_kernel({name: str(spec.default_samples) for name, spec in KERNELS.items()})
-        + ")",
+        help="kept draws per chain (default " + kernel_default("default_samples") + ")",
     )
     infer.add_argument(
         "--warmup",
         type=integer_at_least(0),
         default=None,
-        help="discarded draws per chain (default "
-        + per_kernel({name: str(spec.default_warmup) for name, spec in KERNELS.items()})
-        + ")",
+        help="discarded draws per chain (default " + kernel_default("default_warmup") + ")",
     )
     infer.add_argument(
         "--chains",

@@ -34,6 +34,7 @@ __all__ = [
     "finite_float",
     "fraction",
     "integer_at_least",
+    "kernel_default",
     "kernel_option_help",
     "kernel_settings",
     "parse_priors",
@@ -252,6 +253,14 @@ def kernel_option_help(setting: str, text: str, show=_number, with_default: bool
     if not with_default:
         return f"{text} ({', '.join(name for names in groups.values() for name in names)})"
     return f"{text} (" + "; ".join(f"{', '.join(names)}: default {shown}" for shown, names in groups.items()) + ")"
+
+
+def kernel_default(field: str) -> str:
+    """A :class:`~bicrl.samplers.registry.KernelSpec` field's value per kernel, in words (see :func:`per_kernel`).
+
+    ``kernel_default("default_warmup")`` -> ``"200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise"``.
+    """
+    return per_kernel({name: str(getattr(spec, field)) for name, spec in KERNELS.items()})
 
 
 def per_kernel(values: dict) -> str:
