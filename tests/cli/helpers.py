@@ -49,6 +49,12 @@ def assert_one_line_error(status, err, fragment):
     assert "Traceback" not in err
 
 
+def without_warnings(err):
+    """``err`` less its ``bicrl: warning:`` lines (a too-short run's convergence verdict, when that is not
+    what a test is about)."""
+    return "\n".join(line for line in err.splitlines() if not line.startswith("bicrl: warning:"))
+
+
 PAPER_RUN = ("--sampler", "gridwalk", "--chains", "1", "--constraint-prior", "Bernoulli(0.5)")
 """``bicrl infer`` options of the paper's run (one Grid-Walk chain, Bernoulli(0.5) bits): the quick run most
 command-line tests need. The defaults (4 chains of ``gibbs``) are tested in test_cli_defaults.py."""

@@ -21,7 +21,7 @@ from bicrl.cli import demo
 from bicrl.cli.options import DEFAULT_SAMPLER
 from bicrl.io.atomic_writes import NamedPath, WriteError, atomic_write, atomic_write_all, check_outputs, text_writer
 from bicrl.samplers.registry import KERNELS
-from tests.cli.helpers import DEMOS_TEXT, assert_one_line_error, run, write_problem
+from tests.cli.helpers import DEMOS_TEXT, assert_one_line_error, run, without_warnings, write_problem
 
 
 @pytest.fixture
@@ -336,8 +336,9 @@ def test_demo_writes_its_three_files_all_or_nothing(tmp_path, capsys, monkeypatc
         (out / name).write_text(f"old {name}")
     before = snapshot(tmp_path)
     status, _, err = run(capsys, "demo", "--out", out)
-    err = "\n".join(line for line in err.splitlines() if not line.startswith("bicrl: warning:"))
-    assert_one_line_error(status, err, f"{out / 'figure1.png'}: cannot write it: RuntimeError: no PNG today")
+    assert_one_line_error(
+        status, without_warnings(err), f"{out / 'figure1.png'}: cannot write it: RuntimeError: no PNG today"
+    )
     assert snapshot(tmp_path) == before
 
 
@@ -352,7 +353,8 @@ def test_active_writes_its_four_files_all_or_nothing(files, capsys, monkeypatch)
     monkeypatch.setattr(Path, "write_text", failing_write_text(".demonstrations."))
     arguments = ["active", "--env", files["env"], "--demos", files["demos"], "--queries", "0", "--per-query", "1"]
     status, _, err = run(capsys, *arguments, "--out", out, "--steps", "20")
-    assert_one_line_error(status, err, f"{out / 'demonstrations.csv'}: No space left on device")
+    # 20 steps of the default kernel warn that they have not converged; the write error is what is tested.
+    assert_one_line_error(status, without_warnings(err), f"{out / 'demonstrations.csv'}: No space left on device")
     assert snapshot(files["folder"]) == before
 
 

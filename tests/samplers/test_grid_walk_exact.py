@@ -47,7 +47,16 @@ def test_strong_signal_three_by_three(float64):
         3, 3, goal=[(0, 0)], start=[(2, 2)], slip=0.1, gamma=0.9, true_constraints=[(1, 1)], true_penalty=-8.0
     )
     demonstrations = demonstrations_of_the_truth(environment, 8, seed=0, beta=1.0)
-    _check(environment, demonstrations, seed=1, num_samples=25000, penalty_prior=dist.Uniform(-20.0, 0.0))
+    # The paper's independent bits: under the default Beta(1, 9) several marginals are near 1e-4, and a bit
+    # that never moves in 25k steps has no MCSE (it has not been sampled).
+    _check(
+        environment,
+        demonstrations,
+        seed=1,
+        num_samples=25000,
+        penalty_prior=dist.Uniform(-20.0, 0.0),
+        constraint_prior=dist.Bernoulli(0.5),
+    )
 
 
 @pytest.mark.slow
