@@ -15,17 +15,18 @@ Layout of the DataTree
     collected the kernel's diagnostic fields (``bicrl infer`` does:
     :func:`bicrl.samplers.registry.extra_fields` with ``diagnostics=True``):
 
-    - Grid Walk, ``informed``, ``multiflip``: ``flip_rate`` and ``penalty_accept_rate``,
-      the share of the bit-flip and of the penalty moves made since the previous kept draw
-      that were accepted (NaN where there was none);
-    - ``tempered``: ``swap_rate`` (dims ``chain, draw, swap_pair``), the same for the swaps
+    - Grid Walk, ``informed``, ``multiflip``, ``tempered``: ``flip_rate`` and
+      ``penalty_accept_rate``, the share of the bit-flip and of the penalty moves made since
+      the previous kept draw that were accepted (NaN where there was none; for ``tempered``
+      the moves of the ``t = 1`` replica);
+    - ``tempered``: also ``swap_rate`` (dims ``chain, draw, swap_pair``), the same for the swaps
       of the replicas ``k`` and ``k + 1`` (``swap_pair = k``): with the even-odd scheme a
       pair is offered a swap every second step, so with no thinning half of its entries
       are NaN, and its mean over the draws (NaN skipped) is the pair's swap rate;
     - the HMC kernels (``dhmcgibbs``, ``mixedhmc``): NumPyro's ``diverging``, ``energy``
       (the Hamiltonian in the unconstrained space, for ``az.plot_energy`` and the BFMI) and
-      ``step_size``, and ``n_steps`` (leapfrog steps; for NUTS the tree depth is
-      ``floor(log2(n_steps)) + 1``).
+      ``step_size``, and ``n_steps`` (leapfrog steps); for NUTS (``dhmcgibbs``) also
+      ``tree_depth``, ``floor(log2(n_steps)) + 1`` as ArviZ's NumPyro converter computes it.
 
     The rates come from the cumulative counters of the kernel's state, differenced between
     kept draws; the first draw of a run with a warm-up has no count before it and is NaN.
@@ -251,6 +252,11 @@ def mcmc_to_datatree(
     for field, name in HMC_STAT_FIELDS.items():
         if field in extra:
             sample_stats[name] = np.asarray(extra[field])
+    if "n_steps" in sample_stats and getattr(mcmc.sampler, "builds_trees", False):
+        n_steps = np.asarray(sample_stats["n_steps"], dtype=np.int64)
+        sample_stats["tree_depth"] = np.where(n_steps > 0, np.floor(np.log2(np.maximum(n_steps, 1))) + 1, 0).astype(
+            np.int64
+        )
     map_estimate = None
     last_state = mcmc.last_state
     if hasattr(last_state, "map_estimate"):

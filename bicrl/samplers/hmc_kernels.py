@@ -98,6 +98,11 @@ class HMCAdapter(MCMCKernel):
     def model(self):
         return self.inner.model
 
+    @property
+    def builds_trees(self) -> bool:
+        """Whether the continuous sites move by NUTS, whose ``num_steps`` give a tree depth."""
+        return isinstance(getattr(self.inner, "inner_kernel", None), NUTS)
+
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         model_kwargs = {} if model_kwargs is None else model_kwargs
         # The same split as GridWalk's, so that one key gives one start for every kernel.

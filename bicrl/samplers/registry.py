@@ -226,7 +226,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_warmup=0,
         hmc=False,
         solves=_replica_solves,
-        diagnostic_fields=SWAP_COUNTER_FIELDS,
+        diagnostic_fields=MOVE_COUNTER_FIELDS + SWAP_COUNTER_FIELDS,
     ),
     "multiflip": KernelSpec(
         summary="informed multi-bit flips (each bit from its scaled Gibbs probability) and prior penalty jumps",

@@ -43,12 +43,15 @@ from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty, validate_penalty_jump
 from bicrl.samplers.metropolis import (
     MapEstimate,
+    MoveStats,
     draw_is_flip,
     flip_or_penalty,
+    mean_accept_prob_of_stats,
     metropolis_accept,
-    running_mean,
     select,
+    start_move_stats,
     update_map,
+    update_move_stats,
 )
 
 __all__ = [
@@ -78,13 +81,13 @@ class SwapStats(NamedTuple):
 
 class TemperedState(NamedTuple):
     # The fields' order gives the order of the leaves a checkpoint stores (bicrl.checkpoint):
-    # the nested counters and MAP take the places their flat fields had, which is also why
-    # mean_accept_prob stays flat here (its place is before the replicas, the swap counts' after).
+    # the nested counters and MAP take the places their flat fields had (the move counters
+    # start with mean_accept_prob, where the flat field was).
     i: jnp.ndarray
     z: dict
     potential_energy: jnp.ndarray
     accept_prob: jnp.ndarray
-    mean_accept_prob: jnp.ndarray
+    stats: MoveStats
     replica_z: dict
     replica_log_prior: jnp.ndarray
     replica_log_likelihood: jnp.ndarray
@@ -93,6 +96,8 @@ class TemperedState(NamedTuple):
     map_estimate: MapEstimate
     rng_key: jnp.ndarray
 
+    mean_accept_prob = mean_accept_prob_of_stats
+
 
 TemperedState.__doc__ = """State of :class:`ReplicaExchange` (K + 1 replicas).
 
@@ -100,7 +105,9 @@ TemperedState.__doc__ = """State of :class:`ReplicaExchange` (K + 1 replicas).
  - **z** - latent values of the ``t = 1`` replica (the samples).
  - **potential_energy** - minus the model's log joint at ``z``.
  - **accept_prob** - acceptance probability of the ``t = 1`` replica's last Grid-Walk move.
- - **mean_accept_prob** - running mean of ``accept_prob``.
+ - **stats** - :class:`~bicrl.samplers.metropolis.MoveStats` of the ``t = 1`` replica's
+   moves (before the step's swaps): running mean of ``accept_prob`` (also readable as
+   ``mean_accept_prob``), proposed and accepted bit flips and penalty moves.
  - **replica_z** - every replica's latent values, leading dimension K + 1 (replica 0 is ``z``).
  - **replica_log_prior**, **replica_log_likelihood** - (K + 1,) parts of their log joints.
  - **replica_values** - (K + 1, S) their value functions (the warm starts).
@@ -244,7 +251,7 @@ class ReplicaExchange(ChainBatchedKernel):
             z=z,
             potential_energy=-log_joint,
             accept_prob=jnp.zeros_like(log_joint),
-            mean_accept_prob=jnp.zeros_like(log_joint),
+            stats=start_move_stats(log_joint),
             replica_z=replica_z,
             replica_log_prior=parts.log_prior,
             replica_log_likelihood=parts.log_likelihood,
@@ -334,7 +341,7 @@ class ReplicaExchange(ChainBatchedKernel):
             z=z,
             potential_energy=potential_energy,
             accept_prob=test.accept_prob[0],
-            mean_accept_prob=running_mean(state.mean_accept_prob, test.accept_prob[0], i),
+            stats=update_move_stats(state.stats, i, test.accept_prob[0], move.is_flip[0], test.accept[0]),
             replica_z=replica_z,
             replica_log_prior=log_prior,
             replica_log_likelihood=log_likelihood,

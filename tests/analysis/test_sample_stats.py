@@ -65,6 +65,25 @@ def test_tempering_records_the_swap_rate_of_each_pair(tiny_problem):
     np.testing.assert_allclose(swap_rate.mean("draw").values, expected)
 
 
+def test_tempering_records_the_cold_replicas_acceptance_per_move_type_without_changing_the_draws(tiny_problem):
+    settings = {"num_samples": 60, "temperatures": (1.0, 0.5, 0.0), "flip_ratio": 2.0}
+    plain = _run("tempered", tiny_problem, diagnostics=False, **settings)
+    mcmc = _run("tempered", tiny_problem, diagnostics=True, **settings)
+    for site, draws in plain.get_samples(group_by_chain=True).items():
+        np.testing.assert_array_equal(mcmc.get_samples(group_by_chain=True)[site], draws, err_msg=site)
+    stats = mcmc_to_datatree(mcmc, grid_shape=(2, 2))["sample_stats"]
+    flip, penalty = stats["flip_rate"].values, stats["penalty_accept_rate"].values
+    # One move of the t = 1 replica a step: a flip or a penalty move, accepted (1) or not (0).
+    assert np.array_equal(np.isnan(flip), ~np.isnan(penalty))
+    assert set(np.unique(flip[~np.isnan(flip)])) <= {0.0, 1.0}
+    counters = mcmc.last_state.stats
+    assert np.all(np.asarray(counters.flip_proposals) + np.asarray(counters.penalty_proposals) == 60)
+    np.testing.assert_allclose(
+        np.nanmean(flip, axis=1), np.asarray(counters.flip_accepts) / np.asarray(counters.flip_proposals)
+    )
+    np.testing.assert_allclose(np.asarray(mcmc.last_state.mean_accept_prob), np.asarray(counters.mean_accept_prob))
+
+
 @pytest.mark.slow
 def test_hmc_kernels_record_numpyros_statistics(tiny_problem):
     mcmc = _run("dhmcgibbs", tiny_problem, diagnostics=True, num_samples=4, num_warmup=4)
@@ -72,3 +91,13 @@ def test_hmc_kernels_record_numpyros_statistics(tiny_problem):
     assert stats["diverging"].dtype == bool and stats["diverging"].shape == (2, 4)
     assert np.all(stats["step_size"].values > 0) and np.all(stats["n_steps"].values >= 1)
     assert np.all(np.isfinite(stats["energy"].values))
+    # NUTS: a tree of depth d has between 2^(d - 1) and 2^d - 1 leapfrog steps.
+    depth, n_steps = stats["tree_depth"].values, stats["n_steps"].values
+    assert np.all(2 ** (depth - 1) <= n_steps) and np.all(n_steps <= 2**depth - 1)
+
+
+@pytest.mark.slow
+def test_mixed_hmc_has_no_tree_depth(tiny_problem):
+    mcmc = _run("mixedhmc", tiny_problem, diagnostics=True, num_samples=4, num_warmup=4)
+    stats = mcmc_to_datatree(mcmc, grid_shape=(2, 2))["sample_stats"]
+    assert "n_steps" in stats and "tree_depth" not in stats

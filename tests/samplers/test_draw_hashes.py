@@ -101,7 +101,9 @@ EXPECTED = {
         "sample/penalty": "b0bfe3a0ace7db1f10332d2187274c5e9eedf9fb754bce983e5f80d872c7e322",
         "extra/accept_prob": "21dba8963722bdcd75981af242b3ca0445852cb98b5640b5866e3497fab09ac9",
         "extra/potential_energy": "270aa67debe307c90cb16c09a13173fcb7bd37e23a2755840a5421626a1c787a",
-        "last_state": "128069a50543bee3dc9f871134849ee882d98a09f29af1278f4ff239adfaee20",
+        # The state gained the t = 1 replica's move counters (2026-12-24); its other leaves, in their order, still
+        # hash to the value recorded at c7ef2eb, 128069a50543bee3dc9f871134849ee882d98a09f29af1278f4ff239adfaee20.
+        "last_state": "dd2f0d99c0455c3720ecb6affc067de0ae9c188a96e02a1be41787de047a68ac",
     },
     "multiflip": {
         "sample/constraints": "3e2408f47e8ed3723c1a3b157a5cc8ee4682e3e24546b8dde7f87f9c09be3200",
