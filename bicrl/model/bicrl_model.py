@@ -9,6 +9,8 @@ Latent sites
     The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
 ``constraint_probability`` : float, shape ()
     Only with a hierarchical ``Beta(a, b)`` constraint prior: the shared p.
+``beta`` : float, shape ()
+    Only with a ``beta_prior``: the demonstrator's rationality, learnt instead of fixed.
 
 The Boltzmann log-likelihood enters as ``numpyro.factor("log_likelihood", ...)``.
 When value iteration fails to converge the factor is NaN, so that every sampler
@@ -31,6 +33,7 @@ from bicrl.model.priors import (
     default_penalty_prior,
     validate_constraint_prior,
     validate_penalty_prior,
+    validate_rationality_prior,
 )
 
 __all__ = [
@@ -40,12 +43,14 @@ __all__ = [
     "CONSTRAINTS_SITE",
     "PENALTY_SITE",
     "CONSTRAINT_PROBABILITY_SITE",
+    "RATIONALITY_SITE",
     "VALUE_FUNCTION_SITE",
 ]
 
 CONSTRAINTS_SITE = "constraints"
 PENALTY_SITE = "penalty"
 CONSTRAINT_PROBABILITY_SITE = "constraint_probability"
+RATIONALITY_SITE = "beta"
 LOG_LIKELIHOOD_SITE = "log_likelihood"
 VALUE_FUNCTION_SITE = "value_function"
 
@@ -95,6 +100,7 @@ def bicrl_model(
     warm_start=None,
     tolerance: float | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    beta_prior: dist.Distribution | None = None,
 ):
     """BICRL: a posterior over constraint states and penalty given demonstrations.
 
@@ -105,7 +111,7 @@ def bicrl_model(
     demonstrations : Demonstrations
         State-action pairs, ``(N,)`` each.
     beta : float
-        Boltzmann rationality of the demonstrator.
+        Boltzmann rationality of the demonstrator (ignored when ``beta_prior`` is given).
     penalty_prior : numpyro Distribution, optional
         Prior of ``penalty``; its support must lie in ``(-inf, 0]``. Default ``Uniform(-30, 0)``.
     constraint_prior : numpyro Distribution, optional
@@ -121,6 +127,10 @@ def bicrl_model(
         Passed to :func:`~bicrl.model.implicit_planning.value_iteration_implicit` (the same
         forward solve as :func:`~bicrl.model.planning.value_iteration`, reverse-mode
         differentiable in ``penalty`` for NUTS/HMC; forward mode is not supported).
+    beta_prior : numpyro Distribution, optional
+        A scalar continuous prior with positive support (e.g. ``LogNormal(0, 1)``): the
+        rationality becomes the latent site ``beta`` and ``beta`` is ignored. Default None:
+        ``beta`` is fixed, and the model is exactly the one without this argument.
 
     Raises
     ------
@@ -128,6 +138,8 @@ def bicrl_model(
         If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
     """
     constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+    if beta_prior is not None:
+        beta = _rationality_site(beta_prior)
     log_likelihood, solution = constraint_log_likelihood(
         mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
     )
@@ -142,6 +154,7 @@ def bicrl_prior(
     beta=1.0,
     penalty_prior: dist.Distribution | None = None,
     constraint_prior: dist.Distribution | None = None,
+    beta_prior: dist.Distribution | None = None,
     **solver_options,
 ):
     """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
@@ -151,6 +164,13 @@ def bicrl_prior(
     draws from the prior of a run without solving an MDP per draw.
     """
     _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+    if beta_prior is not None:
+        _rationality_site(beta_prior)
+
+
+def _rationality_site(beta_prior):
+    """Sample the latent rationality ``beta`` (after the other sites, so that their draws stay as they were)."""
+    return numpyro.sample(RATIONALITY_SITE, validate_rationality_prior(beta_prior))
 
 
 def _latent_sites(n_states: int, penalty_prior, constraint_prior):

@@ -25,6 +25,7 @@ __all__ = [
     "parse_distribution",
     "validate_penalty_prior",
     "validate_constraint_prior",
+    "validate_rationality_prior",
 ]
 
 
@@ -169,6 +170,38 @@ def _probe(prior):
         return float(np.asarray(draw)), float(np.asarray(prior.log_prob(draw)))
     except Exception:  # a traced parameter (the model validates under jit too): nothing to check on the host
         return None, None
+
+
+def validate_rationality_prior(prior, name: str = "beta_prior") -> dist.Distribution:
+    """Check that ``prior`` is a scalar continuous distribution with positive support (for a latent ``beta``).
+
+    Positive support means a lower bound >= 0 that NumPyro states (``positive``,
+    ``interval(0.5, 5)``, ...): a ``Normal`` would give the rationality a negative value.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``: not a NumPyro distribution, discrete, not scalar, a support not
+        bounded below by 0, or a log density that is not finite at its own draw.
+    """
+    if not isinstance(prior, dist.Distribution):
+        raise ValueError(f"{name} must be a numpyro distribution, got {type(prior).__name__}")
+    if prior.is_discrete:
+        raise ValueError(f"{name} must be continuous, got {type(prior).__name__}")
+    if prior.batch_shape != () or prior.event_shape != ():
+        raise ValueError(
+            f"{name} must be scalar, got batch shape {prior.batch_shape} and event shape {prior.event_shape}"
+        )
+    lower_bound = getattr(prior.support, "lower_bound", None)
+    lower_value = _concrete(lower_bound) if lower_bound is not None else None
+    if lower_bound is None or (lower_value is not None and not float(lower_value) >= 0.0):
+        raise ValueError(
+            f"{name} must have positive support (beta > 0); {type(prior).__name__} has support {prior.support}"
+        )
+    draw, log_density = _probe(prior)
+    if log_density is not None and not np.isfinite(log_density):
+        raise ValueError(f"{name} has log density {log_density} at its own draw {draw}: its parameters are too extreme")
+    return prior
 
 
 def validate_constraint_prior(prior, name: str = "constraint_prior") -> dist.Distribution:

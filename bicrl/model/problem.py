@@ -25,7 +25,7 @@ import numpyro.distributions as dist
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
 from bicrl.model.likelihood import PairCounts, pair_counts, validate_beta
 from bicrl.model.mdp import TabularMDP
-from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior
+from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior, validate_rationality_prior
 
 __all__ = ["Problem", "make_problem", "model_keyword_arguments"]
 
@@ -48,6 +48,9 @@ class Problem(NamedTuple):
         Prior of ``penalty`` (support <= 0); None for the model's default.
     constraint_prior : numpyro Distribution or None
         ``Bernoulli(p)`` or ``Beta(a, b)``; None for the model's default.
+    beta_prior : numpyro Distribution or None
+        Prior of a latent rationality (positive support); None (the default) for the
+        fixed ``beta``.
     """
 
     mdp: TabularMDP
@@ -55,6 +58,7 @@ class Problem(NamedTuple):
     beta: float
     penalty_prior: dist.Distribution | None
     constraint_prior: dist.Distribution | None
+    beta_prior: dist.Distribution | None = None
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -62,7 +66,7 @@ class Problem(NamedTuple):
         A prior left ``None`` is left out, so that the model's own default applies (it is
         stated once, in :func:`~bicrl.model.bicrl_model`).
         """
-        return _model_kwargs(self.beta, self.penalty_prior, self.constraint_prior)
+        return _model_kwargs(self.beta, self.penalty_prior, self.constraint_prior, self.beta_prior)
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:
         """Positional arguments of :func:`~bicrl.model.bicrl_model`: the MDP and the pair counts.
@@ -82,6 +86,7 @@ def make_problem(
     beta: float = 1.0,
     penalty_prior: dist.Distribution | None = None,
     constraint_prior: dist.Distribution | None = None,
+    beta_prior: dist.Distribution | None = None,
 ) -> Problem:
     """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
 
@@ -96,6 +101,9 @@ def make_problem(
         Scalar, continuous, support <= 0. Default: the model's (see :func:`~bicrl.model.bicrl_model`).
     constraint_prior : numpyro Distribution, optional
         ``Bernoulli(p)`` or ``Beta(a, b)``. Default: the model's.
+    beta_prior : numpyro Distribution, optional
+        Scalar, continuous, positive support (e.g. ``LogNormal(0, 1)``): the rationality
+        becomes the latent site ``beta`` and ``beta`` is ignored. Default None (fixed ``beta``).
 
     Returns
     -------
@@ -108,15 +116,16 @@ def make_problem(
         Naming the argument: an ``mdp`` that is not a :class:`TabularMDP`, demonstrations
         that do not fit it (:func:`~bicrl.model.validate_demonstrations`), a bad ``beta``
         (:func:`~bicrl.model.likelihood.validate_beta`) or prior
-        (:func:`~bicrl.model.validate_penalty_prior`, :func:`~bicrl.model.validate_constraint_prior`).
+        (:func:`~bicrl.model.validate_penalty_prior`, :func:`~bicrl.model.validate_constraint_prior`,
+        :func:`~bicrl.model.priors.validate_rationality_prior`).
     """
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
-    return Problem(mdp, demonstrations, *_validated_model_arguments(beta, penalty_prior, constraint_prior))
+    return Problem(mdp, demonstrations, *_validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior))
 
 
-def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None) -> dict:
+def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None, beta_prior=None) -> dict:
     """Validated keyword arguments of :func:`~bicrl.model.bicrl_model` without demonstrations.
 
     For a sampler built once for many data sets on one model
@@ -128,22 +137,26 @@ def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_pr
     ValueError
         Naming the argument, as :func:`make_problem`.
     """
-    return _model_kwargs(*_validated_model_arguments(beta, penalty_prior, constraint_prior))
+    return _model_kwargs(*_validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior))
 
 
-def _validated_model_arguments(beta, penalty_prior, constraint_prior) -> tuple:
+def _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior=None) -> tuple:
     return (
         validate_beta(beta),
         None if penalty_prior is None else validate_penalty_prior(penalty_prior),
         None if constraint_prior is None else validate_constraint_prior(constraint_prior),
+        None if beta_prior is None else validate_rationality_prior(beta_prior),
     )
 
 
-def _model_kwargs(beta: float, penalty_prior, constraint_prior) -> dict:
-    # A prior left None stays out, so that the model's own default applies.
+def _model_kwargs(beta: float, penalty_prior, constraint_prior, beta_prior=None) -> dict:
+    # A prior left None stays out, so that the model's own default applies (and, for the
+    # rationality, the model without a latent beta is exactly the one it was).
     model_kwargs = {"beta": beta}
     if penalty_prior is not None:
         model_kwargs["penalty_prior"] = penalty_prior
     if constraint_prior is not None:
         model_kwargs["constraint_prior"] = constraint_prior
+    if beta_prior is not None:
+        model_kwargs["beta_prior"] = beta_prior
     return model_kwargs
