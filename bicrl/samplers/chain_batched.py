@@ -31,8 +31,13 @@ class ChainBatchedKernel(MetropolisKernel):
     model_kwargs)``, both over a leading chain axis.
     """
 
+    # Whether the subclass moves a latent ``beta`` (a model with a ``beta_prior``); the others refuse one.
+    moves_rationality = False
+
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
-        self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, type(self).__name__)
+        self._beta_prior = find_beta_prior(
+            self._model, model_args, model_kwargs, type(self).__name__, latent_rationality=self.moves_rationality
+        )
         self._penalty_prior = penalty_prior_of(self._model, model_args, model_kwargs)
         single_chain = is_prng_key(rng_key)
         keys = rng_key[None] if single_chain else rng_key

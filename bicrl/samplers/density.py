@@ -23,6 +23,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SITE,
     VALUE_FUNCTION_SITE,
 )
 
@@ -144,14 +145,20 @@ def bit_log_priors(bit_log_prior, constraints):
     return jnp.where(constraints == 1, log_off - log_on, log_on - log_off)
 
 
-def find_beta_prior(model, model_args, model_kwargs, kernel_name: str):
+def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_rationality: bool = False):
     """Check the model's latent sites; return ``(a, b)`` of a Beta prior on the shared probability, or None.
+
+    Parameters
+    ----------
+    latent_rationality : bool
+        Whether the kernel can move a latent ``beta`` (a model with a ``beta_prior``).
 
     Raises
     ------
     ValueError
-        If the model lacks ``constraints`` or ``penalty``, has other latent sites, or puts
-        a prior other than Beta on ``constraint_probability``.
+        If the model lacks ``constraints`` or ``penalty``, has other latent sites, has a
+        latent ``beta`` the kernel cannot move, or puts a prior other than Beta on
+        ``constraint_probability``.
     """
     traces = []
 
@@ -164,6 +171,13 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str):
     jax.eval_shape(record_trace, jax.random.key(0))
     trace = traces[0]
     latent = {name for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"]}
+    if RATIONALITY_SITE in latent:
+        if not latent_rationality:
+            raise ValueError(
+                f"{kernel_name} cannot sample a latent {RATIONALITY_SITE!r} (a beta prior): use the gibbs or "
+                "gridwalk sampler, or a fixed beta"
+            )
+        latent = latent - {RATIONALITY_SITE}
     unknown = latent - {CONSTRAINTS_SITE, PENALTY_SITE, CONSTRAINT_PROBABILITY_SITE}
     if unknown or not {CONSTRAINTS_SITE, PENALTY_SITE} <= latent:
         raise ValueError(

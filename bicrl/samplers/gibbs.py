@@ -2,6 +2,11 @@
 
 One step of :class:`GibbsSweep` is a sweep:
 
+0. With a latent rationality (a ``beta_prior``), :data:`~bicrl.samplers.rationality_moves.RATIONALITY_MOVES`
+   random-walk Metropolis-Hastings moves on ``log(beta)`` come first
+   (:mod:`~bicrl.samplers.rationality_moves`), before the penalty grid of step 4 is built
+   (its log likelihoods depend on ``beta``). Restarts (item 6) are then off: their bound
+   compares chains at one rationality.
 1. With a hierarchical ``Beta(a, b)`` constraint prior, ``constraint_probability`` is
    redrawn from its conjugate conditional (as in Grid Walk).
 2. **Bits.** Every bit is visited once, in a fresh random order, and offered its flip
@@ -84,12 +89,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_model
+from bicrl.model.bicrl_model import (
+    CONSTRAINT_PROBABILITY_SITE,
+    CONSTRAINTS_SITE,
+    PENALTY_SITE,
+    RATIONALITY_SITE,
+    bicrl_model,
+)
 from bicrl.model.mdp import sibling_states
 from bicrl.samplers import penalty_grid, restarts
 from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty
 from bicrl.samplers.metropolis import MapEstimate, metropolis_accept, running_mean, select, update_map
+from bicrl.samplers.rationality_moves import RATIONALITY_MOVES, propose_log_rationality, rationality_prior_of
 
 __all__ = ["GibbsSweep", "GibbsState"]
 
@@ -120,7 +132,7 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
 
  - **i** - sweeps done (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
-   ``constraint_probability`` () with a Beta prior.
+   ``constraint_probability`` () with a Beta prior, ``beta`` () with a beta prior.
  - **potential_energy** - minus the model's log joint at ``z``.
  - **log_prior**, **log_likelihood** - its two parts.
  - **value_function** - (S,) value function of ``z`` (the warm start).
@@ -206,6 +218,8 @@ class GibbsSweep(ChainBatchedKernel):
     >>> mcmc.run(jax.random.key(0), mdp, demonstrations, beta=1.0)  # doctest: +SKIP
     """
 
+    moves_rationality = True
+
     def __init__(
         self,
         model=bicrl_model,
@@ -236,9 +250,11 @@ class GibbsSweep(ChainBatchedKernel):
         self._check_function = None
         self._penalty_prior = None
         self._use_grid = None
+        self._latent_rationality = False
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._use_grid = None  # decided for the penalty prior found by the base class
+        self._latent_rationality = rationality_prior_of(self._model, model_args, model_kwargs) is not None
         self._anneal_sweeps = int(self.anneal * num_warmup)
         self._check_function = None
         return super().init(rng_key, num_warmup, init_params, model_args, model_kwargs)
@@ -298,11 +314,12 @@ class GibbsSweep(ChainBatchedKernel):
         dtype = states.value_function.dtype
         use_grid = self._uses_grid()
         n_grid = self.grid_size if use_grid else 0
+        n_rationality = RATIONALITY_MOVES if self._latent_rationality else 0
         n_probability = int(self._beta_prior is not None)
         n_pairs = n_states if self.pair_moves is None else self.pair_moves
         n_joint = self.joint_moves if use_grid else 0
         # Where each kind of move starts in the scan.
-        start_bits = n_probability
+        start_bits = n_rationality + n_probability
         start_pairs = start_bits + n_states
         start_grid = start_pairs + n_pairs
         start_penalty = start_grid + n_grid
@@ -344,7 +361,8 @@ class GibbsSweep(ChainBatchedKernel):
             joint_ll, joint_values = joint_grid
             t, key = inputs
             key_draw, key_within, key_accept = jax.vmap(lambda k: jax.random.split(k, 3), out_axes=1)(key)
-            is_probability = t < start_bits
+            is_rationality = t < n_rationality
+            is_probability = (t >= n_rationality) & (t < start_bits)
             is_bit = (t >= start_bits) & (t < start_pairs)
             is_pair = (t >= start_pairs) & (t < start_grid)
             is_grid = (t >= start_grid) & (t < start_penalty)
@@ -377,6 +395,10 @@ class GibbsSweep(ChainBatchedKernel):
             proposal = {**z, CONSTRAINTS_SITE: proposed}
             warm = values
             correction = jnp.zeros(n_chains, dtype)
+            if n_rationality:
+                # Warm-started at the current value function: the rewards do not change with beta.
+                proposed_beta, rationality_correction = jax.vmap(propose_log_rationality)(key_draw, z[RATIONALITY_SITE])
+                proposal[RATIONALITY_SITE] = jnp.where(is_rationality, proposed_beta, z[RATIONALITY_SITE])
             # The move's kind is the same for every chain (t is not batched), so lax.cond runs
             # only the proposal it needs: the Beta draw's rejection loop and the penalty's
             # icdf in every bit visit cost a third of a sweep.
@@ -430,6 +452,9 @@ class GibbsSweep(ChainBatchedKernel):
             moves_penalty = is_penalty | is_joint
             log_ratio = new_log_prior - log_prior + temperature * (new_log_likelihood - log_likelihood)
             log_ratio = jnp.where(moves_penalty, log_ratio + correction, log_ratio)
+            if n_rationality:
+                # The walk on log(beta): its Jacobian (a beta outside the prior's support has log prior -inf).
+                log_ratio = jnp.where(is_rationality, log_ratio + rationality_correction, log_ratio)
             log_ratio = jnp.where(moves_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)
             log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
             # The conjugate draw is a Gibbs step: always taken (its likelihood is unchanged).
@@ -513,9 +538,9 @@ class GibbsSweep(ChainBatchedKernel):
         """After how many sweeps :class:`~bicrl.samplers.chunked.ChunkedMCMC` calls :meth:`check_chains`.
 
         The annealing's end, then halfway from there to the warm-up's end; none with
-        ``restart_mass=0`` or a penalty prior without a grid.
+        ``restart_mass=0``, a penalty prior without a grid, or a latent rationality.
         """
-        if not self.restart_mass or not self._uses_grid():
+        if not self.restart_mass or not self._uses_grid() or self._latent_rationality:
             return ()
         end_of_annealing = max(int(self.anneal * num_warmup), 1)
         checks = {end_of_annealing, (end_of_annealing + num_warmup) // 2}

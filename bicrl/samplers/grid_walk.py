@@ -7,7 +7,9 @@ the model's log joints (prior included; a penalty outside the prior's support ha
 log joint -inf and a NaN log joint is rejected, never accepted). With a hierarchical
 ``Beta(a, b)`` constraint prior, every step first redraws ``constraint_probability``
 from its conjugate conditional ``Beta(a + sum C, b + S - sum C)`` (a Gibbs step; the
-likelihood does not depend on it).
+likelihood does not depend on it). With a latent rationality (a ``beta_prior``), every
+step then makes one random-walk move on ``log(beta)``
+(:mod:`~bicrl.samplers.rationality_moves`), warm-started at the same rewards.
 
 Value iteration is warm-started from the current state's value function, which the
 state carries: the proposal's log joint is computed by the model itself (through
@@ -28,6 +30,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SITE,
     VALUE_FUNCTION_SITE,
     bicrl_model,
 )
@@ -46,6 +49,7 @@ from bicrl.samplers.metropolis import (
     update_map,
     update_move_stats,
 )
+from bicrl.samplers.rationality_moves import propose_log_rationality, rationality_prior_of
 
 __all__ = ["GridWalk", "GridWalkState"]
 
@@ -69,10 +73,11 @@ GridWalkState.__doc__ = """State of :class:`GridWalk`.
 
  - **i** - iteration (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
-   ``constraint_probability`` () with a Beta prior.
+   ``constraint_probability`` () with a Beta prior, ``beta`` () with a beta prior.
  - **potential_energy** - minus the model's log joint at ``z``.
  - **value_function** - (S,) value function of ``z``'s constrained MDP (the warm start).
- - **accept_prob** - Metropolis acceptance probability of the last proposal.
+ - **accept_prob** - Metropolis acceptance probability of the last bit-flip or penalty
+   proposal (the beta move's is not recorded).
  - **stats** - :class:`~bicrl.samplers.metropolis.MoveStats`: running mean of
    ``accept_prob`` (also readable as ``mean_accept_prob``), counts of proposed and
    accepted bit flips and penalty moves.
@@ -116,16 +121,21 @@ class GridWalk(MetropolisKernel):
 
     def __init__(self, model=bicrl_model, flip_ratio: float = 20.0, step_size: float = 1.0, init: str = "all_off"):
         self._configure(model, flip_ratio, step_size, init)
+        self._latent_rationality = False
 
     def _log_joint(self, z, warm_start, model_args, model_kwargs):
         """Log joint of ``z`` and the value function solved from ``warm_start``."""
         log_joint, trace = log_density(self._model, model_args, {**model_kwargs, "warm_start": warm_start}, z)
         in_support = jnp.all(trace[PENALTY_SITE]["fn"].support(z[PENALTY_SITE]))
+        if RATIONALITY_SITE in z:
+            # NumPyro's Uniform.log_prob does not check its support either.
+            in_support = in_support & trace[RATIONALITY_SITE]["fn"].support(z[RATIONALITY_SITE])
         log_joint = jnp.where(in_support, log_joint, -jnp.inf)
         return log_joint, trace[VALUE_FUNCTION_SITE]["value"]
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
-        self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, "GridWalk")
+        self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, "GridWalk", latent_rationality=True)
+        self._latent_rationality = rationality_prior_of(self._model, model_args, model_kwargs) is not None
 
         def init_one(rng_key, init_params):
             key_init, key_state = jax.random.split(rng_key)
@@ -176,6 +186,13 @@ class GridWalk(MetropolisKernel):
             log_joint, values = self._log_joint(z, values, model_args, model_kwargs)
             potential_energy = -log_joint
 
+        if self._latent_rationality:
+            # Keys of its own, split off the next step's: without a beta prior every key is as it was.
+            key_next, key_rationality = jax.random.split(key_next)
+            z, potential_energy, values = self._rationality_move(
+                key_rationality, z, potential_energy, values, model_args, model_kwargs
+            )
+
         is_flip = draw_is_flip(key_move, self.flip_ratio)
         site = jax.random.randint(key_site, (), 0, n_states)
         flipped = constraints.at[site].set(1 - constraints[site])
@@ -197,4 +214,18 @@ class GridWalk(MetropolisKernel):
             stats=update_move_stats(state.stats, i, test.accept_prob, is_flip, test.accept),
             map_estimate=update_map(state.map_estimate, new_z, new_potential),
             rng_key=key_next,
+        )
+
+    def _rationality_move(self, rng_key, z, potential_energy, values, model_args, model_kwargs):
+        """One Metropolis-Hastings move on ``log(beta)``; ``(z, potential_energy, values)`` after it."""
+        key_noise, key_accept = jax.random.split(rng_key)
+        proposed, log_correction = propose_log_rationality(key_noise, z[RATIONALITY_SITE])
+        proposal = {**z, RATIONALITY_SITE: proposed}
+        # The rewards are unchanged: the solve from the current value function converges at once.
+        proposal_log_joint, proposal_values = self._log_joint(proposal, values, model_args, model_kwargs)
+        test = metropolis_accept(key_accept, proposal_log_joint + potential_energy + log_correction, values.dtype)
+        return (
+            select(test.accept, proposal, z),
+            jnp.where(test.accept, -proposal_log_joint, potential_energy),
+            jnp.where(test.accept, proposal_values, values),
         )

@@ -1,0 +1,81 @@
+"""The Metropolis move of a latent rationality ``beta``: a Gaussian random walk on ``log(beta)``.
+
+With a ``beta_prior`` (:func:`~bicrl.model.bicrl_model`) the rationality is a latent site.
+Given the bits and the penalty the rewards, and so the Q values, do not depend on
+``beta``: a beta move's solve is warm-started at the converged value function of the same
+rewards and stops after one sweep. Only the Boltzmann likelihood and the prior change.
+
+The walk is on the log scale, so that a proposal is always positive and its steps are
+relative (the likelihood's curvature in ``beta`` scales with ``1 / beta^2``). In the
+variable ``beta`` the proposal density is ``q(beta' | beta) = N(log beta'; log beta,
+s^2) / beta'``, so the Metropolis-Hastings ratio of the target in ``beta`` gains the
+log-Jacobian ``log beta' - log beta`` (:func:`propose_log_rationality`).
+
+Grid Walk makes one such move every step; :class:`~bicrl.samplers.gibbs.GibbsSweep`
+makes :data:`RATIONALITY_MOVES` at the start of every sweep (before the penalty grid,
+whose log likelihoods depend on ``beta``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from numpyro import handlers
+
+from bicrl.model.bicrl_model import RATIONALITY_SITE
+
+__all__ = [
+    "RATIONALITY_MOVES",
+    "RATIONALITY_STEP_SIZE",
+    "propose_log_rationality",
+    "rationality_prior_of",
+]
+
+# Standard deviation of the walk on log(beta). With the few dozen pairs of the toy problems
+# the posterior sd of log(beta) is a few tenths to one; a step of that order accepts about
+# half the proposals. Not a kernel setting: the move is the same for every kernel that makes it.
+RATIONALITY_STEP_SIZE = 0.5
+# Beta moves per Gibbs sweep: each costs one warm solve (one sweep of value iteration), a small
+# share of a sweep's S bit visits, and several make the rationality mix as fast as the bits.
+RATIONALITY_MOVES = 4
+
+
+def propose_log_rationality(rng_key, beta, step_size: float = RATIONALITY_STEP_SIZE):
+    """A proposal ``beta' = beta * exp(step_size * N(0, 1))`` and its log-Jacobian correction.
+
+    Parameters
+    ----------
+    rng_key : jax.random key
+        Used once, for one normal per entry of ``beta``.
+    beta : Array, shape (...)
+        Current rationality, > 0.
+    step_size : float
+        Standard deviation of the walk on ``log(beta)``.
+
+    Returns
+    -------
+    proposal : Array, shape (...)
+    log_correction : Array, shape (...)
+        ``log q(beta | beta') - log q(beta' | beta) = log beta' - log beta``.
+    """
+    beta = jnp.asarray(beta)
+    step = step_size * jax.random.normal(rng_key, beta.shape, beta.dtype)
+    return beta * jnp.exp(step), step
+
+
+def rationality_prior_of(model, model_args, model_kwargs):
+    """The prior of the model's latent ``beta`` site, or None when the rationality is fixed.
+
+    Read from an abstract trace of the model (:func:`jax.eval_shape`): an eager run would
+    compile value iteration op by op.
+    """
+    priors = []
+
+    def record_prior(rng_key):
+        trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
+        site = trace.get(RATIONALITY_SITE)
+        priors.append(None if site is None or site["type"] != "sample" else site["fn"])
+        return 0
+
+    jax.eval_shape(record_prior, jax.random.key(0))
+    return priors[0]
