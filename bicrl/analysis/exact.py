@@ -3,8 +3,10 @@
 All ``2^S`` constraint vectors are enumerated; the penalty is integrated with
 composite Gauss-Legendre quadrature over its prior's support (the Q function is
 piecewise smooth in the penalty, with kinks where the greedy policy changes, so
-many short panels beat one high-order rule). Used by the tests as ground truth for
-every sampler; practical up to about 12 states.
+many short panels beat one high-order rule). With a ``beta_prior`` the rationality is
+integrated too, by Gauss-Legendre panels on ``log(beta)`` (the Q values do not depend on
+``beta``: one solve per constraint vector and penalty node serves every rationality node).
+Used by the tests as ground truth for every sampler; practical up to about 12 states.
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ from jax.scipy.special import betaln, logsumexp
 
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
+from bicrl.model.likelihood import boltzmann_log_likelihood
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
     validate_constraint_prior,
     validate_penalty_prior,
+    validate_rationality_prior,
 )
 
 __all__ = ["ExactPosterior", "exact_posterior", "exact_posteriors", "MAX_EXACT_STATES"]
@@ -57,6 +61,8 @@ class ExactPosterior(NamedTuple):
         ``E[p | D]`` under a hierarchical Beta prior, else None.
     log_evidence : float
         ``log p(D)``.
+    rationality_mean, rationality_sd : float or None
+        ``E[beta | D]`` and the posterior standard deviation of ``beta`` with a beta prior, else None.
     """
 
     constraint_marginals: np.ndarray
@@ -69,6 +75,8 @@ class ExactPosterior(NamedTuple):
     configuration_probabilities: np.ndarray
     constraint_probability_mean: float | None
     log_evidence: float
+    rationality_mean: float | None = None
+    rationality_sd: float | None = None
 
 
 def _penalty_range(prior, penalty_range):
@@ -124,6 +132,10 @@ def exact_posterior(
     penalty_range=None,
     n_panels: int = 40,
     panel_order: int = 8,
+    *,
+    beta_prior=None,
+    beta_range=None,
+    n_beta_panels: int = 16,
 ) -> ExactPosterior:
     """Compute the BICRL posterior exactly (up to quadrature and solver tolerance).
 
@@ -139,6 +151,14 @@ def exact_posterior(
         1e-12 quantile when the support is unbounded below).
     n_panels, panel_order : int
         Composite Gauss-Legendre rule: ``n_panels`` panels of ``panel_order`` nodes.
+    beta_prior : numpyro Distribution, optional
+        A prior of a latent rationality, as in :func:`~bicrl.model.bicrl_model` (``beta`` is
+        then ignored); its posterior moments are ``rationality_mean`` and ``rationality_sd``.
+    beta_range : (low, high), optional
+        Integration range of ``beta`` (0 < low < high); by default the prior's 1e-6 and
+        1 - 1e-6 quantiles (within its support).
+    n_beta_panels : int
+        Panels of ``panel_order`` nodes on ``log(beta)``.
 
     Returns
     -------
@@ -150,7 +170,17 @@ def exact_posterior(
         On too many states, bad priors or demonstrations.
     """
     (posterior,) = exact_posteriors(
-        mdp, demonstrations, beta, penalty_prior, [constraint_prior], penalty_range, n_panels, panel_order
+        mdp,
+        demonstrations,
+        beta,
+        penalty_prior,
+        [constraint_prior],
+        penalty_range,
+        n_panels,
+        panel_order,
+        beta_prior=beta_prior,
+        beta_range=beta_range,
+        n_beta_panels=n_beta_panels,
     )
     return posterior
 
@@ -164,6 +194,10 @@ def exact_posteriors(
     penalty_range=None,
     n_panels: int = 40,
     panel_order: int = 8,
+    *,
+    beta_prior=None,
+    beta_range=None,
+    n_beta_panels: int = 16,
 ) -> list[ExactPosterior]:
     """:func:`exact_posterior` under each of several constraint priors, sharing one likelihood table.
 
@@ -174,6 +208,7 @@ def exact_posteriors(
     constraint_priors : sequence of numpyro Distribution or None
         None means the default prior.
     mdp, demonstrations, beta, penalty_prior, penalty_range, n_panels, panel_order
+    beta_prior, beta_range, n_beta_panels
         As in :func:`exact_posterior`.
 
     Returns
@@ -195,6 +230,21 @@ def exact_posteriors(
     configurations = (np.arange(2**n_states)[:, None] >> np.arange(n_states)[None, :]) & 1
     dtype = mdp.rewards.dtype
     log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
+
+    if beta_prior is not None:
+        return _posteriors_over_rationality(
+            mdp,
+            demonstrations,
+            configurations,
+            grid,
+            grid_weights,
+            log_prior_penalty,
+            constraint_priors,
+            validate_rationality_prior(beta_prior),
+            beta_range,
+            n_beta_panels,
+            panel_order,
+        )
 
     def log_likelihood(constraints, penalty):
         return constraint_log_likelihood(mdp, demonstrations, constraints, penalty, beta)[0]
@@ -248,3 +298,83 @@ def _posterior_from_table(
         constraint_probability_mean=probability_mean,
         log_evidence=log_evidence,
     )
+
+
+def _log_rationality_range(prior, beta_range):
+    """``(log low, log high)`` of the rationality's integration range (see :func:`exact_posterior`)."""
+    if beta_range is not None:
+        low, high = (float(value) for value in beta_range)
+    else:
+        try:
+            low, high = (float(value) for value in prior.icdf(jnp.asarray([1e-6, 1.0 - 1e-6])))
+        except (NotImplementedError, AttributeError, ImportError) as error:
+            raise ValueError(f"beta_range is needed: the beta prior {type(prior).__name__} has no icdf") from error
+        low = max(low, float(np.asarray(getattr(prior.support, "lower_bound", 0.0))))
+        high = min(high, float(np.asarray(getattr(prior.support, "upper_bound", np.inf))))
+    if not (np.isfinite(low) and np.isfinite(high) and 0.0 < low < high):
+        raise ValueError(f"beta_range must be finite with 0 < low < high, got ({low}, {high})")
+    return np.log(low), np.log(high)
+
+
+def _posteriors_over_rationality(
+    mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors, beta_prior,
+    beta_range, n_beta_panels, panel_order,
+) -> list[ExactPosterior]:  # fmt: skip
+    """:func:`exact_posteriors` with ``beta`` latent: a ``2^S x G x B`` table, ``B`` nodes on ``log(beta)``.
+
+    The rationality is integrated out of the table first (``log p(D | C, r_p)``), so that the
+    constraint and penalty summaries come from :func:`_posterior_from_table` as without it;
+    ``E[beta]`` and its sd come from the full table.
+    """
+    log_betas, log_beta_weights = _quadrature(
+        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
+    )
+    dtype = mdp.rewards.dtype
+    betas = np.exp(log_betas)
+    # The density of log(beta) is prior(beta) * beta.
+    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
+    log_beta_measure = log_prior_beta + np.log(log_beta_weights)
+
+    def log_likelihoods(constraints, penalty, beta_nodes):
+        # beta = 1 is a placeholder: only the solve (the Q values) is kept, shared by every beta node.
+        solution = constraint_log_likelihood(mdp, demonstrations, constraints, penalty, 1.0)[1]
+        values = jax.vmap(lambda b: boltzmann_log_likelihood(solution.q_values, demonstrations, b))(beta_nodes)
+        return jnp.where(solution.converged, values, jnp.nan)
+
+    over_penalties = jax.vmap(log_likelihoods, in_axes=(None, 0, None))
+    table = jax.jit(
+        lambda configs, penalties, beta_nodes: jax.lax.map(
+            lambda c: over_penalties(c, penalties, beta_nodes), configs, batch_size=32
+        )
+    )
+    log_likelihood = np.asarray(
+        table(jnp.asarray(configurations, jnp.int32), jnp.asarray(grid, dtype), jnp.asarray(betas, dtype)),
+        np.float64,
+    )
+    if np.any(np.isnan(log_likelihood)):
+        raise ValueError("value iteration did not converge for some configuration")
+    # p(D | C, r_p) = integral of p(D | C, r_p, beta) p(beta) dbeta, by the rule on log(beta).
+    marginal = np.asarray(logsumexp(log_likelihood + log_beta_measure[None, None, :], axis=2))
+    posteriors = []
+    for prior in constraint_priors:
+        log_prior_configurations, probability_given_configuration = _log_prior_configurations(prior, configurations)
+        posterior = _posterior_from_table(
+            configurations,
+            marginal,
+            log_prior_penalty,
+            grid,
+            grid_weights,
+            log_prior_configurations,
+            probability_given_configuration,
+        )
+        log_joint = (
+            log_prior_configurations[:, None, None]
+            + (log_prior_penalty + np.log(grid_weights))[None, :, None]
+            + log_likelihood
+            + log_beta_measure[None, None, :]
+        )
+        beta_mass = np.exp(log_joint - posterior.log_evidence).sum(axis=(0, 1))
+        mean = float(np.sum(beta_mass * betas))
+        sd = float(np.sqrt(max(np.sum(beta_mass * betas**2) - mean**2, 0.0)))
+        posteriors.append(posterior._replace(rationality_mean=mean, rationality_sd=sd))
+    return posteriors
