@@ -26,4 +26,8 @@ def assert_matches_exact(tree, exact, grid_shape=None, n_mcse=4.0, extra_sites=(
     if "constraint_probability" in extra_sites:
         error = abs(float(means["constraint_probability"]) - exact.constraint_probability_mean)
         assert error <= n_mcse * float(mcse["constraint_probability"]), report
+    if "beta" in extra_sites:
+        sampled_beta = float(tree["posterior"]["beta"].mean())
+        report += f"\nbeta sampled {sampled_beta:.4f} exact {exact.rationality_mean:.4f} mcse {float(mcse['beta']):.4f}"
+        assert abs(sampled_beta - exact.rationality_mean) <= n_mcse * float(mcse["beta"]), report
     return report

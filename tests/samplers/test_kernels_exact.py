@@ -60,6 +60,10 @@ def assert_close_to_exact(tree, exact, grid_shape=None, n_mcse=N_MCSE, extra_sit
     if "constraint_probability" in extra_sites:
         error = abs(float(tree["posterior"]["constraint_probability"].mean()) - exact.constraint_probability_mean)
         assert error <= n_mcse * float(mcse["constraint_probability"]), report
+    if "beta" in extra_sites:
+        sampled_beta = float(tree["posterior"]["beta"].mean())
+        report += f"\nbeta sampled {sampled_beta:.4f} exact {exact.rationality_mean:.4f} mcse {float(mcse['beta']):.4f}"
+        assert abs(sampled_beta - exact.rationality_mean) <= n_mcse * float(mcse["beta"]), report
     return report
 
 
