@@ -39,7 +39,13 @@ import numpy as np
 import xarray as xr
 
 from bicrl.analysis.convert import constraint_dims, grid_constraints
-from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, bicrl_prior
+from bicrl.model.bicrl_model import (
+    CONSTRAINT_PROBABILITY_SITE,
+    CONSTRAINTS_SITE,
+    PENALTY_SITE,
+    RATIONALITY_SITE,
+    bicrl_prior,
+)
 from bicrl.model.demonstrations import simulated_visit_counts, state_visitation_counts
 from bicrl.model.draw_policies import log_policies_of_draws
 
@@ -76,6 +82,14 @@ def _thinned_draws(posterior, step: int):
     return np.asarray(posterior["draw"].values)[kept], constraints, penalty
 
 
+def _beta_of_draws(posterior, step: int, beta: float):
+    """The run's fixed ``beta``, or each thinned draw's ``(C * D',)`` where the rationality was latent."""
+    if RATIONALITY_SITE not in posterior:
+        return beta
+    kept = np.arange(0, posterior.sizes["draw"], step)
+    return np.asarray(posterior[RATIONALITY_SITE].values)[:, kept].reshape(-1)
+
+
 def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PRIOR_DRAWS, seed: int = 0):
     """``prior``: ``num_draws`` prior draws of every latent site as one chain (an ``xarray.Dataset``).
 
@@ -83,7 +97,7 @@ def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PR
     ----------
     mdp : TabularMDP
     model_kwargs : dict
-        The run's model keywords (``penalty_prior``, ``constraint_prior``; the rest is ignored).
+        The run's model keywords (``penalty_prior``, ``constraint_prior``, ``beta_prior``; the rest is ignored).
     grid_shape : (rows, cols) or None
     num_draws : int
     seed : int
@@ -93,7 +107,7 @@ def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PR
     draws = Predictive(bicrl_prior, num_samples=num_draws)(jax.random.key(seed), mdp, **model_kwargs)
     dims, coords = constraint_dims(grid_shape)
     data = {}
-    for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE):
+    for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE):
         if name in draws:
             value = np.asarray(draws[name])[None]
             site_dims = dims if name == CONSTRAINTS_SITE else []
@@ -180,6 +194,7 @@ def _log_likelihood_groups(tree, mdp, demonstrations, beta, max_values: int) -> 
     kept_at_most = max(1, max_values // (n_chains * max(n_pairs, 1)))
     step = max(1, int(np.ceil(n_draws / kept_at_most)))
     draw, constraints, penalty = _thinned_draws(posterior, step)
+    beta = _beta_of_draws(posterior, step, beta)
     per_pair, per_trajectory, _ = pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta)
     trajectory_ids = np.unique(np.asarray(demonstrations.trajectory))
     chains = posterior["chain"].values
@@ -218,6 +233,7 @@ def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws:
     trajectory = np.asarray(demonstrations.trajectory)
     _, first = np.unique(trajectory, return_index=True)
     starts = np.asarray(demonstrations.state)[first]
+    beta = _beta_of_draws(posterior, step, beta)
     counts, converged = simulated_visit_counts(
         jax.random.key(seed), environment.mdp, constraints, penalty, beta, starts, int(first.size)
     )

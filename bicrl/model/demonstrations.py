@@ -261,7 +261,8 @@ def simulated_visit_counts(
     mdp : TabularMDP
     constraints : Array, shape (D, S), 0/1
     penalty : Array, shape (D,)
-    beta : float
+    beta : float or Array, shape (D,)
+        One rationality for every draw, or each draw's (a latent ``beta``).
     start_states : Array, shape (n_start,), int
     n_trajectories : int
     max_length : int, optional
@@ -281,14 +282,15 @@ def simulated_visit_counts(
     n_rolled = 1 << max(n_trajectories - 1, 0).bit_length()
     starts = jnp.asarray(start_states)
 
-    def block_counts(keys, bits, values):
-        def one_draw(key, constraints_of_draw, penalty_of_draw):
+    def block_counts(keys, bits, values, *betas):
+        # One beta per draw where the rationality was latent; else the run's one beta, a constant.
+        def one_draw(key, constraints_of_draw, penalty_of_draw, beta_of_draw=beta):
             states, _, alive, converged = _simulate(
                 key,
                 mdp,
                 constraints_of_draw,
                 penalty_of_draw,
-                beta,
+                beta_of_draw,
                 starts,
                 n_trajectories=n_rolled,
                 max_length=max_length,
@@ -299,14 +301,17 @@ def simulated_visit_counts(
             )
             return counts, converged
 
-        return jax.vmap(one_draw)(keys, bits, values)
+        return jax.vmap(one_draw)(keys, bits, values, *betas)
 
     keys = np.asarray(jax.random.key_data(jax.random.split(rng_key, np.shape(penalty)[0])))
+    dtype = np.asarray(mdp.rewards).dtype
+    per_draw_beta = () if np.ndim(beta) == 0 else (np.asarray(beta, dtype),)
     counts, converged = map_in_blocks(
-        jax.jit(lambda raw, bits, values: block_counts(jax.random.wrap_key_data(raw), bits, values)),
+        jax.jit(lambda raw, bits, values, *betas: block_counts(jax.random.wrap_key_data(raw), bits, values, *betas)),
         keys,
         np.asarray(constraints, np.int32),
-        np.asarray(penalty, np.asarray(mdp.rewards).dtype),
+        np.asarray(penalty, dtype),
+        *per_draw_beta,
         block=8,
     )
     return counts, converged

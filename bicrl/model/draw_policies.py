@@ -25,8 +25,8 @@ def log_policies_of_draws(mdp: TabularMDP, constraints, penalty, beta: float) ->
     mdp : TabularMDP
     constraints : array_like, shape (D, S), 0/1
     penalty : array_like, shape (D,)
-    beta : float
-        Boltzmann rationality.
+    beta : float or array_like, shape (D,)
+        Boltzmann rationality: one for every draw, or each draw's (a latent ``beta``).
 
     Returns
     -------
@@ -36,18 +36,23 @@ def log_policies_of_draws(mdp: TabularMDP, constraints, penalty, beta: float) ->
     """
     table = transition_table(mdp)
 
-    def solve_block(bits, penalties):
-        def one_draw(constraints_of_draw, penalty_of_draw):
+    dtype = np.asarray(mdp.rewards).dtype
+
+    def solve_block(bits, penalties, *betas):
+        # One beta per draw where the rationality was latent; else the run's one beta, a constant.
+        def one_draw(constraints_of_draw, penalty_of_draw, beta_of_draw=beta):
             rewards = constrained_rewards(mdp.rewards, constraints_of_draw, penalty_of_draw)
             solution = value_iteration(mdp, rewards, table=table)
-            log_policy = boltzmann_log_policy(solution.q_values, beta)
+            log_policy = boltzmann_log_policy(solution.q_values, beta_of_draw)
             return jnp.where(solution.converged, log_policy, jnp.nan), solution.converged
 
-        return jax.vmap(one_draw)(bits, penalties)
+        return jax.vmap(one_draw)(bits, penalties, *betas)
 
+    per_draw_beta = () if np.ndim(beta) == 0 else (np.asarray(beta, dtype),)
     return map_in_blocks(
         jax.jit(solve_block),
         np.asarray(constraints, np.int32),
-        np.asarray(penalty, np.asarray(mdp.rewards).dtype),
+        np.asarray(penalty, dtype),
+        *per_draw_beta,
         block=SOLVE_BLOCK,
     )
