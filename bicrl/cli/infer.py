@@ -32,6 +32,7 @@ from bicrl.cli.options import (
     kernel_option_help,
     kernel_settings,
     parse_priors,
+    parse_rationality_prior,
     per_kernel,
     probability,
     seed,
@@ -40,6 +41,10 @@ from bicrl.cli.options import (
 from bicrl.cli.report import judge_convergence, posterior_tree, run_record
 from bicrl.cli.termination import exit_status_of
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
+
+# The rationality without --beta or --beta-prior.
+DEFAULT_BETA = 1.0
+KERNELS_WITH_LATENT_BETA = tuple(name for name, spec in KERNELS.items() if spec.latent_rationality)
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
 
@@ -96,7 +101,20 @@ def add_parser(commands) -> None:
         f"({', '.join(name for name, spec in KERNELS.items() if not spec.vectorized)})",
     )
     infer.add_argument("--seed", type=seed, default=0, help="seed of jax.random.key")
-    infer.add_argument("--beta", type=finite_float(positive=False), default=1.0, help="demonstrator rationality")
+    rationality = infer.add_mutually_exclusive_group()
+    rationality.add_argument(
+        "--beta",
+        type=finite_float(positive=False),
+        default=None,
+        help=f"demonstrator rationality, fixed (default {DEFAULT_BETA:g})",
+    )
+    rationality.add_argument(
+        "--beta-prior",
+        default=None,
+        metavar="DIST",
+        help="learn the rationality instead: a numpyro distribution with positive support, e.g. 'LogNormal(0, 1)' "
+        f"(the posterior's variable beta; sampler {' or '.join(KERNELS_WITH_LATENT_BETA)})",
+    )
     add_prior_options(infer)
     infer.add_argument(
         "--flip-ratio",
@@ -226,7 +244,7 @@ def _check_checkpoint_interval(args) -> None:
         )
 
 
-def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
+def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_prior=None):
     """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`)."""
     import numpyro.distributions as dist
 
@@ -240,6 +258,10 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior):
     }
     if isinstance(constraint_prior, dist.Beta):
         sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
+    if beta_prior is not None:
+        sites["beta"] = SiteSupport(
+            False, (), lambda values: beta_prior.support(values), f"the support of {args.beta_prior}"
+        )
     # HMC kernels keep the continuous sites unconstrained in their state: only the bits can be checked there.
     state_sites = {"constraints": sites["constraints"]} if KERNELS[args.sampler].hmc else None
     return ExpectedRun(
@@ -312,7 +334,7 @@ def run_identity(args) -> dict:
         "bicrl": __version__,
         "sampler": args.sampler,
         "sampler_settings": _sampler_settings(args),
-        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior),
+        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
         "seed": args.seed,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
     }
@@ -347,16 +369,38 @@ def run(args) -> int:
     check_kernel_options(args)
     _check_checkpoint_interval(args)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
+    beta_prior = _rationality_prior(args)
     out = check_output_file(Path(args.out), "--out")
     # One writer per output: a second run of the same --out is refused here, before it reads anything.
     with output_lock(out):
         # Temporaries a killed run (kill -9) left behind; none is a live writer's, since we hold the lock.
         for path in (out, checkpoint_path(out)):
             remove_stale_temporaries(path)
-        return _infer_holding_the_lock(args, out, penalty_prior, constraint_prior)
+        return _infer_holding_the_lock(args, out, penalty_prior, constraint_prior, beta_prior)
 
 
-def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) -> int:
+def _rationality_prior(args):
+    """The prior of a latent beta (``--beta-prior``) or None; fills in ``args.beta``'s default.
+
+    Raises
+    ------
+    UsageError
+        ``"--beta-prior: ..."``: a distribution without positive support, or a sampler that
+        cannot move a latent beta (before anything is compiled).
+    """
+    if args.beta_prior is None:
+        if args.beta is None:
+            args.beta = DEFAULT_BETA
+        return None
+    prior = parse_rationality_prior(args.beta_prior)
+    if args.sampler not in KERNELS_WITH_LATENT_BETA:
+        raise UsageError(
+            f"--beta-prior: applies to --sampler {' or '.join(KERNELS_WITH_LATENT_BETA)} only, not {args.sampler}"
+        )
+    return prior
+
+
+def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, beta_prior) -> int:
     from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
 
     # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
@@ -367,7 +411,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
         if discretisation is not None:
             print(discretisation)
-        if args.beta == 1.0 and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
+        if args.beta == DEFAULT_BETA and beta_prior is None and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
             prior_note = POSITIONS_PRIOR_NOTE.format(prior=DEFAULT_CONSTRAINT_PRIOR)
             print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
@@ -388,7 +432,13 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
     from bicrl.model.problem import make_problem
 
     problem = make_problem(
-        environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
+        environment.mdp,
+        demonstrations,
+        # With --beta-prior the model ignores beta; a valid number keeps make_problem's check.
+        beta=DEFAULT_BETA if args.beta is None else args.beta,
+        penalty_prior=penalty_prior,
+        constraint_prior=constraint_prior,
+        beta_prior=beta_prior,
     )
     run_settings = _run_settings(args)
 
@@ -401,7 +451,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
             progress_bar=sys.stderr.isatty(),
-            expected=_expected_run(args, n_states, penalty_prior, constraint_prior),
+            expected=_expected_run(args, n_states, penalty_prior, constraint_prior, beta_prior),
         )
     mcmc = outcome.mcmc
     elapsed = time.perf_counter() - started
@@ -410,7 +460,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior) ->
         return exit_status_of(outcome.interrupt)
     settings = {
         **_sampler_settings(args),
-        **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior),
+        **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}

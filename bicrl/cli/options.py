@@ -211,6 +211,19 @@ def parse_priors(penalty_text: str, constraint_text: str):
     return penalty_prior, constraint_prior
 
 
+def parse_rationality_prior(text: str):
+    """The prior of a latent rationality, from ``--beta-prior``'s text.
+
+    Raises
+    ------
+    UsageError
+        ``"--beta-prior: ..."``: not a distribution, or one without positive support.
+    """
+    from bicrl.model.priors import validate_rationality_prior
+
+    return _parse_prior(text, "--beta-prior", validate_rationality_prior)
+
+
 # --------------------------------------------------------------------------- kernel options
 
 # Kernel options of `infer` by registry setting; the samplers each applies to, and their

@@ -187,26 +187,33 @@ def report(tree, grid_shape, truth) -> str:
     return "\n".join(parts)
 
 
-def run_record(run_settings, beta: float, penalty_prior: str, constraint_prior: str) -> dict:
+def run_record(
+    run_settings, beta: float | None, penalty_prior: str, constraint_prior: str, beta_prior: str | None = None
+) -> dict:
     """A run's settings as POSTERIOR.nc's attributes and a checkpoint's identity record them.
 
     Parameters
     ----------
     run_settings : RunSettings
         Draws (``steps``), warm-up (``warmup``) and chains (``chains``); the seed is recorded apart.
-    beta : float
+    beta : float or None
+        The fixed rationality (None, and not recorded, with ``beta_prior``).
     penalty_prior, constraint_prior : str
         The priors as the command line gave them (``"Uniform(-30, 0)"``).
+    beta_prior : str or None
+        ``--beta-prior`` as given: recorded instead of ``beta`` (without it the record is
+        what it was before the option existed).
 
     Returns
     -------
     dict
     """
+    rationality = {"beta": beta} if beta_prior is None else {"beta_prior": beta_prior}
     return {
         "steps": run_settings.num_samples,
         "warmup": run_settings.num_warmup,
         "chains": run_settings.num_chains,
-        "beta": beta,
+        **rationality,
         "penalty_prior": penalty_prior,
         "constraint_prior": constraint_prior,
     }

@@ -103,6 +103,9 @@ class KernelSpec(NamedTuple):
         cumulative move or swap counters, or NumPyro's HMC statistics, from which
         :func:`bicrl.analysis.convert.mcmc_to_datatree` writes per-move-type acceptance
         rates, swap rates, ``diverging``, ``energy`` and ``step_size`` to ``sample_stats``.
+    latent_rationality : bool
+        Whether the kernel samples a latent ``beta`` (a model with a ``beta_prior``;
+        ``bicrl infer --beta-prior``). The others refuse one.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -118,6 +121,7 @@ class KernelSpec(NamedTuple):
     extra_fields: tuple = ()
     solves: Callable | None = None
     diagnostic_fields: tuple = ()
+    latent_rationality: bool = False
 
     @property
     def build(self):
@@ -182,6 +186,7 @@ KERNELS: dict[str, KernelSpec] = {
         default_samples=800,
         extra_fields=("conditional_probability", "flip_rate", "pair_flip_rate", "penalty_accept_prob"),
         solves=_gibbs_solves,
+        latent_rationality=True,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -191,6 +196,7 @@ KERNELS: dict[str, KernelSpec] = {
         hmc=False,
         solves=_one_point_solves,
         diagnostic_fields=MOVE_COUNTER_FIELDS,
+        latent_rationality=True,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
@@ -200,6 +206,7 @@ KERNELS: dict[str, KernelSpec] = {
         hmc=True,
         solves=_discrete_hmc_gibbs_solves,
         diagnostic_fields=HMC_FIELDS,
+        latent_rationality=True,
     ),
     "mixedhmc": KernelSpec(
         summary="NumPyro MixedHMC(HMC): bit updates interleaved with HMC sub-trajectories",
@@ -209,6 +216,7 @@ KERNELS: dict[str, KernelSpec] = {
         hmc=True,
         solves=_mixed_hmc_solves,
         diagnostic_fields=HMC_FIELDS,
+        latent_rationality=True,
     ),
     "informed": KernelSpec(
         summary="informed single-bit flips (Zanella 2020, sqrt-balanced, all neighbours in one batch)",
