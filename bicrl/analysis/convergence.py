@@ -1,7 +1,7 @@
 """Has a posterior converged? One verdict from ArviZ's split R-hat and bulk/tail ESS.
 
-The verdict covers the penalty, the shared constraint probability (when it is a latent
-site) and every constraint bit; none is left out.
+The verdict covers the penalty, the shared constraint probability and the rationality
+``beta`` (when they are latent sites) and every constraint bit; none is left out.
 
 - A bit's trace is its Rao-Blackwellised conditional ``P(C_k = 1 | rest)`` where the kernel
   recorded one (``sample_stats.conditional_probability``, :class:`~bicrl.samplers.gibbs.GibbsSweep`),
@@ -28,7 +28,7 @@ import numpy as np
 import xarray as xr
 
 from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, RESTARTS_ATTRIBUTE
-from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE
+from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE
 
 __all__ = [
     "BitDiagnostics",
@@ -185,6 +185,8 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     scalars = {PENALTY_SITE: penalty}
     if CONSTRAINT_PROBABILITY_SITE in posterior:
         scalars[CONSTRAINT_PROBABILITY_SITE] = np.asarray(posterior[CONSTRAINT_PROBABILITY_SITE].values, dtype=float)
+    if RATIONALITY_SITE in posterior:
+        scalars[RATIONALITY_SITE] = np.asarray(posterior[RATIONALITY_SITE].values, dtype=float)
 
     bit = bit_diagnostics(tree)
     never_moved = int(bit.never_moved.sum())
