@@ -31,9 +31,9 @@ __all__ = [
     "rationality_prior_of",
 ]
 
-# Standard deviation of the walk on log(beta). With the few dozen pairs of the toy problems
-# the posterior sd of log(beta) is a few tenths to one; a step of that order accepts about
-# half the proposals. Not a kernel setting: the move is the same for every kernel that makes it.
+# Standard deviation of the walk on log(beta): of the order of the posterior sd of log(beta)
+# with tens to hundreds of pairs (a step far smaller crawls, one far larger is mostly refused).
+# Not a kernel setting: the move is the same for every kernel that makes it.
 RATIONALITY_STEP_SIZE = 0.5
 # Beta moves per Gibbs sweep: each costs one warm solve (one sweep of value iteration), a small
 # share of a sweep's S bit visits, and several make the rationality mix as fast as the bits.

@@ -7,11 +7,9 @@ and a rule on ``log(beta)`` (:func:`~bicrl.analysis.exact.exact_posterior`). Eve
 constraint marginal, E[penalty], E[p] and E[beta] of 4 chains within 4 MCSE of it.
 
 Why the penalty stops at -2: with ``Uniform(-20, 0)`` the posterior has a small mode at a
-penalty near 0 and a larger beta (corner state 6 on there: exact marginal 0.0037), which
-the chains of 4 x 1500 gibbs sweeps visited about three times too rarely (0.0002 and
-0.0011 in two runs; 4 x 4000 sweeps did not fix it): coordinate moves cross a mode that
-lies along the beta-penalty diagonal slowly. That is a limit of the moves, recorded in
-benchmarks/README.md; this test checks the moves' stationary distribution, away from it.
+penalty near 0 and a larger beta, which the chains visit too rarely (coordinate moves cross
+a mode along the beta-penalty diagonal slowly; measured in benchmarks/README.md, "A latent
+rationality"). This test checks the moves' stationary distribution, away from that mode.
 """
 
 import numpyro.distributions as dist
