@@ -4,6 +4,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SITE,
     bicrl_model,
     bicrl_prior,
 )
@@ -37,6 +38,7 @@ from bicrl.model.priors import (
     parse_distribution,
     validate_constraint_prior,
     validate_penalty_prior,
+    validate_rationality_prior,
 )
 from bicrl.model.problem import Problem, make_problem, model_keyword_arguments
 
@@ -49,6 +51,7 @@ __all__ = [
     "PAPER_CONSTRAINT_PRIOR",
     "PAPER_CONSTRAINT_CELLS",
     "PENALTY_SITE",
+    "RATIONALITY_SITE",
     "Demonstrations",
     "Environment",
     "PointMassEnvironment",
@@ -80,6 +83,7 @@ __all__ = [
     "validate_constraint_prior",
     "validate_demonstrations",
     "validate_penalty_prior",
+    "validate_rationality_prior",
     "value_iteration",
     "value_iteration_fixed_sweeps",
     "value_iteration_implicit",
