@@ -69,10 +69,12 @@ def _spread_chains_over_cores(args) -> None:
     tests call :func:`main` in-process), it changes nothing there. No-op on accelerators.
     """
     chains = DEFAULT_CHAINS if args.command == "demo" else getattr(args, "chains", 1)
-    if chains > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        import numpyro
-
-        numpyro.set_host_device_count(min(chains, os.cpu_count() or 1))
+    flags = os.environ.get("XLA_FLAGS", "")
+    if chains > 1 and "xla_force_host_platform_device_count" not in flags:
+        # What numpyro.set_host_device_count does, without importing numpyro (and so JAX, about a
+        # second) before the inputs are validated: a bad file must fail at once.
+        devices = min(chains, os.cpu_count() or 1)
+        os.environ["XLA_FLAGS"] = " ".join([f"--xla_force_host_platform_device_count={devices}", *flags.split()])
 
 
 def _check_files(args) -> None:

@@ -78,3 +78,7 @@ def test_the_chains_get_one_cpu_device_per_core_before_jax_starts(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
     _spread_chains_over_cores(argparse.Namespace(command="infer", chains=4))
     assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+    # Other flags are kept, after the device count (as numpyro.set_host_device_count writes them).
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    _spread_chains_over_cores(argparse.Namespace(command="infer", chains=4))
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2 --xla_cpu_enable_fast_math=false"
