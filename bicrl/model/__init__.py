@@ -3,17 +3,20 @@
 from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
+    DEMONSTRATOR_DIM,
     PENALTY_SITE,
     RATIONALITY_SITE,
     bicrl_model,
     bicrl_prior,
 )
 from bicrl.model.demonstrations import (
+    DemonstratorNames,
     Demonstrations,
     make_demonstrations,
     simulate_boltzmann_demonstrations,
     state_visitation_counts,
     validate_demonstrations,
+    validate_demonstrator_names,
 )
 from bicrl.model.environment import Environment
 from bicrl.model.gridworld import ACTION_NAMES, PAPER_CONSTRAINT_CELLS, gridworld, paper_gridworld
@@ -52,6 +55,8 @@ __all__ = [
     "PAPER_CONSTRAINT_CELLS",
     "PENALTY_SITE",
     "RATIONALITY_SITE",
+    "DEMONSTRATOR_DIM",
+    "DemonstratorNames",
     "Demonstrations",
     "Environment",
     "PointMassEnvironment",
@@ -82,6 +87,7 @@ __all__ = [
     "state_visitation_counts",
     "validate_constraint_prior",
     "validate_demonstrations",
+    "validate_demonstrator_names",
     "validate_penalty_prior",
     "validate_rationality_prior",
     "value_iteration",

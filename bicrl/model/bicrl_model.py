@@ -9,8 +9,10 @@ Latent sites
     The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
 ``constraint_probability`` : float, shape ()
     Only with a hierarchical ``Beta(a, b)`` constraint prior: the shared p.
-``beta`` : float, shape ()
-    Only with a ``beta_prior``: the demonstrator's rationality, learnt instead of fixed.
+``beta`` : float, shape () or (D,)
+    Only with a ``beta_prior``: the demonstrator's rationality, learnt instead of fixed;
+    with per-demonstrator data (a demonstrator column, or pair counts of shape (D, S, A))
+    one per demonstrator, independent draws of the prior inside ``plate("demonstrator")``.
 
 The Boltzmann log-likelihood enters as ``numpyro.factor("log_likelihood", ...)``.
 When value iteration fails to converge the factor is NaN, so that every sampler
@@ -25,7 +27,7 @@ import numpyro.distributions as dist
 
 from bicrl.model.demonstrations import Demonstrations
 from bicrl.model.implicit_planning import value_iteration_implicit
-from bicrl.model.likelihood import boltzmann_log_likelihood
+from bicrl.model.likelihood import boltzmann_log_likelihood, n_demonstrators_of
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards
 from bicrl.model.priors import (
@@ -43,6 +45,7 @@ __all__ = [
     "CONSTRAINTS_SITE",
     "PENALTY_SITE",
     "CONSTRAINT_PROBABILITY_SITE",
+    "DEMONSTRATOR_DIM",
     "RATIONALITY_SITE",
     "VALUE_FUNCTION_SITE",
 ]
@@ -51,6 +54,8 @@ CONSTRAINTS_SITE = "constraints"
 PENALTY_SITE = "penalty"
 CONSTRAINT_PROBABILITY_SITE = "constraint_probability"
 RATIONALITY_SITE = "beta"
+# The plate of per-demonstrator rationalities: ArviZ names the dim of ``beta`` after it.
+DEMONSTRATOR_DIM = "demonstrator"
 LOG_LIKELIHOOD_SITE = "log_likelihood"
 VALUE_FUNCTION_SITE = "value_function"
 
@@ -111,7 +116,8 @@ def bicrl_model(
     demonstrations : Demonstrations
         State-action pairs, ``(N,)`` each.
     beta : float
-        Boltzmann rationality of the demonstrator (ignored when ``beta_prior`` is given).
+        Boltzmann rationality of the demonstrator (ignored when ``beta_prior`` is given); with
+        per-demonstrator data, every demonstrator's (one shared, known rationality).
     penalty_prior : numpyro Distribution, optional
         Prior of ``penalty``; its support must lie in ``(-inf, 0]``. Default ``Uniform(-30, 0)``.
     constraint_prior : numpyro Distribution, optional
@@ -129,8 +135,11 @@ def bicrl_model(
         differentiable in ``penalty`` for NUTS/HMC; forward mode is not supported).
     beta_prior : numpyro Distribution, optional
         A scalar continuous prior with positive support (e.g. ``LogNormal(0, 1)``): the
-        rationality becomes the latent site ``beta`` and ``beta`` is ignored. Default None:
-        ``beta`` is fixed, and the model is exactly the one without this argument.
+        rationality becomes the latent site ``beta`` and ``beta`` is ignored. With
+        per-demonstrator ``demonstrations`` (pairs with a demonstrator column, or
+        :class:`~bicrl.model.likelihood.PairCounts` of shape (D, S, A)) ``beta`` has shape
+        (D,), one independent draw of this prior per demonstrator. Default None: ``beta``
+        is fixed, and the model is exactly the one without this argument.
 
     Raises
     ------
@@ -139,7 +148,7 @@ def bicrl_model(
     """
     constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
     if beta_prior is not None:
-        beta = _rationality_site(beta_prior)
+        beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations))
     log_likelihood, solution = constraint_log_likelihood(
         mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
     )
@@ -165,12 +174,19 @@ def bicrl_prior(
     """
     _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
     if beta_prior is not None:
-        _rationality_site(beta_prior)
+        _rationality_site(beta_prior, None if demonstrations is None else n_demonstrators_of(demonstrations))
 
 
-def _rationality_site(beta_prior):
-    """Sample the latent rationality ``beta`` (after the other sites, so that their draws stay as they were)."""
-    return numpyro.sample(RATIONALITY_SITE, validate_rationality_prior(beta_prior))
+def _rationality_site(beta_prior, n_demonstrators=None):
+    """Sample the latent rationality ``beta`` (after the other sites, so that their draws stay as they were).
+
+    Shape () for one demonstrator; (D,) inside ``plate("demonstrator", D)`` for ``D``.
+    """
+    prior = validate_rationality_prior(beta_prior)
+    if n_demonstrators is None:
+        return numpyro.sample(RATIONALITY_SITE, prior)
+    with numpyro.plate(DEMONSTRATOR_DIM, n_demonstrators):
+        return numpyro.sample(RATIONALITY_SITE, prior)
 
 
 def _latent_sites(n_states: int, penalty_prior, constraint_prior):

@@ -2,7 +2,9 @@
 
 Whole trajectories, partial trajectories and disjoint pairs are all valid: the
 Boltzmann likelihood only looks at the pairs. The optional ``trajectory`` ids are
-kept for bookkeeping (plots, visitation counts, query rounds).
+kept for bookkeeping (plots, visitation counts, query rounds). The optional
+``demonstrator`` ids say who demonstrated each pair, for a model with one rationality
+per demonstrator (:func:`~bicrl.model.bicrl_model` with a ``beta_prior``).
 """
 
 from __future__ import annotations
@@ -20,12 +22,25 @@ from bicrl.model.mdp import TabularMDP, validate_value_scale
 from bicrl.model.planning import constrained_rewards, value_iteration
 
 __all__ = [
+    "DemonstratorNames",
     "Demonstrations",
     "make_demonstrations",
     "simulate_boltzmann_demonstrations",
     "simulated_visit_counts",
     "state_visitation_counts",
+    "validate_demonstrator_names",
 ]
+
+
+class DemonstratorNames(tuple):
+    """The demonstrators' names, in the order of their ids: a tuple of non-empty strings.
+
+    Registered as a static pytree node, so that :class:`Demonstrations` stays a pytree of
+    arrays (the names travel in the tree's structure, never as leaves under ``jit``).
+    """
+
+
+jax.tree_util.register_static(DemonstratorNames)
 
 
 class Demonstrations(NamedTuple):
@@ -37,11 +52,24 @@ class Demonstrations(NamedTuple):
     action : Array, shape (N,), int32
     trajectory : Array, shape (N,), int32
         Trajectory id of each pair (for disjoint pairs any ids will do).
+    demonstrator : Array, shape (N,), int32, or None
+        Index into ``demonstrator_names`` of each pair's demonstrator; None (the default)
+        for one demonstrator, whose pairs are all the data (an empty subtree: the pytree's
+        leaves are then those of the three fields above alone).
+    demonstrator_names : DemonstratorNames or None
+        The ``D`` demonstrators' names (given with ``demonstrator``, else None).
     """
 
     state: jnp.ndarray
     action: jnp.ndarray
     trajectory: jnp.ndarray
+    demonstrator: jnp.ndarray | None = None
+    demonstrator_names: DemonstratorNames | None = None
+
+    @property
+    def n_demonstrators(self) -> int | None:
+        """``D``, or None without a demonstrator column."""
+        return None if self.demonstrator_names is None else len(self.demonstrator_names)
 
     @property
     def n_pairs(self) -> int:
@@ -82,7 +110,16 @@ def _size(value, name: str) -> int:
     return int(value)
 
 
-def make_demonstrations(state, action, trajectory=None, *, n_states: int, n_actions: int) -> Demonstrations:
+def make_demonstrations(
+    state,
+    action,
+    trajectory=None,
+    *,
+    n_states: int,
+    n_actions: int,
+    demonstrator=None,
+    demonstrator_names=None,
+) -> Demonstrations:
     """Validate state-action pairs and pack them as :class:`Demonstrations`.
 
     Parameters
@@ -93,11 +130,17 @@ def make_demonstrations(state, action, trajectory=None, *, n_states: int, n_acti
         Trajectory ids; by default all pairs belong to trajectory 0.
     n_states, n_actions : int
         Sizes of the MDP the pairs belong to.
+    demonstrator : array_like, shape (N,), int, optional
+        Each pair's demonstrator, an index into ``demonstrator_names``.
+    demonstrator_names : sequence of str, optional
+        The ``D`` distinct, non-empty names; needed with ``demonstrator`` (and only with it).
 
     Raises
     ------
     ValueError
-        On empty demonstrations, mismatched lengths, non-integer or out-of-range ids.
+        On empty demonstrations, mismatched lengths, non-integer or out-of-range ids, a
+        ``demonstrator`` without names (or names without it), empty, duplicated or
+        non-string names.
     """
     n_states, n_actions = _size(n_states, "n_states"), _size(n_actions, "n_actions")
     state_ids = _integer_ids(state, "state", (0, n_states))
@@ -109,11 +152,50 @@ def make_demonstrations(state, action, trajectory=None, *, n_states: int, n_acti
     trajectory_ids = np.zeros_like(state_ids) if trajectory is None else _integer_ids(trajectory, "trajectory")
     if trajectory_ids.shape != state_ids.shape:
         raise ValueError(f"trajectory has {trajectory_ids.size} entries but state has {state_ids.size}")
+    if (demonstrator is None) != (demonstrator_names is None):
+        raise ValueError("demonstrator and demonstrator_names must be given together (or neither)")
+    if demonstrator is None:
+        return Demonstrations(
+            state=jnp.asarray(state_ids, jnp.int32),
+            action=jnp.asarray(action_ids, jnp.int32),
+            trajectory=jnp.asarray(trajectory_ids, jnp.int32),
+        )
+    names = validate_demonstrator_names(demonstrator_names)
+    demonstrator_ids = _integer_ids(demonstrator, "demonstrator", (0, len(names)))
+    if demonstrator_ids.shape != state_ids.shape:
+        raise ValueError(f"demonstrator has {demonstrator_ids.size} entries but state has {state_ids.size}")
     return Demonstrations(
         state=jnp.asarray(state_ids, jnp.int32),
         action=jnp.asarray(action_ids, jnp.int32),
         trajectory=jnp.asarray(trajectory_ids, jnp.int32),
+        demonstrator=jnp.asarray(demonstrator_ids, jnp.int32),
+        demonstrator_names=names,
     )
+
+
+def validate_demonstrator_names(names) -> DemonstratorNames:
+    """``names`` as :class:`DemonstratorNames`: at least one, each a non-empty string without
+    surrounding blanks, no two alike.
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad name.
+    """
+    if isinstance(names, str) or not hasattr(names, "__iter__"):
+        raise ValueError(f"demonstrator_names must be a sequence of strings, got {names!r:.80}")
+    names = tuple(names)
+    if not names:
+        raise ValueError("demonstrator_names must name at least one demonstrator")
+    for index, name in enumerate(names):
+        if not isinstance(name, str) or not name or name != name.strip():
+            raise ValueError(
+                f"demonstrator_names[{index}] must be a non-empty string without surrounding blanks, got {name!r:.80}"
+            )
+    duplicated = sorted({name for name in names if names.count(name) > 1})
+    if duplicated:
+        raise ValueError(f"demonstrator_names: {duplicated[0]!r} appears twice")
+    return DemonstratorNames(names)
 
 
 def validate_demonstrations(demonstrations: Demonstrations, mdp: TabularMDP) -> Demonstrations:
@@ -126,6 +208,8 @@ def validate_demonstrations(demonstrations: Demonstrations, mdp: TabularMDP) -> 
         np.asarray(demonstrations.trajectory),
         n_states=mdp.n_states,
         n_actions=mdp.n_actions,
+        demonstrator=None if demonstrations.demonstrator is None else np.asarray(demonstrations.demonstrator),
+        demonstrator_names=demonstrations.demonstrator_names,
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -15,6 +16,8 @@ __all__ = [
     "boltzmann_log_likelihood",
     "boltzmann_log_policy",
     "boltzmann_policy",
+    "demonstrator_counts",
+    "n_demonstrators_of",
     "pair_counts",
     "state_action_counts",
     "validate_beta",
@@ -74,14 +77,17 @@ class PairCounts(NamedTuple):
 
     Attributes
     ----------
-    counts : Array, shape (S, A), float
-        Exact integers (below 2**24 in float32).
+    counts : Array, shape (S, A) or (D, S, A), float
+        Exact integers (below 2**24 in float32); with a leading demonstrator dim, each of
+        ``D`` demonstrators' counts apart (for one rationality per demonstrator).
     """
 
     counts: jnp.ndarray
 
 
-def pair_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp.float32) -> PairCounts:
+def pair_counts(
+    demonstrations, n_states: int, n_actions: int, dtype=jnp.float32, by_demonstrator: bool = False
+) -> PairCounts:
     """:class:`PairCounts` of ``demonstrations``, counted on the host (no compilation per ``N``).
 
     Parameters
@@ -90,13 +96,28 @@ def pair_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp.float32
         ``state`` and ``action`` of shape (N,), valid ids.
     n_states, n_actions : int
     dtype : dtype of the counts
+    by_demonstrator : bool
+        Count each demonstrator's pairs apart, shape (D, S, A) (the demonstrations must
+        have a ``demonstrator`` column). Default False: all pairs together, shape (S, A).
 
     Returns
     -------
     PairCounts
+
+    Raises
+    ------
+    ValueError
+        With ``by_demonstrator`` for demonstrations without demonstrators.
     """
-    counts = np.zeros((n_states, n_actions), np.float64)
-    np.add.at(counts, (np.asarray(demonstrations.state), np.asarray(demonstrations.action)), 1.0)
+    if not by_demonstrator:
+        counts = np.zeros((n_states, n_actions), np.float64)
+        np.add.at(counts, (np.asarray(demonstrations.state), np.asarray(demonstrations.action)), 1.0)
+        return PairCounts(jnp.asarray(counts, dtype))
+    if getattr(demonstrations, "demonstrator_names", None) is None:
+        raise ValueError("by_demonstrator needs demonstrations with a demonstrator column")
+    counts = np.zeros((len(demonstrations.demonstrator_names), n_states, n_actions), np.float64)
+    indices = (np.asarray(demonstrations.demonstrator), np.asarray(demonstrations.state))
+    np.add.at(counts, (*indices, np.asarray(demonstrations.action)), 1.0)
     return PairCounts(jnp.asarray(counts, dtype))
 
 
@@ -112,12 +133,40 @@ def state_action_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp
 
     Returns
     -------
-    Array, shape (n_states, n_actions)
+    Array, shape (n_states, n_actions), or as the :class:`PairCounts` given
     """
     if isinstance(demonstrations, PairCounts):
         return demonstrations.counts.astype(dtype)
     counts = jnp.zeros((n_states, n_actions), dtype)
     return counts.at[demonstrations.state, demonstrations.action].add(1)
+
+
+def demonstrator_counts(demonstrations, n_states: int, n_actions: int, dtype=jnp.float32):
+    """Each demonstrator's pair counts, shape (D, S, A), from (D, S, A) :class:`PairCounts` or the pairs.
+
+    Raises
+    ------
+    ValueError
+        For demonstrations without demonstrators (checked at trace time).
+    """
+    if isinstance(demonstrations, PairCounts):
+        if demonstrations.counts.ndim != 3:
+            raise ValueError(f"per-demonstrator counts must have shape (D, S, A), got {demonstrations.counts.shape}")
+        return demonstrations.counts.astype(dtype)
+    names = getattr(demonstrations, "demonstrator_names", None)
+    if names is None:
+        raise ValueError("one beta per demonstrator needs demonstrations with a demonstrator column")
+    counts = jnp.zeros((len(names), n_states, n_actions), dtype)
+    return counts.at[demonstrations.demonstrator, demonstrations.state, demonstrations.action].add(1)
+
+
+def n_demonstrators_of(demonstrations) -> int | None:
+    """``D`` of per-demonstrator data (:class:`PairCounts` of shape (D, S, A) or pairs with a
+    demonstrator column), else None: all pairs from one demonstrator."""
+    if isinstance(demonstrations, PairCounts):
+        return demonstrations.counts.shape[0] if demonstrations.counts.ndim == 3 else None
+    names = getattr(demonstrations, "demonstrator_names", None)
+    return None if names is None else len(names)
 
 
 def boltzmann_log_likelihood(q_values, demonstrations, beta):
@@ -133,13 +182,22 @@ def boltzmann_log_likelihood(q_values, demonstrations, beta):
     q_values : Array, shape (S, A)
     demonstrations : Demonstrations or PairCounts
         ``state`` and ``action`` of shape (N,), or their counts.
-    beta : float
-        Rationality.
+    beta : float or Array, shape (D,)
+        Rationality: one for every pair, or one per demonstrator (then ``demonstrations``
+        are per demonstrator, :func:`demonstrator_counts`, and the log-likelihood is the
+        sum over demonstrators of each one's at its own ``beta``).
 
     Returns
     -------
     Array, shape ()
     """
+    if jnp.ndim(beta) == 1:
+        # One solve serves every demonstrator: Q does not depend on beta.
+        log_policies = jax.vmap(lambda one_beta: boltzmann_log_policy(q_values, one_beta))(beta)
+        counts = demonstrator_counts(demonstrations, *q_values.shape, dtype=log_policies.dtype)
+        if counts.shape[0] != log_policies.shape[0]:
+            raise ValueError(f"beta has {log_policies.shape[0]} entries but there are {counts.shape[0]} demonstrators")
+        return jnp.sum(jnp.where(counts > 0, counts * log_policies, 0.0))
     log_policy = boltzmann_log_policy(q_values, beta)
     counts = state_action_counts(demonstrations, *q_values.shape, dtype=log_policy.dtype)
     # Pairs never demonstrated contribute nothing, even where log_policy is -inf.

@@ -73,10 +73,23 @@ class Problem(NamedTuple):
 
         The counts ``(S, A)``, in the MDP's float dtype, are all the likelihood uses, and
         their shape is the MDP's: one compiled program (and one persistent-cache entry)
-        serves every data set on this MDP.
+        serves every data set on this MDP. With a ``beta_prior`` and demonstrations with a
+        demonstrator column they are ``(D, S, A)``, each demonstrator's apart (one latent
+        ``beta`` each); with a fixed ``beta`` the column changes nothing (one shared beta).
         """
         mdp = self.mdp
-        return mdp, pair_counts(self.demonstrations, mdp.n_states, mdp.n_actions, mdp.rewards.dtype)
+        by_demonstrator = self.beta_prior is not None and self.demonstrations.demonstrator_names is not None
+        return mdp, pair_counts(
+            self.demonstrations, mdp.n_states, mdp.n_actions, mdp.rewards.dtype, by_demonstrator=by_demonstrator
+        )
+
+    @property
+    def demonstrator_names(self):
+        """The names of the demonstrators with a ``beta`` each (a ``beta_prior`` and a
+        demonstrator column), else None: the coordinate of ``beta``'s ``demonstrator`` dim."""
+        if self.beta_prior is None:
+            return None
+        return self.demonstrations.demonstrator_names
 
 
 def make_problem(
