@@ -48,7 +48,7 @@ import arviz_base as az
 import numpy as np
 import xarray as xr
 
-from bicrl.model.bicrl_model import CONSTRAINTS_SITE
+from bicrl.model.bicrl_model import CONSTRAINTS_SITE, DEMONSTRATOR_DIM, RATIONALITY_SITE
 
 CONDITIONAL_FIELD = "conditional_probability"
 # Per-draw acceptance rates of each move type (GibbsSweep's), kept in sample_stats under these names.
@@ -150,6 +150,7 @@ def samples_to_datatree(
     grid_shape=None,
     attrs: dict | None = None,
     state_coords: dict | None = None,
+    demonstrator_names=None,
 ) -> xr.DataTree:
     """Build the DataTree from arrays with leading ``(chain, draw)`` dims.
 
@@ -168,14 +169,28 @@ def samples_to_datatree(
         Coordinates of each state (for instance ``x`` and ``y`` positions), name -> array
         of shape (S,) in state order; put on ``state``, or reshaped to ``(row, col)`` on
         a grid, in ``posterior`` and ``map_estimate``.
+    demonstrator_names : sequence of str, optional
+        The coordinate of the ``demonstrator`` dim of a ``beta`` of shape (chain, draw, D)
+        (one rationality per demonstrator); by default ``0 .. D-1``.
 
     Raises
     ------
     ValueError
         If a ``state_coords`` entry does not have one value per state, or its name is a
-        dimension name.
+        dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``.
     """
     dims, coords = constraint_dims(grid_shape)
+    stat_dims = {CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims, "swap_rate": [SWAP_DIM]}
+    beta = samples.get(RATIONALITY_SITE)
+    if beta is not None and np.ndim(beta) == 3:
+        n_demonstrators = np.shape(beta)[2]
+        names = np.arange(n_demonstrators) if demonstrator_names is None else np.asarray(list(demonstrator_names))
+        if names.shape != (n_demonstrators,):
+            raise ValueError(
+                f"demonstrator_names must name each of beta's {n_demonstrators} demonstrators, got {names.tolist()!r:.80}"
+            )
+        stat_dims[RATIONALITY_SITE] = [DEMONSTRATOR_DIM]
+        coords = {**coords, DEMONSTRATOR_DIM: names}
     posterior = {name: np.asarray(value) for name, value in samples.items()}
     n_states = posterior[CONSTRAINTS_SITE].shape[-1]
     coordinates = _state_coordinates(state_coords, grid_shape, n_states)
@@ -187,7 +202,6 @@ def samples_to_datatree(
             groups["sample_stats"][CONDITIONAL_FIELD] = grid_constraints(
                 groups["sample_stats"][CONDITIONAL_FIELD], grid_shape
             )
-    stat_dims = {CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims, "swap_rate": [SWAP_DIM]}
     tree = az.from_dict(groups, dims=stat_dims, coords=coords)
     if coordinates:
         tree["posterior"] = tree["posterior"].to_dataset().assign_coords(coordinates)
@@ -197,6 +211,8 @@ def samples_to_datatree(
             value = np.asarray(value)
             if name == CONSTRAINTS_SITE:
                 data_vars[name] = (["chain", *dims], grid_constraints(value, grid_shape))
+            elif name == RATIONALITY_SITE and name in stat_dims:
+                data_vars[name] = (["chain", *stat_dims[name]], value)
             else:
                 data_vars[name] = (["chain"], value)
         tree["map_estimate"] = xr.Dataset(
@@ -215,6 +231,7 @@ def mcmc_to_datatree(
     environment=None,
     demonstrations=None,
     prior_seed: int = 0,
+    demonstrator_names=None,
 ) -> xr.DataTree:
     """Convert a finished :class:`numpyro.infer.MCMC` run of a BICRL kernel.
 
@@ -229,8 +246,12 @@ def mcmc_to_datatree(
     ``state_coords`` are as in :func:`samples_to_datatree` (for a point mass,
     ``state_coords=environment_state_coords(environment)`` adds ``x`` and ``y``). A kernel
     that restarts chains in its warm-up (``GibbsSweep``) adds the attributes
-    ``warmup_restarts`` and ``warmup_log_mass_bound``, one entry per chain.
+    ``warmup_restarts`` and ``warmup_log_mass_bound``, one entry per chain. With one ``beta``
+    per demonstrator, ``beta`` has dims (chain, draw, demonstrator), its coordinate
+    ``demonstrator_names`` (by default the names in ``demonstrations``, else ``0 .. D-1``).
     """
+    if demonstrator_names is None and demonstrations is not None:
+        demonstrator_names = getattr(demonstrations, "demonstrator_names", None)
     samples = {name: np.asarray(value) for name, value in mcmc.get_samples(group_by_chain=True).items()}
     extra = mcmc.get_extra_fields(group_by_chain=True)
     sample_stats = {}
@@ -275,7 +296,9 @@ def mcmc_to_datatree(
             RESTARTS_ATTRIBUTE: np.asarray(last_state.restarts).reshape(n_chains).astype(np.int64).tolist(),
             MASS_BOUND_ATTRIBUTE: np.asarray(last_state.log_mass_bound).reshape(n_chains).astype(float).tolist(),
         }
-    tree = samples_to_datatree(samples, sample_stats, map_estimate, grid_shape, attrs, state_coords)
+    tree = samples_to_datatree(
+        samples, sample_stats, map_estimate, grid_shape, attrs, state_coords, demonstrator_names=demonstrator_names
+    )
     if (environment is None) != (demonstrations is None):
         raise ValueError("mcmc_to_datatree: the model's groups need both environment= and demonstrations=")
     if environment is not None:

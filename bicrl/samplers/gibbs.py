@@ -3,7 +3,8 @@
 One step of :class:`GibbsSweep` is a sweep:
 
 0. With a latent rationality (a ``beta_prior``), :data:`~bicrl.samplers.rationality_moves.RATIONALITY_MOVES`
-   random-walk Metropolis-Hastings moves on ``log(beta)`` come first
+   random-walk Metropolis-Hastings moves on ``log(beta)`` (per demonstrator, one
+   demonstrator's beta per move in turn, with one beta per demonstrator) come first
    (:mod:`~bicrl.samplers.rationality_moves`), before the penalty grid of step 4 is built
    (its log likelihoods depend on ``beta``). Restarts (item 6) are then off: their bound
    compares chains at one rationality.
@@ -251,10 +252,16 @@ class GibbsSweep(ChainBatchedKernel):
         self._penalty_prior = None
         self._use_grid = None
         self._latent_rationality = False
+        self._n_demonstrators = None
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._use_grid = None  # decided for the penalty prior found by the base class
-        self._latent_rationality = rationality_prior_of(self._model, model_args, model_kwargs) is not None
+        rationality_prior = rationality_prior_of(self._model, model_args, model_kwargs)
+        self._latent_rationality = rationality_prior is not None
+        # D betas (one per demonstrator) get RATIONALITY_MOVES moves each; a scalar beta, as before.
+        self._n_demonstrators = None
+        if rationality_prior is not None and rationality_prior.batch_shape:
+            self._n_demonstrators = int(rationality_prior.batch_shape[0])
         self._anneal_sweeps = int(self.anneal * num_warmup)
         self._check_function = None
         return super().init(rng_key, num_warmup, init_params, model_args, model_kwargs)
@@ -314,7 +321,7 @@ class GibbsSweep(ChainBatchedKernel):
         dtype = states.value_function.dtype
         use_grid = self._uses_grid()
         n_grid = self.grid_size if use_grid else 0
-        n_rationality = RATIONALITY_MOVES if self._latent_rationality else 0
+        n_rationality = RATIONALITY_MOVES * (self._n_demonstrators or 1) if self._latent_rationality else 0
         n_probability = int(self._beta_prior is not None)
         n_pairs = n_states if self.pair_moves is None else self.pair_moves
         n_joint = self.joint_moves if use_grid else 0
@@ -398,7 +405,15 @@ class GibbsSweep(ChainBatchedKernel):
             if n_rationality:
                 # Warm-started at the current value function: the rewards do not change with beta.
                 proposed_beta, rationality_correction = jax.vmap(propose_log_rationality)(key_draw, z[RATIONALITY_SITE])
-                proposal[RATIONALITY_SITE] = jnp.where(is_rationality, proposed_beta, z[RATIONALITY_SITE])
+                if self._n_demonstrators is not None:
+                    # One demonstrator's beta per move, in turn (each with its own accept test):
+                    # given the bits and the penalty the betas are independent.
+                    moved = (jnp.arange(self._n_demonstrators) == t % self._n_demonstrators) & is_rationality
+                    proposed_beta = jnp.where(moved, proposed_beta, z[RATIONALITY_SITE])
+                    rationality_correction = jnp.sum(jnp.where(moved, rationality_correction, 0.0), axis=-1)
+                    proposal[RATIONALITY_SITE] = proposed_beta
+                else:
+                    proposal[RATIONALITY_SITE] = jnp.where(is_rationality, proposed_beta, z[RATIONALITY_SITE])
             # The move's kind is the same for every chain (t is not batched), so lax.cond runs
             # only the proposal it needs: the Beta draw's rejection loop and the penalty's
             # icdf in every bit visit cost a third of a sweep.

@@ -9,7 +9,8 @@ log joint -inf and a NaN log joint is rejected, never accepted). With a hierarch
 from its conjugate conditional ``Beta(a + sum C, b + S - sum C)`` (a Gibbs step; the
 likelihood does not depend on it). With a latent rationality (a ``beta_prior``), every
 step then makes one random-walk move on ``log(beta)``
-(:mod:`~bicrl.samplers.rationality_moves`), warm-started at the same rewards.
+(:mod:`~bicrl.samplers.rationality_moves`), warm-started at the same rewards: one per
+demonstrator, each with its own accept test, for one ``beta`` per demonstrator.
 
 Value iteration is warm-started from the current state's value function, which the
 state carries: the proposal's log joint is computed by the model itself (through
@@ -129,7 +130,7 @@ class GridWalk(MetropolisKernel):
         in_support = jnp.all(trace[PENALTY_SITE]["fn"].support(z[PENALTY_SITE]))
         if RATIONALITY_SITE in z:
             # NumPyro's Uniform.log_prob does not check its support either.
-            in_support = in_support & trace[RATIONALITY_SITE]["fn"].support(z[RATIONALITY_SITE])
+            in_support = in_support & jnp.all(trace[RATIONALITY_SITE]["fn"].support(z[RATIONALITY_SITE]))
         log_joint = jnp.where(in_support, log_joint, -jnp.inf)
         return log_joint, trace[VALUE_FUNCTION_SITE]["value"]
 
@@ -217,8 +218,34 @@ class GridWalk(MetropolisKernel):
         )
 
     def _rationality_move(self, rng_key, z, potential_energy, values, model_args, model_kwargs):
-        """One Metropolis-Hastings move on ``log(beta)``; ``(z, potential_energy, values)`` after it."""
+        """One Metropolis-Hastings move on ``log(beta)`` (on each demonstrator's in turn, for a
+        ``beta`` of shape (D,)); ``(z, potential_energy, values)`` after it."""
+        if z[RATIONALITY_SITE].ndim == 1:
+            n_demonstrators = z[RATIONALITY_SITE].shape[0]
+            keys = jax.random.split(rng_key, n_demonstrators)
+            for demonstrator in range(n_demonstrators):
+                z, potential_energy, values = self._one_rationality_move(
+                    keys[demonstrator], z, potential_energy, values, model_args, model_kwargs, demonstrator
+                )
+            return z, potential_energy, values
+        return self._one_rationality_move(rng_key, z, potential_energy, values, model_args, model_kwargs)
+
+    def _one_rationality_move(self, rng_key, z, potential_energy, values, model_args, model_kwargs, demonstrator=None):
+        """The move of :meth:`_rationality_move` on ``beta`` (), or on its entry ``demonstrator``
+        alone: the betas are conditionally independent given the bits and the penalty, so that
+        one at a time, each with its own accept test, is a valid Metropolis-within-Gibbs scan."""
         key_noise, key_accept = jax.random.split(rng_key)
+        if demonstrator is not None:
+            current = z[RATIONALITY_SITE]
+            proposed, log_correction = propose_log_rationality(key_noise, current[demonstrator])
+            proposal = {**z, RATIONALITY_SITE: current.at[demonstrator].set(proposed)}
+            proposal_log_joint, proposal_values = self._log_joint(proposal, values, model_args, model_kwargs)
+            test = metropolis_accept(key_accept, proposal_log_joint + potential_energy + log_correction, values.dtype)
+            return (
+                select(test.accept, proposal, z),
+                jnp.where(test.accept, -proposal_log_joint, potential_energy),
+                jnp.where(test.accept, proposal_values, values),
+            )
         proposed, log_correction = propose_log_rationality(key_noise, z[RATIONALITY_SITE])
         proposal = {**z, RATIONALITY_SITE: proposed}
         # The rewards are unchanged: the solve from the current value function converges at once.
