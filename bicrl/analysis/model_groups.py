@@ -42,6 +42,7 @@ from bicrl.analysis.convert import constraint_dims, grid_constraints
 from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
+    DEMONSTRATOR_DIM,
     PENALTY_SITE,
     RATIONALITY_SITE,
     bicrl_prior,
@@ -83,14 +84,28 @@ def _thinned_draws(posterior, step: int):
 
 
 def _beta_of_draws(posterior, step: int, beta: float):
-    """The run's fixed ``beta``, or each thinned draw's ``(C * D',)`` where the rationality was latent."""
+    """The run's fixed ``beta``, or each thinned draw's ``(C * D',)`` where the rationality was latent
+    (``(C * D', n_demonstrators)`` with one beta per demonstrator)."""
     if RATIONALITY_SITE not in posterior:
         return beta
     kept = np.arange(0, posterior.sizes["draw"], step)
-    return np.asarray(posterior[RATIONALITY_SITE].values)[:, kept].reshape(-1)
+    values = np.asarray(posterior[RATIONALITY_SITE].values)[:, kept]
+    return values.reshape(-1, *values.shape[2:])
 
 
-def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PRIOR_DRAWS, seed: int = 0):
+def _per_demonstrator(demonstrations, beta) -> bool:
+    """Whether ``beta`` holds one column per demonstrator of ``demonstrations``."""
+    return np.ndim(beta) == 2 and getattr(demonstrations, "demonstrator_names", None) is not None
+
+
+def prior_group(
+    mdp,
+    model_kwargs: dict,
+    grid_shape,
+    num_draws: int = DEFAULT_PRIOR_DRAWS,
+    seed: int = 0,
+    demonstrations=None,
+):
     """``prior``: ``num_draws`` prior draws of every latent site as one chain (an ``xarray.Dataset``).
 
     Parameters
@@ -101,15 +116,27 @@ def prior_group(mdp, model_kwargs: dict, grid_shape, num_draws: int = DEFAULT_PR
     grid_shape : (rows, cols) or None
     num_draws : int
     seed : int
+    demonstrations : Demonstrations, optional
+        With a demonstrator column and a ``beta_prior``: one ``beta`` per demonstrator (dim
+        ``demonstrator``, the names as coordinate).
     """
     from numpyro.infer import Predictive
 
-    draws = Predictive(bicrl_prior, num_samples=num_draws)(jax.random.key(seed), mdp, **model_kwargs)
+    names = None if demonstrations is None else demonstrations.demonstrator_names
+    per_demonstrator = names is not None and model_kwargs.get("beta_prior") is not None
+    # Without demonstrators the prior is drawn exactly as before (no demonstrations argument).
+    arguments = (mdp, demonstrations) if per_demonstrator else (mdp,)
+    draws = Predictive(bicrl_prior, num_samples=num_draws)(jax.random.key(seed), *arguments, **model_kwargs)
     dims, coords = constraint_dims(grid_shape)
+    if per_demonstrator:
+        coords = {**coords, DEMONSTRATOR_DIM: np.asarray(list(names))}
     data = {}
     for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE):
         if name in draws:
             value = np.asarray(draws[name])[None]
+            if name == RATIONALITY_SITE and per_demonstrator:
+                data[name] = (["chain", "draw", DEMONSTRATOR_DIM], value)
+                continue
             site_dims = dims if name == CONSTRAINTS_SITE else []
             data[name] = (["chain", "draw", *site_dims], grid_constraints(value, grid_shape) if site_dims else value)
     return xr.Dataset(data, coords={"chain": [0], "draw": np.arange(num_draws), **coords})
@@ -120,15 +147,16 @@ def observed_data_group(demonstrations, n_states: int, grid_shape) -> xr.Dataset
     state = np.asarray(demonstrations.state)
     dims, coords = constraint_dims(grid_shape)
     visits = state_visitation_counts(demonstrations, n_states).astype(np.int64)
-    return xr.Dataset(
-        {
-            "state": (["pair"], state),
-            "action": (["pair"], np.asarray(demonstrations.action)),
-            "trajectory": (["pair"], np.asarray(demonstrations.trajectory)),
-            "visits": (dims, grid_constraints(visits, grid_shape)),
-        },
-        coords={"pair": np.arange(state.size), **coords},
-    )
+    data = {
+        "state": (["pair"], state),
+        "action": (["pair"], np.asarray(demonstrations.action)),
+        "trajectory": (["pair"], np.asarray(demonstrations.trajectory)),
+        "visits": (dims, grid_constraints(visits, grid_shape)),
+    }
+    names = getattr(demonstrations, "demonstrator_names", None)
+    if names is not None:  # each pair's demonstrator, by name
+        data["demonstrator"] = (["pair"], np.asarray(list(names))[np.asarray(demonstrations.demonstrator)])
+    return xr.Dataset(data, coords={"pair": np.arange(state.size), **coords})
 
 
 def constant_data_group(environment) -> xr.Dataset:
@@ -164,7 +192,9 @@ def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
     demonstrations : Demonstrations
     constraints : Array, shape (D, S)
     penalty : Array, shape (D,)
-    beta : float
+    beta : float or Array, shape (D,) or (D, n_demonstrators)
+        The run's beta, each draw's, or each draw's per demonstrator (``demonstrations``
+        then have a demonstrator column: each pair is scored at its demonstrator's beta).
 
     Returns
     -------
@@ -174,9 +204,18 @@ def pointwise_log_likelihood(mdp, demonstrations, constraints, penalty, beta):
     converged : numpy.ndarray, shape (D,) bool
         Whether value iteration converged at each draw (where not, its values are NaN).
     """
-    log_policy, converged = log_policies_of_draws(mdp, constraints, penalty, beta)
     state, action = np.asarray(demonstrations.state), np.asarray(demonstrations.action)
-    per_pair = log_policy[:, state, action]
+    if _per_demonstrator(demonstrations, beta):
+        # One pass per demonstrator (D is small): each pair at its own demonstrator's beta.
+        demonstrator = np.asarray(demonstrations.demonstrator)
+        per_pair = np.zeros((np.shape(penalty)[0], state.size))
+        for index in range(np.shape(beta)[1]):
+            log_policy, converged = log_policies_of_draws(mdp, constraints, penalty, np.asarray(beta)[:, index])
+            mine = demonstrator == index
+            per_pair[:, mine] = log_policy[:, state[mine], action[mine]]
+    else:
+        log_policy, converged = log_policies_of_draws(mdp, constraints, penalty, beta)
+        per_pair = log_policy[:, state, action]
     # Sums over each trajectory's pairs: the pairs sorted by trajectory, then summed per run.
     _, trajectory_index = np.unique(np.asarray(demonstrations.trajectory), return_inverse=True)
     order = np.argsort(trajectory_index, kind="stable")
@@ -230,13 +269,29 @@ def posterior_predictive_group(tree, environment, demonstrations, beta, n_draws:
     n_chains, n_kept = posterior.sizes["chain"], posterior.sizes["draw"]
     step = max(1, int(np.ceil(n_chains * n_kept / max(n_draws, 1))))
     draw, constraints, penalty = _thinned_draws(posterior, step)
-    trajectory = np.asarray(demonstrations.trajectory)
-    _, first = np.unique(trajectory, return_index=True)
-    starts = np.asarray(demonstrations.state)[first]
     beta = _beta_of_draws(posterior, step, beta)
-    counts, converged = simulated_visit_counts(
-        jax.random.key(seed), environment.mdp, constraints, penalty, beta, starts, int(first.size)
-    )
+    if _per_demonstrator(demonstrations, beta):
+        # Each demonstrator's trajectories at its own beta, from its own first states; summed.
+        demonstrator = np.asarray(demonstrations.demonstrator)
+        counts, converged = 0, True
+        for index in range(np.shape(beta)[1]):
+            mine = demonstrator == index
+            if not np.any(mine):
+                continue
+            _, first = np.unique(np.asarray(demonstrations.trajectory)[mine], return_index=True)
+            starts = np.asarray(demonstrations.state)[mine][first]
+            key = jax.random.fold_in(jax.random.key(seed), index)
+            own_counts, own_converged = simulated_visit_counts(
+                key, environment.mdp, constraints, penalty, np.asarray(beta)[:, index], starts, int(first.size)
+            )
+            counts, converged = counts + own_counts, converged & own_converged
+    else:
+        trajectory = np.asarray(demonstrations.trajectory)
+        _, first = np.unique(trajectory, return_index=True)
+        starts = np.asarray(demonstrations.state)[first]
+        counts, converged = simulated_visit_counts(
+            jax.random.key(seed), environment.mdp, constraints, penalty, beta, starts, int(first.size)
+        )
     counts = np.where(converged[:, None], counts, -1)  # -1: no rollout (value iteration failed)
     dims, coords = constraint_dims(environment.grid_shape)
     visits = grid_constraints(counts.reshape(n_chains, draw.size, -1), environment.grid_shape)
@@ -290,7 +345,7 @@ def add_model_groups(
     beta = float(model_kwargs.get("beta", 1.0))
     mdp = environment.mdp
     grid_shape = environment.grid_shape
-    tree["prior"] = prior_group(mdp, model_kwargs, grid_shape, prior_draws, seed)
+    tree["prior"] = prior_group(mdp, model_kwargs, grid_shape, prior_draws, seed, demonstrations)
     tree["observed_data"] = observed_data_group(demonstrations, mdp.n_states, grid_shape)
     if tree["posterior"].sizes["draw"] > 0:
         by_trajectory, by_pair = _log_likelihood_groups(tree, mdp, demonstrations, beta, max_pointwise_values)
