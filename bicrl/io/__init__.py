@@ -32,8 +32,9 @@ ENV.json (:mod:`bicrl.io.environments`)
     values raise ValueError naming the file and the key.
 DEMOS.csv (:mod:`bicrl.io.demonstrations`)
     A header row naming ``state,action`` (or ``row,col,action`` for a gridworld) and
-    optionally ``trajectory``, in any order; then one state-action pair per row, in time
-    order. Errors name the file and the line.
+    optionally ``trajectory`` and ``demonstrator`` (a name per row: one rationality per
+    demonstrator with ``--beta-prior``), in any order; then one state-action pair per row,
+    in time order. Errors name the file and the line.
 Position files (:mod:`bicrl.io.positions`)
     One continuous trajectory per CSV file, rows ``x,y`` in ``[0, 1]^2``.
 POSTERIOR.nc (:mod:`bicrl.io.posterior`)

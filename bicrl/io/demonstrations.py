@@ -18,6 +18,8 @@ from bicrl.model.environment import Environment
 __all__ = ["demonstrations_text", "read_demonstrations", "write_demonstrations"]
 
 _INTEGER_CELL = re.compile(r"[+-]?[0-9]+")
+# The optional column naming each pair's demonstrator (any non-empty text; one beta each).
+DEMONSTRATOR_COLUMN = "demonstrator"
 
 
 def _parse_header(fields: list[str], source: str, grid_shape) -> tuple[list[str], bool]:
@@ -25,7 +27,7 @@ def _parse_header(fields: list[str], source: str, grid_shape) -> tuple[list[str]
     duplicated = sorted({name for name in names if names.count(name) > 1})
     if duplicated:
         raise ValueError(f"{source}: line 1: column {duplicated[0]!r} appears twice")
-    columns = set(names) - {"trajectory"}
+    columns = set(names) - {"trajectory", DEMONSTRATOR_COLUMN}
     if columns == {"state", "action"}:
         grid_form = False
     elif columns == {"row", "col", "action"}:
@@ -37,7 +39,8 @@ def _parse_header(fields: list[str], source: str, grid_shape) -> tuple[list[str]
             )
     else:
         raise ValueError(
-            f"{source}: line 1: header must be 'state,action' or 'row,col,action' (optionally with 'trajectory'), "
+            f"{source}: line 1: header must be 'state,action' or 'row,col,action' (optionally with 'trajectory' "
+            f"and '{DEMONSTRATOR_COLUMN}'), "
             f"got {','.join(names)!r:.120}"
         )
     return names, grid_form
@@ -61,8 +64,9 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     ----------
     path : str or Path
         A CSV file with a header ``state,action`` or (gridworlds only) ``row,col,action``,
-        optionally with a ``trajectory`` column (default: all pairs in trajectory 0).
-        Blank lines are ignored.
+        optionally with a ``trajectory`` column (default: all pairs in trajectory 0) and a
+        ``demonstrator`` column (a non-empty name on every row; the names, in order of first
+        appearance, become ``demonstrator_names``). Blank lines are ignored.
     environment : Environment
         The environment the pairs belong to (ids are checked against it).
     allow_no_pairs : bool
@@ -74,8 +78,8 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     ------
     ValueError
         ``"<path>: line <n>: <what is wrong>"`` on an unreadable or empty file, non-UTF-8
-        bytes, a wrong header, a wrong number of cells, a non-integer cell or an id out
-        of range.
+        bytes, a wrong header, a wrong number of cells, a non-integer cell, an id out
+        of range or an empty demonstrator name.
     """
     path = Path(path)
     source = str(path)
@@ -87,6 +91,7 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     names = None
     grid_form = False
     columns: dict[str, list[int]] = {}
+    demonstrator_ids: dict[str, int] = {}
     try:
         for fields in reader:
             line = reader.line_num
@@ -102,11 +107,20 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
                 raise ValueError(
                     f"{source}: line {line}: expected {len(names)} cells ({','.join(names)}), got {len(fields)}"
                 )
-            values = {name: _cell_integer(field, name, source, line) for name, field in zip(names, fields, strict=True)}
+            cells = dict(zip(names, fields, strict=True))
+            if DEMONSTRATOR_COLUMN in cells:
+                demonstrator = cells.pop(DEMONSTRATOR_COLUMN).strip()
+                if not demonstrator:
+                    raise ValueError(
+                        f"{source}: line {line}: {DEMONSTRATOR_COLUMN} is empty (with a {DEMONSTRATOR_COLUMN} "
+                        "column every row needs a name)"
+                    )
+                columns[DEMONSTRATOR_COLUMN].append(demonstrator_ids.setdefault(demonstrator, len(demonstrator_ids)))
+            values = {name: _cell_integer(field, name, source, line) for name, field in cells.items()}
             bounds = {"state": mdp.n_states, "action": mdp.n_actions, "trajectory": MAX_INT32 + 1}
             if grid_form:
                 bounds["row"], bounds["col"] = grid_shape
-            for name in names:
+            for name in values:
                 if not 0 <= values[name] < bounds[name]:
                     raise ValueError(f"{source}: line {line}: {name} {values[name]} out of range [0, {bounds[name]})")
                 columns[name].append(values[name])
@@ -129,13 +143,19 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
             np.asarray(columns["trajectory"]) if "trajectory" in columns else None,
             n_states=mdp.n_states,
             n_actions=mdp.n_actions,
+            **(
+                {"demonstrator": np.asarray(columns[DEMONSTRATOR_COLUMN]), "demonstrator_names": list(demonstrator_ids)}
+                if DEMONSTRATOR_COLUMN in columns
+                else {}
+            ),
         )
     except ValueError as error:  # every check above should have caught it first
         raise ValueError(f"{source}: {error}") from error
 
 
 def demonstrations_text(demonstrations: Demonstrations, environment: Environment) -> str:
-    """DEMOS.csv as text: ``row,col,action,trajectory`` for gridworlds, else ``state,action,trajectory``.
+    """DEMOS.csv as text: ``row,col,action,trajectory`` for gridworlds, else ``state,action,trajectory``,
+    and a last column ``demonstrator`` (the names) for demonstrations with demonstrators.
 
     Raises
     ------
@@ -150,11 +170,16 @@ def demonstrations_text(demonstrations: Demonstrations, environment: Environment
     writer = csv.writer(buffer, lineterminator="\n")
     if environment.grid_shape is not None:
         row, col = np.divmod(state, environment.grid_shape[1])
-        writer.writerow(("row", "col", "action", "trajectory"))
-        writer.writerows(zip(row.tolist(), col.tolist(), action.tolist(), trajectory.tolist(), strict=True))
+        header, columns = ["row", "col", "action", "trajectory"], [row, col, action, trajectory]
     else:
-        writer.writerow(("state", "action", "trajectory"))
-        writer.writerows(zip(state.tolist(), action.tolist(), trajectory.tolist(), strict=True))
+        header, columns = ["state", "action", "trajectory"], [state, action, trajectory]
+    columns = [column.tolist() for column in columns]
+    if demonstrations.demonstrator_names is not None:
+        header.append(DEMONSTRATOR_COLUMN)
+        names = demonstrations.demonstrator_names
+        columns.append([names[index] for index in np.asarray(demonstrations.demonstrator).tolist()])
+    writer.writerow(header)
+    writer.writerows(zip(*columns, strict=True))
     return buffer.getvalue()
 
 
