@@ -6,6 +6,10 @@ piecewise smooth in the penalty, with kinks where the greedy policy changes, so
 many short panels beat one high-order rule). With a ``beta_prior`` the rationality is
 integrated too, by Gauss-Legendre panels on ``log(beta)`` (the Q values do not depend on
 ``beta``: one solve per constraint vector and penalty node serves every rationality node).
+With one ``beta`` per demonstrator (demonstrations with a demonstrator column) the rule is
+the tensor product of that rule over the ``D`` betas; given the bits and the penalty the
+betas are independent (each sees its own demonstrator's pairs alone), so that the tensor
+rule factorises into ``D`` one-dimensional sums, and costs ``D`` times one, not ``B^D``.
 Used by the tests as ground truth for every sampler; practical up to about 12 states.
 """
 
@@ -21,7 +25,7 @@ from jax.scipy.special import betaln, logsumexp
 
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
-from bicrl.model.likelihood import boltzmann_log_likelihood
+from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_log_policy, pair_counts
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import (
     default_constraint_prior,
@@ -61,8 +65,9 @@ class ExactPosterior(NamedTuple):
         ``E[p | D]`` under a hierarchical Beta prior, else None.
     log_evidence : float
         ``log p(D)``.
-    rationality_mean, rationality_sd : float or None
-        ``E[beta | D]`` and the posterior standard deviation of ``beta`` with a beta prior, else None.
+    rationality_mean, rationality_sd : float, ndarray of shape (n_demonstrators,), or None
+        ``E[beta | D]`` and the posterior standard deviation of ``beta`` with a beta prior
+        (each demonstrator's, with one beta per demonstrator), else None.
     """
 
     constraint_marginals: np.ndarray
@@ -75,8 +80,8 @@ class ExactPosterior(NamedTuple):
     configuration_probabilities: np.ndarray
     constraint_probability_mean: float | None
     log_evidence: float
-    rationality_mean: float | None = None
-    rationality_sd: float | None = None
+    rationality_mean: float | np.ndarray | None = None
+    rationality_sd: float | np.ndarray | None = None
 
 
 def _penalty_range(prior, penalty_range):
@@ -154,6 +159,8 @@ def exact_posterior(
     beta_prior : numpyro Distribution, optional
         A prior of a latent rationality, as in :func:`~bicrl.model.bicrl_model` (``beta`` is
         then ignored); its posterior moments are ``rationality_mean`` and ``rationality_sd``.
+        With demonstrations that have a demonstrator column, one independent ``beta`` per
+        demonstrator, integrated on the tensor grid of the rule below (moments of shape (D,)).
     beta_range : (low, high), optional
         Integration range of ``beta`` (0 < low < high); by default the prior's 1e-6 and
         1 - 1e-6 quantiles (within its support).
@@ -324,8 +331,15 @@ def _posteriors_over_rationality(
 
     The rationality is integrated out of the table first (``log p(D | C, r_p)``), so that the
     constraint and penalty summaries come from :func:`_posterior_from_table` as without it;
-    ``E[beta]`` and its sd come from the full table.
+    ``E[beta]`` and its sd come from the full table. With a demonstrator column the table
+    is ``2^S x G x B x D`` (each demonstrator's pairs at each node): the tensor rule over
+    the ``D`` betas, factorised (see the module docstring).
     """
+    if demonstrations.demonstrator_names is not None:
+        return _posteriors_over_demonstrator_rationalities(
+            mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors,
+            beta_prior, beta_range, n_beta_panels, panel_order,
+        )  # fmt: skip
     log_betas, log_beta_weights = _quadrature(
         *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
     )
@@ -376,5 +390,71 @@ def _posteriors_over_rationality(
         beta_mass = np.exp(log_joint - posterior.log_evidence).sum(axis=(0, 1))
         mean = float(np.sum(beta_mass * betas))
         sd = float(np.sqrt(max(np.sum(beta_mass * betas**2) - mean**2, 0.0)))
+        posteriors.append(posterior._replace(rationality_mean=mean, rationality_sd=sd))
+    return posteriors
+
+
+def _posteriors_over_demonstrator_rationalities(
+    mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors, beta_prior,
+    beta_range, n_beta_panels, panel_order,
+) -> list[ExactPosterior]:  # fmt: skip
+    """:func:`_posteriors_over_rationality` with one ``beta`` per demonstrator (a tensor rule over the D betas).
+
+    ``p(D | C, r_p) = prod_d integral p(D_d | C, r_p, beta_d) p(beta_d) dbeta_d``: the
+    tensor product rule over ``(beta_1, ..., beta_D)`` of ``B`` nodes each equals this
+    product of ``D`` one-dimensional rules, and so do its moments of each ``beta_d``.
+    """
+    log_betas, log_beta_weights = _quadrature(
+        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
+    )
+    dtype = mdp.rewards.dtype
+    betas = np.exp(log_betas)
+    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
+    log_beta_measure = log_prior_beta + np.log(log_beta_weights)
+    counts = pair_counts(demonstrations, mdp.n_states, mdp.n_actions, dtype, by_demonstrator=True).counts
+
+    def log_likelihoods(constraints, penalty, beta_nodes):
+        # One solve per (C, r_p) serves every node and demonstrator (beta = 1 is a placeholder).
+        solution = constraint_log_likelihood(mdp, demonstrations, constraints, penalty, 1.0)[1]
+
+        def per_demonstrator(beta_node):
+            log_policy = boltzmann_log_policy(solution.q_values, beta_node)
+            return jnp.sum(jnp.where(counts > 0, counts * log_policy[None], 0.0), axis=(1, 2))
+
+        return jnp.where(solution.converged, jax.vmap(per_demonstrator)(beta_nodes), jnp.nan)  # (B, D)
+
+    over_penalties = jax.vmap(log_likelihoods, in_axes=(None, 0, None))
+    table = jax.jit(
+        lambda configs, penalties, beta_nodes: jax.lax.map(
+            lambda c: over_penalties(c, penalties, beta_nodes), configs, batch_size=32
+        )
+    )
+    log_likelihood = np.asarray(
+        table(jnp.asarray(configurations, jnp.int32), jnp.asarray(grid, dtype), jnp.asarray(betas, dtype)),
+        np.float64,
+    )  # (2^S, G, B, D)
+    if np.any(np.isnan(log_likelihood)):
+        raise ValueError("value iteration did not converge for some configuration")
+    weighted = log_likelihood + log_beta_measure[None, None, :, None]
+    per_demonstrator_marginal = np.asarray(logsumexp(weighted, axis=2))  # (2^S, G, D)
+    marginal = per_demonstrator_marginal.sum(axis=2)
+    posteriors = []
+    for prior in constraint_priors:
+        log_prior_configurations, probability_given_configuration = _log_prior_configurations(prior, configurations)
+        posterior = _posterior_from_table(
+            configurations, marginal, log_prior_penalty, grid, grid_weights, log_prior_configurations,
+            probability_given_configuration,
+        )  # fmt: skip
+        # The joint of (C, r_p, beta_d), the other demonstrators' betas integrated out.
+        log_joint = (
+            (log_prior_configurations[:, None] + log_prior_penalty[None, :] + np.log(grid_weights)[None, :])[
+                :, :, None, None
+            ]
+            + (marginal[:, :, None] - per_demonstrator_marginal)[:, :, None, :]
+            + weighted
+        )
+        beta_mass = np.exp(log_joint - posterior.log_evidence).sum(axis=(0, 1))  # (B, D)
+        mean = beta_mass.T @ betas
+        sd = np.sqrt(np.maximum(beta_mass.T @ betas**2 - mean**2, 0.0))
         posteriors.append(posterior._replace(rationality_mean=mean, rationality_sd=sd))
     return posteriors
