@@ -244,8 +244,9 @@ def _check_checkpoint_interval(args) -> None:
         )
 
 
-def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_prior=None):
-    """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`)."""
+def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_prior=None, n_demonstrators=None):
+    """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`); ``beta`` of shape
+    ``(n_demonstrators,)`` with one per demonstrator."""
     import numpyro.distributions as dist
 
     from bicrl.checkpoint_checks import ExpectedRun, SiteSupport
@@ -260,7 +261,10 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_pri
         sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
     if beta_prior is not None:
         sites["beta"] = SiteSupport(
-            False, (), lambda values: beta_prior.support(values), f"the support of {args.beta_prior}"
+            False,
+            () if n_demonstrators is None else (n_demonstrators,),
+            lambda values: beta_prior.support(values),
+            f"the support of {args.beta_prior}",
         )
     # HMC kernels keep the continuous sites unconstrained in their state: only the bits can be checked there.
     state_sites = {"constraints": sites["constraints"]} if KERNELS[args.sampler].hmc else None
@@ -400,6 +404,33 @@ def _rationality_prior(args):
     return prior
 
 
+def _check_demonstrators(args, demonstrations, beta_prior) -> None:
+    """Refuse, before compilation, a demonstrator column that the run cannot honour; note a shared beta.
+
+    Raises
+    ------
+    UsageError
+        ``"<DEMOS.csv>: demonstrator: ..."``: one beta per demonstrator (``--beta-prior`` and a
+        demonstrator column) with a sampler that does not move one per demonstrator.
+    """
+    names = demonstrations.demonstrator_names
+    if names is None:
+        return
+    if beta_prior is None:
+        print(
+            f"bicrl: note: {args.demos}: {len(names)} demonstrators share the fixed --beta {args.beta:g}; "
+            "give --beta-prior for one beta each",
+            file=sys.stderr,
+        )
+        return
+    if not KERNELS[args.sampler].per_demonstrator_rationality:
+        supported = " or ".join(name for name, spec in KERNELS.items() if spec.per_demonstrator_rationality)
+        raise UsageError(
+            f"{args.demos}: demonstrator: one beta per demonstrator (--beta-prior with a demonstrator column) "
+            f"needs --sampler {supported}, not {args.sampler}"
+        )
+
+
 def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, beta_prior) -> int:
     from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
 
@@ -416,6 +447,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
             print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
         demonstrations = read_demonstrations(args.demos, environment)
+        _check_demonstrators(args, demonstrations, beta_prior)
     # Every kept draw holds S constraint bits and a few float32 scalars; the posterior file is built from copies.
     n_states = environment.mdp.n_states
     check_memory(
@@ -429,6 +461,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
 
     from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
     from bicrl.cli.compile_notice import compiling_notice
+    from bicrl.model.likelihood import n_demonstrators_of
     from bicrl.model.problem import make_problem
 
     problem = make_problem(
@@ -451,7 +484,9 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
             progress_bar=sys.stderr.isatty(),
-            expected=_expected_run(args, n_states, penalty_prior, constraint_prior, beta_prior),
+            expected=_expected_run(
+                args, n_states, penalty_prior, constraint_prior, beta_prior, n_demonstrators_of(problem.model_args()[1])
+            ),
         )
     mcmc = outcome.mcmc
     elapsed = time.perf_counter() - started

@@ -12,7 +12,12 @@ import numpy as np
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import read_utf8_text
 from bicrl.io.values import MAX_INT32
-from bicrl.model.demonstrations import Demonstrations, make_demonstrations, validate_demonstrations
+from bicrl.model.demonstrations import (
+    Demonstrations,
+    make_demonstrations,
+    shared_trajectory,
+    validate_demonstrations,
+)
 from bicrl.model.environment import Environment
 
 __all__ = ["demonstrations_text", "read_demonstrations", "write_demonstrations"]
@@ -66,7 +71,9 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
         A CSV file with a header ``state,action`` or (gridworlds only) ``row,col,action``,
         optionally with a ``trajectory`` column (default: all pairs in trajectory 0) and a
         ``demonstrator`` column (a non-empty name on every row; the names, in order of first
-        appearance, become ``demonstrator_names``). Blank lines are ignored.
+        appearance, become ``demonstrator_names``; each trajectory id one demonstrator's;
+        without a trajectory column each demonstrator's pairs are one trajectory). Blank
+        lines are ignored.
     environment : Environment
         The environment the pairs belong to (ids are checked against it).
     allow_no_pairs : bool
@@ -79,7 +86,7 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     ValueError
         ``"<path>: line <n>: <what is wrong>"`` on an unreadable or empty file, non-UTF-8
         bytes, a wrong header, a wrong number of cells, a non-integer cell, an id out
-        of range or an empty demonstrator name.
+        of range, an empty demonstrator name or a trajectory id of two demonstrators.
     """
     path = Path(path)
     source = str(path)
@@ -92,6 +99,7 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     grid_form = False
     columns: dict[str, list[int]] = {}
     demonstrator_ids: dict[str, int] = {}
+    lines: list[int] = []  # each pair's line, for the checks across rows
     try:
         for fields in reader:
             line = reader.line_num
@@ -124,8 +132,20 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
                 if not 0 <= values[name] < bounds[name]:
                     raise ValueError(f"{source}: line {line}: {name} {values[name]} out of range [0, {bounds[name]})")
                 columns[name].append(values[name])
+            lines.append(line)
     except csv.Error as error:
         raise ValueError(f"{source}: line {reader.line_num}: malformed CSV: {error}") from error
+    if DEMONSTRATOR_COLUMN in columns and "trajectory" in columns:
+        shared = shared_trajectory(columns["trajectory"], columns[DEMONSTRATOR_COLUMN])
+        if shared is not None:
+            first, second = shared
+            names = list(demonstrator_ids)
+            raise ValueError(
+                f"{source}: line {lines[second]}: trajectory {columns['trajectory'][second]} belongs to demonstrator "
+                f"{names[columns[DEMONSTRATOR_COLUMN][first]]!r} (line {lines[first]}), not "
+                f"{names[columns[DEMONSTRATOR_COLUMN][second]]!r}: give each demonstrator's trajectories ids "
+                "of their own"
+            )
     if allow_no_pairs and (names is None or not columns["action"]):
         return None
     if names is None:

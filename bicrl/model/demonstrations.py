@@ -127,11 +127,13 @@ def make_demonstrations(
     state, action : array_like, shape (N,), int
         State ids in ``[0, n_states)`` and action ids in ``[0, n_actions)``.
     trajectory : array_like, shape (N,), int, optional
-        Trajectory ids; by default all pairs belong to trajectory 0.
+        Trajectory ids; by default all pairs belong to trajectory 0 (with ``demonstrator``:
+        each demonstrator's pairs to one trajectory, whose id is the demonstrator's).
     n_states, n_actions : int
         Sizes of the MDP the pairs belong to.
     demonstrator : array_like, shape (N,), int, optional
-        Each pair's demonstrator, an index into ``demonstrator_names``.
+        Each pair's demonstrator, an index into ``demonstrator_names``. A trajectory is one
+        demonstrator's: two demonstrators' pairs under one trajectory id are refused.
     demonstrator_names : sequence of str, optional
         The ``D`` distinct, non-empty names; needed with ``demonstrator`` (and only with it).
 
@@ -140,7 +142,7 @@ def make_demonstrations(
     ValueError
         On empty demonstrations, mismatched lengths, non-integer or out-of-range ids, a
         ``demonstrator`` without names (or names without it), empty, duplicated or
-        non-string names.
+        non-string names, or a trajectory id shared by two demonstrators.
     """
     n_states, n_actions = _size(n_states, "n_states"), _size(n_actions, "n_actions")
     state_ids = _integer_ids(state, "state", (0, n_states))
@@ -149,21 +151,33 @@ def make_demonstrations(
         raise ValueError("demonstrations are empty: at least one state-action pair is needed")
     if action_ids.shape != state_ids.shape:
         raise ValueError(f"action has {action_ids.size} entries but state has {state_ids.size}")
-    trajectory_ids = np.zeros_like(state_ids) if trajectory is None else _integer_ids(trajectory, "trajectory")
-    if trajectory_ids.shape != state_ids.shape:
-        raise ValueError(f"trajectory has {trajectory_ids.size} entries but state has {state_ids.size}")
     if (demonstrator is None) != (demonstrator_names is None):
         raise ValueError("demonstrator and demonstrator_names must be given together (or neither)")
+    if demonstrator is not None:
+        names = validate_demonstrator_names(demonstrator_names)
+        demonstrator_ids = _integer_ids(demonstrator, "demonstrator", (0, len(names)))
+        if demonstrator_ids.shape != state_ids.shape:
+            raise ValueError(f"demonstrator has {demonstrator_ids.size} entries but state has {state_ids.size}")
+    if trajectory is None:
+        trajectory_ids = np.zeros_like(state_ids) if demonstrator is None else demonstrator_ids
+    else:
+        trajectory_ids = _integer_ids(trajectory, "trajectory")
+    if trajectory_ids.shape != state_ids.shape:
+        raise ValueError(f"trajectory has {trajectory_ids.size} entries but state has {state_ids.size}")
     if demonstrator is None:
         return Demonstrations(
             state=jnp.asarray(state_ids, jnp.int32),
             action=jnp.asarray(action_ids, jnp.int32),
             trajectory=jnp.asarray(trajectory_ids, jnp.int32),
         )
-    names = validate_demonstrator_names(demonstrator_names)
-    demonstrator_ids = _integer_ids(demonstrator, "demonstrator", (0, len(names)))
-    if demonstrator_ids.shape != state_ids.shape:
-        raise ValueError(f"demonstrator has {demonstrator_ids.size} entries but state has {state_ids.size}")
+    shared = shared_trajectory(trajectory_ids, demonstrator_ids)
+    if shared is not None:
+        first, second = shared
+        raise ValueError(
+            f"trajectory {trajectory_ids[second]} holds pairs of demonstrators {names[demonstrator_ids[first]]!r} "
+            f"(pair {first}) and {names[demonstrator_ids[second]]!r} (pair {second}): a trajectory is one "
+            "demonstrator's"
+        )
     return Demonstrations(
         state=jnp.asarray(state_ids, jnp.int32),
         action=jnp.asarray(action_ids, jnp.int32),
@@ -171,6 +185,18 @@ def make_demonstrations(
         demonstrator=jnp.asarray(demonstrator_ids, jnp.int32),
         demonstrator_names=names,
     )
+
+
+def shared_trajectory(trajectory_ids, demonstrator_ids) -> tuple[int, int] | None:
+    """The first pair whose trajectory id an earlier pair of another demonstrator holds:
+    ``(that earlier pair, this pair)``, or None where each trajectory is one demonstrator's."""
+    demonstrators = np.asarray(demonstrator_ids).tolist()
+    first_pair: dict[int, int] = {}
+    for index, trajectory in enumerate(np.asarray(trajectory_ids).tolist()):
+        first = first_pair.setdefault(trajectory, index)
+        if demonstrators[first] != demonstrators[index]:
+            return first, index
+    return None
 
 
 def validate_demonstrator_names(names) -> DemonstratorNames:

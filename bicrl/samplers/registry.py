@@ -106,6 +106,9 @@ class KernelSpec(NamedTuple):
     latent_rationality : bool
         Whether the kernel samples a latent ``beta`` (a model with a ``beta_prior``;
         ``bicrl infer --beta-prior``). The others refuse one.
+    per_demonstrator_rationality : bool
+        Whether it moves one latent ``beta`` per demonstrator (a ``beta_prior`` with
+        per-demonstrator data; tested against enumeration): ``bicrl infer`` refuses the others then.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -122,6 +125,7 @@ class KernelSpec(NamedTuple):
     solves: Callable | None = None
     diagnostic_fields: tuple = ()
     latent_rationality: bool = False
+    per_demonstrator_rationality: bool = False
 
     @property
     def build(self):
@@ -187,6 +191,7 @@ KERNELS: dict[str, KernelSpec] = {
         extra_fields=("conditional_probability", "flip_rate", "pair_flip_rate", "penalty_accept_prob"),
         solves=_gibbs_solves,
         latent_rationality=True,
+        per_demonstrator_rationality=True,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -197,6 +202,7 @@ KERNELS: dict[str, KernelSpec] = {
         solves=_one_point_solves,
         diagnostic_fields=MOVE_COUNTER_FIELDS,
         latent_rationality=True,
+        per_demonstrator_rationality=True,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
