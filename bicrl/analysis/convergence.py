@@ -186,7 +186,12 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     if CONSTRAINT_PROBABILITY_SITE in posterior:
         scalars[CONSTRAINT_PROBABILITY_SITE] = np.asarray(posterior[CONSTRAINT_PROBABILITY_SITE].values, dtype=float)
     if RATIONALITY_SITE in posterior:
-        scalars[RATIONALITY_SITE] = np.asarray(posterior[RATIONALITY_SITE].values, dtype=float)
+        beta = posterior[RATIONALITY_SITE]
+        if beta.ndim == 3:  # one beta per demonstrator: each judged as a quantity of its own
+            for index, name in enumerate(beta.coords[beta.dims[2]].values.tolist()):
+                scalars[f"{RATIONALITY_SITE}[{name}]"] = np.asarray(beta.values[:, :, index], dtype=float)
+        else:
+            scalars[RATIONALITY_SITE] = np.asarray(beta.values, dtype=float)
 
     bit = bit_diagnostics(tree)
     never_moved = int(bit.never_moved.sum())
