@@ -113,7 +113,8 @@ def add_parser(commands) -> None:
         default=None,
         metavar="DIST",
         help="learn the rationality instead: a numpyro distribution with positive support, e.g. 'LogNormal(0, 1)' "
-        f"(the posterior's variable beta; sampler {' or '.join(KERNELS_WITH_LATENT_BETA)})",
+        f"(the posterior's variable beta; sampler {' or '.join(KERNELS_WITH_LATENT_BETA)}); with a demonstrator "
+        "column in DEMOS.csv, one beta per demonstrator (sampler gibbs or gridwalk)",
     )
     add_prior_options(infer)
     infer.add_argument(
