@@ -187,7 +187,8 @@ def samples_to_datatree(
         names = np.arange(n_demonstrators) if demonstrator_names is None else np.asarray(list(demonstrator_names))
         if names.shape != (n_demonstrators,):
             raise ValueError(
-                f"demonstrator_names must name each of beta's {n_demonstrators} demonstrators, got {names.tolist()!r:.80}"
+                f"demonstrator_names must name each of beta's {n_demonstrators} demonstrators, "
+                f"got {names.tolist()!r:.80}"
             )
         stat_dims[RATIONALITY_SITE] = [DEMONSTRATOR_DIM]
         coords = {**coords, DEMONSTRATOR_DIM: names}

@@ -10,8 +10,8 @@ from bicrl.model.bicrl_model import (
     bicrl_prior,
 )
 from bicrl.model.demonstrations import (
-    DemonstratorNames,
     Demonstrations,
+    DemonstratorNames,
     make_demonstrations,
     simulate_boltzmann_demonstrations,
     state_visitation_counts,

@@ -55,7 +55,8 @@ def test_a_fixed_beta_is_shared_with_a_note(capsys, problem):
 
 
 @pytest.mark.parametrize(
-    "sampler", [name for name, spec in KERNELS.items() if spec.latent_rationality and not spec.per_demonstrator_rationality]
+    "sampler",
+    [name for name, spec in KERNELS.items() if spec.latent_rationality and not spec.per_demonstrator_rationality],
 )
 def test_a_sampler_without_per_demonstrator_moves_is_refused_before_compiling(capsys, problem, sampler):
     status, _, err, path = _infer(capsys, problem, "--sampler", sampler, "--beta-prior", "LogNormal(0, 1)")

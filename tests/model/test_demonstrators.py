@@ -1,4 +1,5 @@
-"""Demonstrations with demonstrators: validation, the pytree, per-demonstrator counts, the likelihood and the model's beta plate."""
+"""Demonstrations with demonstrators: validation, the pytree, per-demonstrator counts, the likelihood
+and the model's beta plate."""
 
 import jax
 import jax.numpy as jnp
@@ -94,7 +95,9 @@ def test_the_likelihood_is_the_sum_of_each_demonstrators_at_its_own_beta(environ
     betas = jnp.asarray([0.5, 2.0])
     counts = pair_counts(demonstrations, 4, environment.mdp.n_actions, by_demonstrator=True)
     expected = sum(
-        boltzmann_log_likelihood(q_values, pair_counts(demonstrations, 4, 4)._replace(counts=counts.counts[index]), beta)
+        boltzmann_log_likelihood(
+            q_values, pair_counts(demonstrations, 4, 4)._replace(counts=counts.counts[index]), beta
+        )
         for index, beta in enumerate(betas)
     )
     np.testing.assert_allclose(boltzmann_log_likelihood(q_values, counts, betas), expected, rtol=1e-6)

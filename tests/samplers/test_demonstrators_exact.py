@@ -48,7 +48,9 @@ def two_demonstrators(environment, betas=(0.3, 3.0), n_trajectories=5):
         parts.append(
             (pairs.state, pairs.action, np.asarray(pairs.trajectory) + 100 * index, np.full(pairs.n_pairs, index))
         )
-    state, action, trajectory, demonstrator = (np.concatenate([np.asarray(a) for a in column]) for column in zip(*parts))
+    state, action, trajectory, demonstrator = (
+        np.concatenate([np.asarray(part) for part in column]) for column in zip(*parts, strict=True)
+    )
     return make_demonstrations(
         state,
         action,
@@ -134,7 +136,9 @@ def test_one_beta_per_demonstrator_matches_the_exact_posterior(float64, run):
         init="prior",
         **settings,
     )
-    tree = mcmc_to_datatree(mcmc, grid_shape=environment.grid_shape, demonstrator_names=demonstrations.demonstrator_names)
+    tree = mcmc_to_datatree(
+        mcmc, grid_shape=environment.grid_shape, demonstrator_names=demonstrations.demonstrator_names
+    )
     beta = tree["posterior"]["beta"]
     assert beta.dims == ("chain", "draw", "demonstrator")
     assert beta.coords["demonstrator"].values.tolist() == list(NAMES)
