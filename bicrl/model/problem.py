@@ -117,6 +117,8 @@ def make_problem(
     beta_prior : numpyro Distribution, optional
         Scalar, continuous, positive support (e.g. ``LogNormal(0, 1)``): the rationality
         becomes the latent site ``beta`` and ``beta`` is ignored. Default None (fixed ``beta``).
+        With demonstrations that have a demonstrator column, one ``beta`` per demonstrator
+        (shape (D,), independent draws of this prior); with a fixed ``beta`` they all share it.
 
     Returns
     -------
