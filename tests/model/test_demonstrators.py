@@ -126,3 +126,12 @@ def test_a_beta_prior_gives_one_beta_per_demonstrator_in_a_plate(environment):
     trace = handlers.trace(handlers.seed(bicrl_model, 0)).get_trace(mdp, counts, **problem.model_kwargs())
     assert trace[RATIONALITY_SITE]["value"].shape == (2,)
     assert trace[DEMONSTRATOR_DIM]["type"] == "plate"
+
+
+def test_one_named_demonstrator_keeps_the_demonstrator_dim(environment):
+    demonstrations = _demonstrations(environment, demonstrator=[0] * 5, demonstrator_names=("alice",))
+    problem = make_problem(environment.mdp, demonstrations, beta_prior=dist.LogNormal(0.0, 1.0))
+    mdp, counts = problem.model_args()
+    assert counts.counts.shape == (1, 4, environment.mdp.n_actions)
+    trace = handlers.trace(handlers.seed(bicrl_model, 0)).get_trace(mdp, counts, **problem.model_kwargs())
+    assert trace[RATIONALITY_SITE]["value"].shape == (1,)
