@@ -19,7 +19,7 @@ from bicrl.model import (
     mdp_from_dense,
     simulate_boltzmann_demonstrations,
 )
-from bicrl.model.demonstrations import Demonstrations, make_demonstrations
+from bicrl.model.demonstrations import make_demonstrations
 from bicrl.model.priors import paper_constraint_prior
 from bicrl.samplers.batch import grid_walk_batch_sampler, keys_from_seeds, pad_demonstrations, padding_log_likelihood
 from bicrl.samplers.run import run_grid_walk
@@ -146,7 +146,8 @@ def test_a_padding_pair_adds_exactly_minus_log_a(float64):
     demonstrations = make_demonstrations([5, 4, 1, 2, 5], [2, 0, 2, 2, 0], n_states=6, n_actions=4)
     padded = pad_demonstrations([demonstrations], mdp, length=12)
     assert padded.n_padding.tolist() == [7]
-    padded_problem = Demonstrations(*(field[0] for field in padded.demonstrations))
+    # The first data set's leaves (the fields left None, demonstrators here, are no leaves).
+    padded_problem = jax.tree.map(lambda field: field[0], padded.demonstrations)
     assert np.all(np.asarray(padded_problem.state[5:]) == 0)  # the goal
     constant = padding_log_likelihood(mdp, 7)
     assert constant == pytest.approx(-7 * np.log(4))
