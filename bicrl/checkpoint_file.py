@@ -36,13 +36,11 @@ import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
-import jax
 import numpy as np
 
 from bicrl.io import atomic_write
 from bicrl.io.bounded_reads import check_declared_bytes, npy_header, open_input
 from bicrl.samplers.chunk_progress import ChunkProgress
-from bicrl.samplers.restore import is_key
 
 __all__ = [
     "Checkpoint",
@@ -98,6 +96,12 @@ def write_checkpoint(path, progress: ChunkProgress, identity: dict) -> Path:
     -------
     Path
     """
+    # JAX only here, where a sampler's state is written: reading and naming checkpoints needs none,
+    # so that a command can check its files before JAX is imported.
+    import jax
+
+    from bicrl.samplers.restore import is_key
+
     if _DIGEST_KEY in identity:
         raise ValueError(f"checkpoint: the identity must not hold {_DIGEST_KEY!r} (the file's own digest)")
     leaves_with_paths = jax.tree_util.tree_flatten_with_path(progress.state)[0]

@@ -373,15 +373,13 @@ def run(args) -> int:
 
     check_kernel_options(args)
     _check_checkpoint_interval(args)
-    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
-    beta_prior = _rationality_prior(args)
     out = check_output_file(Path(args.out), "--out")
     # One writer per output: a second run of the same --out is refused here, before it reads anything.
     with output_lock(out):
         # Temporaries a killed run (kill -9) left behind; none is a live writer's, since we hold the lock.
         for path in (out, checkpoint_path(out)):
             remove_stale_temporaries(path)
-        return _infer_holding_the_lock(args, out, penalty_prior, constraint_prior, beta_prior)
+        return _infer_holding_the_lock(args, out)
 
 
 def _rationality_prior(args):
@@ -432,12 +430,16 @@ def _check_demonstrators(args, demonstrations, beta_prior) -> None:
         )
 
 
-def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, beta_prior) -> int:
+def _infer_holding_the_lock(args, out: Path) -> int:
     from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
 
     # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
+    # Its keys are checked before anything imports JAX (parsing a prior imports NumPyro, building the
+    # environment JAX): a bad ENV.json fails at once.
     spec = load_environment_spec(args.env)
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
+    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
+    beta_prior = _rationality_prior(args)
     discretisation = prior_note = None
     if args.positions is not None:
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)

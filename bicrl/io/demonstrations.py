@@ -6,19 +6,20 @@ import csv
 import io
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import read_utf8_text
 from bicrl.io.values import MAX_INT32
-from bicrl.model.demonstrations import (
-    Demonstrations,
-    make_demonstrations,
-    shared_trajectory,
-    validate_demonstrations,
-)
-from bicrl.model.environment import Environment
+
+if TYPE_CHECKING:
+    from bicrl.model.demonstrations import Demonstrations
+    from bicrl.model.environment import Environment
+
+# bicrl.model.demonstrations makes JAX arrays: imported by the functions that need it, so that
+# importing bicrl.io (every command does) does not import JAX.
 
 __all__ = ["demonstrations_text", "read_demonstrations", "write_demonstrations"]
 
@@ -136,6 +137,8 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
     except csv.Error as error:
         raise ValueError(f"{source}: line {reader.line_num}: malformed CSV: {error}") from error
     if DEMONSTRATOR_COLUMN in columns and "trajectory" in columns:
+        from bicrl.model.demonstrations import shared_trajectory
+
         shared = shared_trajectory(columns["trajectory"], columns[DEMONSTRATOR_COLUMN])
         if shared is not None:
             first, second = shared
@@ -156,6 +159,8 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
         state = np.asarray(columns["row"]) * grid_shape[1] + np.asarray(columns["col"])
     else:
         state = np.asarray(columns["state"])
+    from bicrl.model.demonstrations import make_demonstrations
+
     try:
         return make_demonstrations(
             state,
@@ -182,6 +187,8 @@ def demonstrations_text(demonstrations: Demonstrations, environment: Environment
     ValueError
         If the demonstrations do not fit ``environment``.
     """
+    from bicrl.model.demonstrations import validate_demonstrations
+
     demonstrations = validate_demonstrations(demonstrations, environment.mdp)
     state = np.asarray(demonstrations.state)
     action = np.asarray(demonstrations.action)

@@ -7,11 +7,10 @@ out-of-range values raise ValueError naming the file and the key.
 
 from __future__ import annotations
 
-import inspect
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -31,10 +30,15 @@ from bicrl.io.values import (
     spec_state_ids,
     spec_true_penalty,
 )
-from bicrl.model.environment import Environment
-from bicrl.model.gridworld import gridworld
-from bicrl.model.mdp import MAX_STATES, ROW_SUM_TOLERANCE, mdp_from_dense
-from bicrl.model.pointmass import pointmass
+from bicrl.model.limits import MAX_STATES, ROW_SUM_TOLERANCE
+from bicrl.samplers.source_signatures import keyword_defaults
+
+if TYPE_CHECKING:
+    from bicrl.model.environment import Environment
+
+# The builders (bicrl.model's gridworld, mdp_from_dense, pointmass) make JAX arrays: they are
+# imported where an environment is built, after its keys are checked, so that a bad ENV.json is
+# refused before JAX is imported (about a second).
 
 __all__ = [
     "ENVIRONMENT_FORMATS",
@@ -86,6 +90,8 @@ def _build_gridworld(spec: dict, source: str, folder: Path) -> Environment:
     if "true_constraints" in spec:
         arguments["true_constraints"] = spec_cells(spec, "true_constraints", rows, cols, non_empty=False)
     arguments["true_penalty"] = spec_true_penalty(spec)
+    from bicrl.model.gridworld import gridworld
+
     return gridworld(rows, cols, **arguments)
 
 
@@ -154,6 +160,9 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
     if "true_constraints" in spec:
         true_constraints = np.zeros(n_states, dtype=bool)
         true_constraints[spec_state_ids(spec, "true_constraints", n_states, non_empty=False)] = True
+    from bicrl.model.environment import Environment
+    from bicrl.model.mdp import mdp_from_dense
+
     mdp = mdp_from_dense(transitions, np.asarray(rewards, dtype=np.float64), terminal_mask, gamma)
     return Environment(
         mdp=mdp,
@@ -164,8 +173,9 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
     )
 
 
-# The JSON keys of a point mass are pointmass()'s parameters, so the two cannot drift apart.
-_POINTMASS_KEYS = tuple(inspect.signature(pointmass).parameters)
+# The JSON keys of a point mass are pointmass()'s parameters, so the two cannot drift apart (read
+# from its source: importing bicrl.model.pointmass imports JAX).
+_POINTMASS_KEYS = tuple(keyword_defaults("bicrl.model.pointmass:pointmass"))
 
 
 def _build_pointmass(spec: dict, source: str, folder: Path) -> Environment:
@@ -187,6 +197,8 @@ def _build_pointmass(spec: dict, source: str, folder: Path) -> Environment:
         arguments["gamma"] = spec_gamma(spec)
     if "true_penalty" in spec:
         arguments["true_penalty"] = None if spec["true_penalty"] is None else spec_true_penalty(spec)
+    from bicrl.model.pointmass import pointmass
+
     try:
         return pointmass(**arguments)
     except ValueError as error:

@@ -14,9 +14,12 @@ constraints (:mod:`bicrl.envs.cliff_walking`); other ids carry no truth.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bicrl.io.values import SpecError, is_finite, is_number, spec_gamma
-from bicrl.model.environment import Environment
+
+if TYPE_CHECKING:
+    from bicrl.model.environment import Environment
 
 __all__ = ["GYMNASIUM_KEYS", "build_gymnasium"]
 

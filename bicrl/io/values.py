@@ -11,8 +11,6 @@ import math
 
 import numpy as np
 
-from bicrl.model.mdp import validate_value_scale
-
 __all__ = [
     "MAX_INT32",
     "SpecError",
@@ -86,6 +84,9 @@ def spec_true_penalty(spec: dict) -> float | None:
     # Every format here defaults gamma to 0.95; a bad gamma is reported under its own key.
     gamma = spec.get("gamma", 0.95)
     if is_number(gamma) and is_finite(gamma) and 0 < gamma < 1:
+        # The bound depends on JAX's float dtype (x64 or not): JAX is imported here, not before.
+        from bicrl.model.mdp import validate_value_scale
+
         try:
             validate_value_scale([penalty], gamma, name="true_penalty")
         except ValueError as error:
