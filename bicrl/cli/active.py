@@ -291,9 +291,10 @@ def run(args) -> int:
 
     _check_sampler_options(args)
     _check_expert_options(args)
-    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     out = _prepare_out(Path(args.out))
+    # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
     environment = read_environment(args.env)
+    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     demonstrations = read_demonstrations(args.demos, environment)
     truth = environment.true_constraints
     if args.replay is not None:

@@ -85,19 +85,21 @@ def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prio
 
 def run(args) -> int:
     """Run ``bicrl compare``: print the table (and write it with ``--out``); return the exit status."""
-    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     if args.out is not None:
         out = check_output_file(Path(args.out), "--out")
         if out.suffix == ".csv":
             raise UsageError(f"--out: name the Markdown table (TABLE.md); its CSV is written beside it, got {out}")
+    from bicrl.io import atomic_write_all, read_demonstrations, read_environment, text_writer
+
+    # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
+    environment = read_environment(args.env)
+    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
     from bicrl.compare import compare_kernels, csv_text, markdown_table
-    from bicrl.io import atomic_write_all, read_demonstrations, read_environment, text_writer
     from bicrl.model.problem import make_problem
     from bicrl.samplers.run_settings import make_run_settings
 
-    environment = read_environment(args.env)
     demonstrations = read_demonstrations(args.demos, environment)
     problem = make_problem(
         environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior
