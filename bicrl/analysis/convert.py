@@ -49,6 +49,7 @@ import numpy as np
 import xarray as xr
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, DEMONSTRATOR_DIM, RATIONALITY_SITE
+from bicrl.model.features import FEATURE_DIM
 
 CONDITIONAL_FIELD = "conditional_probability"
 # Per-draw acceptance rates of each move type (GibbsSweep's), kept in sample_stats under these names.
@@ -151,6 +152,7 @@ def samples_to_datatree(
     attrs: dict | None = None,
     state_coords: dict | None = None,
     demonstrator_names=None,
+    feature_names=None,
 ) -> xr.DataTree:
     """Build the DataTree from arrays with leading ``(chain, draw)`` dims.
 
@@ -172,14 +174,29 @@ def samples_to_datatree(
     demonstrator_names : sequence of str, optional
         The coordinate of the ``demonstrator`` dim of a ``beta`` of shape (chain, draw, D)
         (one rationality per demonstrator); by default ``0 .. D-1``.
+    feature_names : sequence of K str, optional
+        Feature constraints: ``constraints`` (chain, draw, K) gets dims (chain, draw,
+        feature) with these names as the ``feature`` coordinate (``grid_shape`` and
+        ``state_coords`` then do not apply to it).
 
     Raises
     ------
     ValueError
-        If a ``state_coords`` entry does not have one value per state, or its name is a
+        If ``feature_names`` does not name each of ``constraints``' K bits; if a ``state_coords`` entry does not have one value per state, or its name is a
         dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``.
     """
-    dims, coords = constraint_dims(grid_shape)
+    if feature_names is not None:
+        names = np.asarray(list(feature_names))
+        n_features = np.shape(samples[CONSTRAINTS_SITE])[-1]
+        if names.shape != (n_features,):
+            raise ValueError(
+                f"feature_names must name each of the {n_features} feature bits, got {names.tolist()!r:.80}"
+            )
+        # The bits are features, not states: no grid and no per-state coordinates.
+        grid_shape, state_coords = None, None
+        dims, coords = [FEATURE_DIM], {FEATURE_DIM: names}
+    else:
+        dims, coords = constraint_dims(grid_shape)
     stat_dims = {CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims, "swap_rate": [SWAP_DIM]}
     beta = samples.get(RATIONALITY_SITE)
     if beta is not None and np.ndim(beta) == 3:
@@ -233,6 +250,7 @@ def mcmc_to_datatree(
     demonstrations=None,
     prior_seed: int = 0,
     demonstrator_names=None,
+    feature_names=None,
 ) -> xr.DataTree:
     """Convert a finished :class:`numpyro.infer.MCMC` run of a BICRL kernel.
 
@@ -250,7 +268,11 @@ def mcmc_to_datatree(
     ``warmup_restarts`` and ``warmup_log_mass_bound``, one entry per chain. With one ``beta``
     per demonstrator, ``beta`` has dims (chain, draw, demonstrator), its coordinate
     ``demonstrator_names`` (by default the names in ``demonstrations``, else ``0 .. D-1``).
+    With feature constraints, ``feature_names`` (the problem's) gives ``constraints`` dims
+    (chain, draw, feature); the model's groups are then not implemented (refused).
     """
+    if feature_names is not None and environment is not None:
+        raise ValueError("mcmc_to_datatree: the model's groups with feature constraints are not implemented")
     if demonstrator_names is None and demonstrations is not None:
         demonstrator_names = getattr(demonstrations, "demonstrator_names", None)
     samples = {name: np.asarray(value) for name, value in mcmc.get_samples(group_by_chain=True).items()}
@@ -298,7 +320,14 @@ def mcmc_to_datatree(
             MASS_BOUND_ATTRIBUTE: np.asarray(last_state.log_mass_bound).reshape(n_chains).astype(float).tolist(),
         }
     tree = samples_to_datatree(
-        samples, sample_stats, map_estimate, grid_shape, attrs, state_coords, demonstrator_names=demonstrator_names
+        samples,
+        sample_stats,
+        map_estimate,
+        grid_shape,
+        attrs,
+        state_coords,
+        demonstrator_names=demonstrator_names,
+        feature_names=feature_names,
     )
     if (environment is None) != (demonstrations is None):
         raise ValueError("mcmc_to_datatree: the model's groups need both environment= and demonstrations=")

@@ -25,6 +25,7 @@ from jax.scipy.special import betaln, logsumexp
 
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
+from bicrl.model.features import state_constraints, validate_features
 from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_log_policy, pair_counts
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import (
@@ -141,6 +142,7 @@ def exact_posterior(
     beta_prior=None,
     beta_range=None,
     n_beta_panels: int = 16,
+    features=None,
 ) -> ExactPosterior:
     """Compute the BICRL posterior exactly (up to quadrature and solver tolerance).
 
@@ -166,6 +168,11 @@ def exact_posterior(
         1 - 1e-6 quantiles (within its support).
     n_beta_panels : int
         Panels of ``panel_order`` nodes on ``log(beta)``.
+    features : array, shape (S, K), 0/1, optional
+        Feature constraints (:func:`~bicrl.model.bicrl_model`): the ``2^K`` feature bit
+        vectors are enumerated (K at most :data:`MAX_EXACT_STATES`, any number of states),
+        and ``constraint_marginals`` and ``configurations`` are over features. Not with a
+        ``beta_prior``.
 
     Returns
     -------
@@ -188,6 +195,7 @@ def exact_posterior(
         beta_prior=beta_prior,
         beta_range=beta_range,
         n_beta_panels=n_beta_panels,
+        features=features,
     )
     return posterior
 
@@ -205,6 +213,7 @@ def exact_posteriors(
     beta_prior=None,
     beta_range=None,
     n_beta_panels: int = 16,
+    features=None,
 ) -> list[ExactPosterior]:
     """:func:`exact_posterior` under each of several constraint priors, sharing one likelihood table.
 
@@ -223,7 +232,15 @@ def exact_posteriors(
     list of ExactPosterior
         One per prior, in order.
     """
-    if mdp.n_states > MAX_EXACT_STATES:
+    if features is not None:
+        features = validate_features(features, mdp.n_states)
+        if features.shape[1] > MAX_EXACT_STATES:
+            raise ValueError(
+                f"features has {features.shape[1]} columns; exact enumeration allows at most {MAX_EXACT_STATES}"
+            )
+        if beta_prior is not None:
+            raise ValueError("features: exact enumeration with a beta_prior is not implemented")
+    elif mdp.n_states > MAX_EXACT_STATES:
         raise ValueError(f"mdp has {mdp.n_states} states; exact enumeration allows at most {MAX_EXACT_STATES}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
@@ -233,8 +250,9 @@ def exact_posteriors(
     low, high = _penalty_range(penalty_prior, penalty_range)
     grid, grid_weights = _quadrature(low, high, n_panels, panel_order)
 
-    n_states = mdp.n_states
-    configurations = (np.arange(2**n_states)[:, None] >> np.arange(n_states)[None, :]) & 1
+    # One bit per state, or one per feature.
+    n_bits = mdp.n_states if features is None else features.shape[1]
+    configurations = (np.arange(2**n_bits)[:, None] >> np.arange(n_bits)[None, :]) & 1
     dtype = mdp.rewards.dtype
     log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
 
@@ -254,6 +272,8 @@ def exact_posteriors(
         )
 
     def log_likelihood(constraints, penalty):
+        if features is not None:
+            constraints = state_constraints(features, constraints)
         return constraint_log_likelihood(mdp, demonstrations, constraints, penalty, beta)[0]
 
     over_penalties = jax.vmap(log_likelihood, in_axes=(None, 0))

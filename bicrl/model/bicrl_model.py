@@ -4,7 +4,9 @@ Latent sites
 ------------
 ``constraints`` : int32, shape (S,), one Bernoulli per state inside ``plate("state")``
     (a plate rather than ``.to_event``, so that NumPyro's DiscreteHMCGibbs and MixedHMC
-    accept the site).
+    accept the site). With ``features`` (S, K) it is one bit per feature instead, shape
+    (K,) inside ``plate("feature")``, and a state is constrained when any of its
+    constrained features is present (:func:`~bicrl.model.features.state_constraints`).
 ``penalty`` : float, shape ()
     The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
 ``constraint_probability`` : float, shape ()
@@ -26,6 +28,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from bicrl.model.demonstrations import Demonstrations
+from bicrl.model.features import FEATURE_DIM, state_constraints
 from bicrl.model.implicit_planning import value_iteration_implicit
 from bicrl.model.likelihood import boltzmann_log_likelihood, n_demonstrators_of
 from bicrl.model.mdp import TabularMDP
@@ -106,6 +109,7 @@ def bicrl_model(
     tolerance: float | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     beta_prior: dist.Distribution | None = None,
+    features=None,
 ):
     """BICRL: a posterior over constraint states and penalty given demonstrations.
 
@@ -140,15 +144,22 @@ def bicrl_model(
         :class:`~bicrl.model.likelihood.PairCounts` of shape (D, S, A)) ``beta`` has shape
         (D,), one independent draw of this prior per demonstrator. Default None: ``beta``
         is fixed, and the model is exactly the one without this argument.
+    features : Array, shape (S, K), 0/1, optional
+        A state-feature matrix: ``constraints`` is then one bit per feature (shape (K,),
+        plate ``feature``) and a state is constrained when any of its constrained features
+        is present. A Bernoulli ``constraint_prior`` then has p scalar or of shape (K,).
+        Default None: one bit per state, exactly the model without this argument.
 
     Raises
     ------
     ValueError
         If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
     """
-    constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+    constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
     if beta_prior is not None:
         beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations))
+    if features is not None:
+        constraints = state_constraints(features, constraints)
     log_likelihood, solution = constraint_log_likelihood(
         mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
     )
@@ -164,6 +175,7 @@ def bicrl_prior(
     penalty_prior: dist.Distribution | None = None,
     constraint_prior: dist.Distribution | None = None,
     beta_prior: dist.Distribution | None = None,
+    features=None,
     **solver_options,
 ):
     """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
@@ -172,7 +184,7 @@ def bicrl_prior(
     so that ``Predictive(bicrl_prior, num_samples=n)(key, *model_args, **model_kwargs)``
     draws from the prior of a run without solving an MDP per draw.
     """
-    _latent_sites(mdp.n_states, penalty_prior, constraint_prior)
+    _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
     if beta_prior is not None:
         _rationality_site(beta_prior, None if demonstrations is None else n_demonstrators_of(demonstrations))
 
@@ -189,8 +201,11 @@ def _rationality_site(beta_prior, n_demonstrators=None):
         return numpyro.sample(RATIONALITY_SITE, prior)
 
 
-def _latent_sites(n_states: int, penalty_prior, constraint_prior):
-    """Sample ``constraint_probability`` (Beta prior only), ``constraints`` and ``penalty``; return the last two."""
+def _latent_sites(n_states: int, penalty_prior, constraint_prior, features=None):
+    """Sample ``constraint_probability`` (Beta prior only), ``constraints`` and ``penalty``; return the last two.
+
+    ``constraints`` has one bit per state, or one per feature (plate ``feature``) with ``features``.
+    """
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
     constraint_prior = validate_constraint_prior(
         default_constraint_prior() if constraint_prior is None else constraint_prior
@@ -199,7 +214,8 @@ def _latent_sites(n_states: int, penalty_prior, constraint_prior):
         probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, constraint_prior)
     else:
         probability = constraint_prior.probs
-    with numpyro.plate("state", n_states):
+    plate_name, n_bits = ("state", n_states) if features is None else (FEATURE_DIM, features.shape[-1])
+    with numpyro.plate(plate_name, n_bits):
         constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
     penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
     return constraints, penalty

@@ -20,9 +20,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
+import numpy as np
 import numpyro.distributions as dist
 
 from bicrl.model.demonstrations import Demonstrations, validate_demonstrations
+from bicrl.model.features import validate_feature_names, validate_features
 from bicrl.model.likelihood import PairCounts, pair_counts, validate_beta
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior, validate_rationality_prior
@@ -51,6 +54,12 @@ class Problem(NamedTuple):
     beta_prior : numpyro Distribution or None
         Prior of a latent rationality (positive support); None (the default) for the
         fixed ``beta``.
+    features : ndarray, shape (S, K), int32, or None
+        A state-feature matrix (0/1): ``constraints`` is then one bit per feature
+        (:func:`~bicrl.model.bicrl_model`); None (the default) for one bit per state.
+    feature_names : tuple of K str, or None
+        The features' names (the coordinate of ``constraints``' ``feature`` dim); with
+        ``features`` only, by default ``"0" .. "K-1"``.
     """
 
     mdp: TabularMDP
@@ -59,6 +68,8 @@ class Problem(NamedTuple):
     penalty_prior: dist.Distribution | None
     constraint_prior: dist.Distribution | None
     beta_prior: dist.Distribution | None = None
+    features: np.ndarray | None = None
+    feature_names: tuple | None = None
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -66,7 +77,11 @@ class Problem(NamedTuple):
         A prior left ``None`` is left out, so that the model's own default applies (it is
         stated once, in :func:`~bicrl.model.bicrl_model`).
         """
-        return _model_kwargs(self.beta, self.penalty_prior, self.constraint_prior, self.beta_prior)
+        model_kwargs = _model_kwargs(self.beta, self.penalty_prior, self.constraint_prior, self.beta_prior)
+        if self.features is not None:
+            # int32: the model counts the constrained features present, exact in integers.
+            model_kwargs["features"] = jnp.asarray(self.features, jnp.int32)
+        return model_kwargs
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:
         """Positional arguments of :func:`~bicrl.model.bicrl_model`: the MDP and the pair counts.
@@ -100,6 +115,8 @@ def make_problem(
     penalty_prior: dist.Distribution | None = None,
     constraint_prior: dist.Distribution | None = None,
     beta_prior: dist.Distribution | None = None,
+    features=None,
+    feature_names=None,
 ) -> Problem:
     """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
 
@@ -119,6 +136,12 @@ def make_problem(
         becomes the latent site ``beta`` and ``beta`` is ignored. Default None (fixed ``beta``).
         With demonstrations that have a demonstrator column, one ``beta`` per demonstrator
         (shape (D,), independent draws of this prior); with a fixed ``beta`` they all share it.
+    features : array, shape (S, K), 0/1, optional
+        A state-feature matrix (rows in state order): ``constraints`` becomes one bit per
+        feature, a state constrained when any of its constrained features is present.
+        Default None (one bit per state, the problem exactly as without it).
+    feature_names : sequence of K unique str, optional
+        With ``features`` only; default ``"0" .. "K-1"``.
 
     Returns
     -------
@@ -137,7 +160,23 @@ def make_problem(
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
-    return Problem(mdp, demonstrations, *_validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior))
+    arguments = _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior)
+    if features is None:
+        if feature_names is not None:
+            raise ValueError("feature_names given without features")
+        return Problem(mdp, demonstrations, *arguments)
+    features = validate_features(features, mdp.n_states)
+    n_features = features.shape[1]
+    if feature_names is None:
+        feature_names = tuple(str(k) for k in range(n_features))
+    feature_names = validate_feature_names(feature_names, n_features)
+    prior = arguments[2]
+    if isinstance(prior, dist.BernoulliProbs) and np.shape(prior.probs) not in ((), (n_features,)):
+        raise ValueError(
+            f"constraint_prior: with features, a Bernoulli probability must be scalar or one per feature "
+            f"({n_features},), got shape {np.shape(prior.probs)}"
+        )
+    return Problem(mdp, demonstrations, *arguments, features=features, feature_names=feature_names)
 
 
 def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None, beta_prior=None) -> dict:

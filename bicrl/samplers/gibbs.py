@@ -276,7 +276,9 @@ class GibbsSweep(ChainBatchedKernel):
     def _init_chains(self, keys, init_params, model_args, model_kwargs):
         z, key_state = self._starting_points(keys, init_params, model_args, model_kwargs)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
-        n_chains, n_states = z[CONSTRAINTS_SITE].shape
+        # With feature constraints the bits (K) and the value function's states (S) differ.
+        n_chains, n_bits = z[CONSTRAINTS_SITE].shape
+        n_states = mdp.n_states
         dtype = mdp.rewards.dtype
         cold_start = jnp.zeros((n_chains, n_states), dtype)
         parts = self._evaluate_one_per_chain(z, cold_start, model_args, model_kwargs)
@@ -292,7 +294,7 @@ class GibbsSweep(ChainBatchedKernel):
             log_likelihood=log_likelihood,
             value_function=values,
             grid_values=jnp.broadcast_to(values[:, None], (n_chains, n_grid, n_states)),
-            conditional_probability=jnp.zeros((n_chains, n_states), dtype),
+            conditional_probability=jnp.zeros((n_chains, n_bits), dtype),
             accept_prob=zero,
             mean_accept_prob=zero,
             flip_rate=zero,
@@ -603,6 +605,11 @@ class GibbsSweep(ChainBatchedKernel):
         as a jitted argument) gives every state every other state as partner instead, which
         is valid but proposes mostly pairs the data do not couple.
         """
+        if model_kwargs.get("features") is not None:
+            # Feature bits: every other feature is a partner (n_states is then K). Siblings are
+            # states; which features the data couple depends on the layout, and with the few
+            # features a layout has, every pair is few enough to propose uniformly.
+            return None, jnp.full(n_states, n_states - 1, jnp.int32)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
         if isinstance(mdp.next_state, jax.core.Tracer) or isinstance(mdp.prob, jax.core.Tracer):
             return None, jnp.full(n_states, n_states - 1, jnp.int32)
