@@ -58,7 +58,7 @@ def test_the_model_reads_feature_bits_as_the_states_they_mark(float64):
     expected = constraint_log_likelihood(
         environment.mdp, demonstrations, state_constraints(features, bits), jnp.asarray(-5.0), 1.0
     )[0]
-    assert float(trace["log_likelihood"]["value"]) == pytest.approx(float(expected), rel=1e-12)
+    assert float(trace["log_likelihood"]["fn"].log_factor) == pytest.approx(float(expected), rel=1e-12)
 
 
 def test_enumeration_over_features_equals_enumeration_over_the_states_they_mark(float64):
