@@ -17,6 +17,7 @@ import numpy as np
 
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import load_npy, read_utf8_text
+from bicrl.io.environment_features import FEATURE_KEYS, FeatureSpec, spec_features
 from bicrl.io.gymnasium_environments import GYMNASIUM_KEYS, build_gymnasium
 from bicrl.io.values import (
     SpecError,
@@ -83,10 +84,28 @@ def _build_gridworld(spec: dict, source: str, folder: Path) -> Environment:
     for key in ("living_reward", "goal_reward"):
         if key in spec:
             arguments[key] = spec_number(spec, key)
-    if "true_constraints" in spec:
+    feature_spec = spec_features(spec, rows * cols)
+    if "true_constraints" in spec and not feature_spec.true_features_named:
         arguments["true_constraints"] = spec_cells(spec, "true_constraints", rows, cols, non_empty=False)
     arguments["true_penalty"] = spec_true_penalty(spec)
-    return gridworld(rows, cols, **arguments)
+    return _with_features(gridworld(rows, cols, **arguments), feature_spec)
+
+
+def _with_features(environment: Environment, feature_spec: FeatureSpec) -> Environment:
+    """``environment`` with the feature keys' fields (unchanged without ``features``)."""
+    if feature_spec.features is None:
+        return environment
+    true_constraints = environment.true_constraints
+    if feature_spec.true_features is not None:
+        # A state is truly constrained when any of its truly constrained features is present.
+        true_constraints = np.any(feature_spec.features[:, feature_spec.true_features] == 1, axis=1)
+    return environment._replace(
+        true_constraints=true_constraints,
+        features=feature_spec.features,
+        feature_names=feature_spec.feature_names,
+        constraint_on=feature_spec.constraint_on,
+        true_features=feature_spec.true_features,
+    )
 
 
 def _transitions_path(value: str, folder: Path) -> Path:
@@ -150,18 +169,20 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
         raise SpecError(
             "transitions", f"row (state {state}, action {action}) sums to {row_sums[state, action]:.6g}, not 1"
         )
+    feature_spec = spec_features(spec, n_states)
     true_constraints = None
-    if "true_constraints" in spec:
+    if "true_constraints" in spec and not feature_spec.true_features_named:
         true_constraints = np.zeros(n_states, dtype=bool)
         true_constraints[spec_state_ids(spec, "true_constraints", n_states, non_empty=False)] = True
     mdp = mdp_from_dense(transitions, np.asarray(rewards, dtype=np.float64), terminal_mask, gamma)
-    return Environment(
+    environment = Environment(
         mdp=mdp,
         start_states=start,
         grid_shape=None,
         true_constraints=true_constraints,
         true_penalty=spec_true_penalty(spec),
     )
+    return _with_features(environment, feature_spec)
 
 
 # The JSON keys of a point mass are pointmass()'s parameters, so the two cannot drift apart.
@@ -201,12 +222,12 @@ def _build_pointmass(spec: dict, source: str, folder: Path) -> Environment:
 ENVIRONMENT_FORMATS: dict[str, EnvironmentFormat] = {
     "gridworld": EnvironmentFormat(
         required=("rows", "cols", "goal", "start"),
-        optional=("slip", "gamma", "living_reward", "goal_reward", "true_constraints", "true_penalty"),
+        optional=("slip", "gamma", "living_reward", "goal_reward", "true_constraints", "true_penalty", *FEATURE_KEYS),
         build=_build_gridworld,
     ),
     "tabular": EnvironmentFormat(
         required=("transitions", "rewards", "terminal", "start", "gamma"),
-        optional=("true_constraints", "true_penalty"),
+        optional=("true_constraints", "true_penalty", *FEATURE_KEYS),
         build=_build_tabular,
     ),
     "pointmass": EnvironmentFormat(required=(), optional=_POINTMASS_KEYS, build=_build_pointmass),

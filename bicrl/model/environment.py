@@ -25,6 +25,15 @@ class Environment(NamedTuple):
         The true constraint states, where known.
     true_penalty : float or None
         The true penalty, where known.
+    features : ndarray, shape (S, K), int32, or None
+        A state-feature matrix (0/1), where the layout has one.
+    feature_names : tuple of K str, or None
+        The features' names (with ``features``).
+    constraint_on : {"state", "feature"}
+        What a constraint bit is about: a state (the default) or a feature of ``features``
+        (then ``true_constraints`` is the states that have a feature of ``true_features``).
+    true_features : ndarray, shape (K,), bool, or None
+        The truly constrained features, where known (``constraint_on == "feature"``).
     """
 
     mdp: TabularMDP
@@ -32,6 +41,15 @@ class Environment(NamedTuple):
     grid_shape: tuple[int, int] | None = None
     true_constraints: np.ndarray | None = None
     true_penalty: float | None = None
+    features: np.ndarray | None = None
+    feature_names: tuple | None = None
+    constraint_on: str = "state"
+    true_features: np.ndarray | None = None
+
+    @property
+    def constrains_features(self) -> bool:
+        """Whether the constraint bits are features (``constraint_on == "feature"``)."""
+        return self.constraint_on == "feature"
 
 
 def cells_to_states(cells, rows: int, cols: int, name: str) -> np.ndarray:

@@ -56,13 +56,13 @@ def validate_features(features, n_states: int, name: str = "features") -> np.nda
     """
     try:
         array = np.asarray(features, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # ragged lists, strings, integers beyond float64
         raise ValueError(f"{name} must be a numeric {n_states} x K matrix of 0/1, got {features!r:.80}") from None
     if array.ndim != 2 or array.shape[0] != n_states or array.shape[1] < 1:
         raise ValueError(f"{name} must have shape ({n_states}, K) with K >= 1 (one row per state), got {array.shape}")
     if not np.all((array == 0) | (array == 1)):
         bad = array[~((array == 0) | (array == 1))][0]
-        raise ValueError(f"{name} entries must be 0 or 1, got {bad!r}")
+        raise ValueError(f"{name} entries must be 0 or 1, got {bad:g}")
     return array.astype(np.int32)
 
 
