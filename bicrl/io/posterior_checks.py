@@ -13,7 +13,8 @@ import numpy as np
 __all__ = ["validate_posterior_tree"]
 
 _SAMPLE_DIMS = ("chain", "draw")
-_STATE_DIMS = (("state",), ("row", "col"))
+# One bit per state (flat or on a grid), or one per feature (feature constraints).
+_STATE_DIMS = (("state",), ("row", "col"), ("feature",))
 
 
 def _fail(source, where: str, detail: str):
@@ -54,7 +55,7 @@ def _state_dims(source, posterior) -> tuple[str, ...]:
     for state_dims in _STATE_DIMS:
         if dims == _SAMPLE_DIMS + state_dims:
             return state_dims
-    _fail(source, "posterior/constraints", f"dims {dims}, expected (chain, draw, state) or (chain, draw, row, col)")
+    _fail(source, "posterior/constraints", f"dims {dims}, expected (chain, draw, state), (chain, draw, row, col) or (chain, draw, feature)")
 
 
 def _check_attributes(source, attrs, sizes: dict) -> None:
@@ -65,7 +66,10 @@ def _check_attributes(source, attrs, sizes: dict) -> None:
             isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 1
         ):
             _fail(source, f"attribute {key}", f"must be an integer >= 1, got {value!r:.40}")
-    if "row" in sizes:
+    if "feature" in sizes:
+        # The bits are features: n_states and the grid describe the layout, not the bits.
+        expected = {}
+    elif "row" in sizes:
         expected = {"grid_rows": sizes["row"], "grid_cols": sizes["col"], "n_states": sizes["row"] * sizes["col"]}
     else:
         expected = {"n_states": sizes["state"]}
@@ -82,8 +86,8 @@ def _check_attributes(source, attrs, sizes: dict) -> None:
 def validate_posterior_tree(tree, source) -> None:
     """Refuse a posterior DataTree whose layout or values are not those bicrl writes.
 
-    Checked: a ``posterior`` group with ``constraints`` of dims ``(chain, draw, state)``
-    or ``(chain, draw, row, col)``, integer bits all 0 or 1, and ``penalty`` of dims
+    Checked: a ``posterior`` group with ``constraints`` of dims ``(chain, draw, state)``,
+    ``(chain, draw, row, col)`` or ``(chain, draw, feature)`` (feature constraints), integer bits all 0 or 1, and ``penalty`` of dims
     ``(chain, draw)``, finite and <= 0 (the penalty prior's support); at least one chain
     and one draw; ``constraint_probability`` in [0, 1] where present; ``sample_stats``
     variables with the posterior's chain and draw sizes and ``lp`` finite; a

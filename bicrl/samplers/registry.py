@@ -54,6 +54,7 @@ __all__ = [
     "KERNEL_NAMES",
     "KernelSpec",
     "build_kernel",
+    "check_feature_constraints",
     "chain_method",
     "extra_fields",
     "kernel_run_settings",
@@ -109,6 +110,9 @@ class KernelSpec(NamedTuple):
     per_demonstrator_rationality : bool
         Whether it moves one latent ``beta`` per demonstrator (a ``beta_prior`` with
         per-demonstrator data; tested against enumeration): ``bicrl infer`` refuses the others then.
+    feature_constraints : bool
+        Whether it samples feature constraints (a problem with ``features``: one bit per
+        feature; tested against enumeration). :func:`run_sampler` refuses the others.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -126,6 +130,7 @@ class KernelSpec(NamedTuple):
     diagnostic_fields: tuple = ()
     latent_rationality: bool = False
     per_demonstrator_rationality: bool = False
+    feature_constraints: bool = False
 
     @property
     def build(self):
@@ -192,6 +197,7 @@ KERNELS: dict[str, KernelSpec] = {
         solves=_gibbs_solves,
         latent_rationality=True,
         per_demonstrator_rationality=True,
+        feature_constraints=True,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -203,6 +209,7 @@ KERNELS: dict[str, KernelSpec] = {
         diagnostic_fields=MOVE_COUNTER_FIELDS,
         latent_rationality=True,
         per_demonstrator_rationality=True,
+        feature_constraints=True,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
@@ -389,6 +396,22 @@ def kernel_run_settings(name: str, run_settings: RunSettings) -> RunSettings:
     return run_settings.with_defaults(num_samples=spec.default_samples, num_warmup=spec.default_warmup)
 
 
+def check_feature_constraints(name: str, problem: Problem) -> None:
+    """Refuse feature constraints (a problem with ``features``) for a kernel not tested on them.
+
+    Raises
+    ------
+    ValueError
+        ``"sampler <name>: ..."``, naming the kernels that take them.
+    """
+    spec = KERNELS.get(name)
+    # An unknown name is build_kernel's to refuse.
+    if getattr(problem, "features", None) is None or spec is None or spec.feature_constraints:
+        return
+    supported = " or ".join(kernel for kernel, spec in KERNELS.items() if spec.feature_constraints)
+    raise ValueError(f"sampler {name}: feature constraints (features) need sampler {supported}, not {name}")
+
+
 def run_sampler(
     name: str,
     problem: Problem,
@@ -443,6 +466,7 @@ def run_sampler(
     """
     from bicrl.samplers.run import run_kernel
 
+    check_feature_constraints(name, problem)
     kernel = build_kernel(name, model, **settings)
     return run_kernel(
         kernel,
