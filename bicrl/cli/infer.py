@@ -432,6 +432,30 @@ def _check_demonstrators(args, demonstrations, beta_prior) -> None:
         )
 
 
+def _check_feature_constraints(args, environment) -> None:
+    """Refuse, before compilation, feature constraints with a sampler that does not sample them.
+
+    Raises
+    ------
+    UsageError
+        ``"--sampler: ..."``, naming the sampler and the ENV.json field.
+    """
+    if not environment.constrains_features or KERNELS[args.sampler].feature_constraints:
+        return
+    supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
+    raise UsageError(
+        f"--sampler: {args.sampler} does not sample feature constraints ({args.env}: constraint_on is "
+        f'"feature"); use --sampler {supported}'
+    )
+
+
+def _feature_arguments(environment) -> dict:
+    """``make_problem``'s ``features`` and ``feature_names`` for ``constraint_on: "feature"``, else none."""
+    if not environment.constrains_features:
+        return {}
+    return {"features": environment.features, "feature_names": environment.feature_names}
+
+
 def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, beta_prior) -> int:
     from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
 
@@ -449,12 +473,15 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
     else:
         demonstrations = read_demonstrations(args.demos, environment)
         _check_demonstrators(args, demonstrations, beta_prior)
-    # Every kept draw holds S constraint bits and a few float32 scalars; the posterior file is built from copies.
+    _check_feature_constraints(args, environment)
+    # Every kept draw holds S constraint bits (K with feature constraints) and a few float32 scalars;
+    # the posterior file is built from copies.
     n_states = environment.mdp.n_states
+    n_bits = environment.features.shape[1] if environment.constrains_features else n_states
     check_memory(
         "--steps",
-        f"{args.steps} draws x {args.chains} chain(s) x {n_states} states",
-        3 * 4 * args.steps * args.chains * (n_states + 4),
+        f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
+        3 * 4 * args.steps * args.chains * (n_bits + 4),
     )
 
     identity = run_identity(args)
@@ -473,6 +500,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
         beta_prior=beta_prior,
+        **_feature_arguments(environment),
     )
     run_settings = _run_settings(args)
 
@@ -486,7 +514,7 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
             resume=args.resume,
             progress_bar=sys.stderr.isatty(),
             expected=_expected_run(
-                args, n_states, penalty_prior, constraint_prior, beta_prior, n_demonstrators_of(problem.model_args()[1])
+                args, n_bits, penalty_prior, constraint_prior, beta_prior, n_demonstrators_of(problem.model_args()[1])
             ),
         )
     mcmc = outcome.mcmc
@@ -506,7 +534,9 @@ def _infer_holding_the_lock(args, out: Path, penalty_prior, constraint_prior, be
         extra["prior_note"] = prior_note
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
-    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations)
+    tree = posterior_tree(
+        mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations, problem.feature_names
+    )
     verdict_text = judge_convergence(tree, str(out))
     write_posterior(out, tree)
     if outcome.interrupted:

@@ -126,8 +126,18 @@ def check_environment_matches(environment, tree, env_label, posterior_label) -> 
     from bicrl.cli.options import UsageError
     from bicrl.io import grid_shape_of_posterior
 
+    constraints = tree["posterior"]["constraints"]
+    if "feature" in constraints.dims:
+        # Feature constraints: the environment must have the posterior's features, by name.
+        names = [str(name) for name in constraints.coords["feature"].values]
+        if environment.feature_names is None or list(environment.feature_names) != names:
+            raise UsageError(
+                f"{env_label}: feature_names: {list(environment.feature_names or [])} are not the features of "
+                f"{posterior_label} ({names})"
+            )
+        return
     grid_shape = grid_shape_of_posterior(tree)
-    n_states = int(np.prod(tree["posterior"]["constraints"].shape[2:]))
+    n_states = int(np.prod(constraints.shape[2:]))
     if environment.mdp.n_states != n_states or (
         environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
     ):
@@ -170,7 +180,10 @@ def report(tree, grid_shape, truth) -> str:
     """
     from bicrl.analysis.summary import posterior_mean_constraints, state_vector, summary_table
 
-    mean = state_vector(posterior_mean_constraints(tree))
+    mean_constraints = posterior_mean_constraints(tree)
+    if "feature" in mean_constraints.dims:
+        return _feature_report(tree, mean_constraints, truth)
+    mean = state_vector(mean_constraints)
     heading = "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]})" if grid_shape else "")
     if is_large(grid_shape, mean.size):
         positions = _positions(tree)
@@ -182,6 +195,24 @@ def report(tree, grid_shape, truth) -> str:
         heading += ":"
         the_map = format_grid(mean, grid_shape)
     parts = ["ArviZ summary:", summary_table(tree).to_string(), "", heading, the_map]
+    if truth is not None:
+        parts += ["", format_metrics(tree, truth)]
+    return "\n".join(parts)
+
+
+def format_features(mean) -> str:
+    """One line per feature: its name and its posterior probability of being a constraint."""
+    names = [str(name) for name in mean.coords["feature"].values]
+    width = max(len(name) for name in names)
+    return "\n".join(f"{name:<{width}}  {float(value):.2f}" for name, value in zip(names, mean.values, strict=True))
+
+
+def _feature_report(tree, mean, truth) -> str:
+    """:func:`report` of feature constraints: the summary, each feature's posterior mean, the metrics."""
+    from bicrl.analysis.summary import summary_table
+
+    parts = ["ArviZ summary:", summary_table(tree).to_string(), "", "Posterior mean P(constraint | D) per feature:"]
+    parts.append(format_features(mean))
     if truth is not None:
         parts += ["", format_metrics(tree, truth)]
     return "\n".join(parts)
@@ -219,11 +250,15 @@ def run_record(
     }
 
 
-def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict, demonstrations=None):
+def posterior_tree(
+    mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict, demonstrations=None, feature_names=None
+):
     """The DataTree of a run, its attributes saying how it was made (:func:`bicrl.io.posterior_attributes`).
 
     With ``demonstrations``, also the groups of :func:`bicrl.analysis.model_groups.add_model_groups`
     (prior, observed data, pointwise log-likelihood, the environment), the prior drawn with ``seed``.
+    With ``feature_names`` (feature constraints), ``constraints`` has dims (chain, draw, feature)
+    and the model's groups are left out (not implemented for feature bits).
     """
     from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
     from bicrl.io import posterior_attributes
@@ -236,6 +271,8 @@ def posterior_tree(mcmc, environment, sampler: str, settings: dict, seed: int, e
         n_states=environment.mdp.n_states,
         extra=extra,
     )
+    if feature_names is not None:
+        return mcmc_to_datatree(mcmc, attrs={**attrs, "constraint_on": "feature"}, feature_names=feature_names)
     # A point mass's posterior carries each state's (x, y) as coordinates x and y.
     return mcmc_to_datatree(
         mcmc,

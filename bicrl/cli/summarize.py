@@ -39,7 +39,9 @@ def run(args) -> int:
     truth = None
     if environment is not None:
         check_environment_matches(environment, tree, args.env, args.posterior)
-        truth = environment.true_constraints
+        # Feature constraints are judged by feature (the ENV.json's true_constraints named them).
+        feature_bits = "feature" in tree["posterior"]["constraints"].dims
+        truth = environment.true_features if feature_bits else environment.true_constraints
     elif "constant_data" in tree.children and "true_constraints" in tree["constant_data"].data_vars:
         # The environment stored with the posterior (checked on reading: 0/1 of the constraints' shape).
         truth = np.asarray(tree["constant_data"]["true_constraints"].values).reshape(-1).astype(bool)

@@ -133,8 +133,14 @@ def read_posterior(path):
 
 
 def grid_shape_of_posterior(tree) -> tuple[int, int] | None:
-    """The ``(rows, cols)`` recorded in a posterior's attributes (or its dims), None for tabular."""
+    """The ``(rows, cols)`` recorded in a posterior's attributes (or its dims), None for tabular.
+
+    None too for feature constraints (``constraints`` over a ``feature`` dim): the bits are
+    not laid out on the grid.
+    """
     attrs = tree.attrs
+    if "feature" in tree["posterior"]["constraints"].dims:
+        return None
     if "grid_rows" in attrs and "grid_cols" in attrs:
         return int(attrs["grid_rows"]), int(attrs["grid_cols"])
     dims = tree["posterior"]["constraints"].dims
