@@ -1,4 +1,4 @@
-"""The ``bicrl`` command line: demo, simulate, infer, summarize, plot, plan, active and compare.
+"""The ``bicrl`` command line: demo, simulate, infer, summarize, predict, plot, plan, active and compare.
 
 One module per command (:data:`COMMANDS`), each with ``add_parser(commands)``,
 ``files(args)`` (what it reads and writes) and ``run(args)``; :mod:`~bicrl.cli.options`
@@ -23,7 +23,7 @@ import os
 import sys
 
 from bicrl import __version__
-from bicrl.cli import active, compare, demo, infer, plan, plot, simulate, summarize
+from bicrl.cli import active, compare, demo, infer, plan, plot, predict, simulate, summarize
 from bicrl.cli.options import DEFAULT_CHAINS, Parser, UsageError
 from bicrl.cli.termination import EXIT_INTERRUPTED, exit_status_of, sigterm_as_interrupt
 from bicrl.compilation_cache import enable_compilation_cache
@@ -40,6 +40,7 @@ COMMANDS = {
     "infer": infer,
     "compare": compare,
     "summarize": summarize,
+    "predict": predict,
     "plot": plot,
     "plan": plan,
     "active": active,
