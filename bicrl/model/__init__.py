@@ -19,6 +19,7 @@ from bicrl.model.demonstrations import (
     validate_demonstrator_names,
 )
 from bicrl.model.environment import Environment
+from bicrl.model.features import FEATURE_DIM, posterior_predictive_constraints, state_constraints
 from bicrl.model.gridworld import ACTION_NAMES, PAPER_CONSTRAINT_CELLS, gridworld, paper_gridworld
 from bicrl.model.implicit_planning import value_iteration_fixed_sweeps, value_iteration_implicit
 from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_policy
@@ -56,6 +57,7 @@ __all__ = [
     "PENALTY_SITE",
     "RATIONALITY_SITE",
     "DEMONSTRATOR_DIM",
+    "FEATURE_DIM",
     "DemonstratorNames",
     "Demonstrations",
     "Environment",
@@ -78,6 +80,8 @@ __all__ = [
     "mdp_from_dense",
     "mdp_from_successors",
     "model_keyword_arguments",
+    "posterior_predictive_constraints",
+    "state_constraints",
     "paper_constraint_prior",
     "paper_gridworld",
     "pointmass",
