@@ -182,7 +182,8 @@ def samples_to_datatree(
     Raises
     ------
     ValueError
-        If ``feature_names`` does not name each of ``constraints``' K bits; if a ``state_coords`` entry does not have one value per state, or its name is a
+        If ``feature_names`` does not name each of ``constraints``' K bits; if a
+        ``state_coords`` entry does not have one value per state, or its name is a
         dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``.
     """
     if feature_names is not None:

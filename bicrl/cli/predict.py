@@ -63,7 +63,7 @@ def run(args) -> int:
             f"{args.env}: feature_names: {list(environment.feature_names)} differ from {args.posterior}'s {names}"
         )
 
-    from bicrl.cli.report import format_grid, format_compact, is_large
+    from bicrl.cli.report import format_compact, format_grid, is_large
     from bicrl.model.features import posterior_predictive_constraints
 
     draws = constraints.transpose("chain", "draw", "feature").values.reshape(-1, len(names))

@@ -88,7 +88,9 @@ def spec_features(spec: dict, n_states: int) -> FeatureSpec:
     if constraint_on == "feature" and "true_constraints" in spec:
         listed = spec["true_constraints"]
         if not isinstance(listed, list) or not all(isinstance(name, str) for name in listed):
-            raise SpecError("true_constraints", f"with constraint_on feature, must list feature names, got {listed!r:.80}")
+            raise SpecError(
+                "true_constraints", f"with constraint_on feature, must list feature names, got {listed!r:.80}"
+            )
         unknown = [name for name in listed if name not in names]
         if unknown:
             raise SpecError("true_constraints", f"unknown feature {unknown[0]!r:.80} (features: {', '.join(names)})")

@@ -55,7 +55,11 @@ def _state_dims(source, posterior) -> tuple[str, ...]:
     for state_dims in _STATE_DIMS:
         if dims == _SAMPLE_DIMS + state_dims:
             return state_dims
-    _fail(source, "posterior/constraints", f"dims {dims}, expected (chain, draw, state), (chain, draw, row, col) or (chain, draw, feature)")
+    _fail(
+        source,
+        "posterior/constraints",
+        f"dims {dims}, expected (chain, draw, state), (chain, draw, row, col) or (chain, draw, feature)",
+    )
 
 
 def _check_attributes(source, attrs, sizes: dict) -> None:
@@ -87,7 +91,8 @@ def validate_posterior_tree(tree, source) -> None:
     """Refuse a posterior DataTree whose layout or values are not those bicrl writes.
 
     Checked: a ``posterior`` group with ``constraints`` of dims ``(chain, draw, state)``,
-    ``(chain, draw, row, col)`` or ``(chain, draw, feature)`` (feature constraints), integer bits all 0 or 1, and ``penalty`` of dims
+    ``(chain, draw, row, col)`` or ``(chain, draw, feature)`` (feature constraints), integer
+    bits all 0 or 1, and ``penalty`` of dims
     ``(chain, draw)``, finite and <= 0 (the penalty prior's support); at least one chain
     and one draw; ``constraint_probability`` in [0, 1] where present; ``sample_stats``
     variables with the posterior's chain and draw sizes and ``lp`` finite; a

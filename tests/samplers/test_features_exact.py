@@ -52,7 +52,10 @@ def test_the_model_reads_feature_bits_as_the_states_they_mark(float64):
     problem = make_problem(environment.mdp, demonstrations, features=features, feature_names=NAMES, **PRIORS)
     bits = jnp.array([0, 1, 0], jnp.int32)
     log_joint, trace = log_density(
-        bicrl_model, problem.model_args(), problem.model_kwargs(), {"constraints": bits, "penalty": -5.0, "constraint_probability": 0.2}
+        bicrl_model,
+        problem.model_args(),
+        problem.model_kwargs(),
+        {"constraints": bits, "penalty": -5.0, "constraint_probability": 0.2},
     )
     assert trace["constraints"]["value"].shape == (3,)
     expected = constraint_log_likelihood(
