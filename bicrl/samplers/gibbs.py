@@ -28,7 +28,11 @@ One step of :class:`GibbsSweep` is a sweep:
    "one on" does not, and single flips cannot cross between the two (measured: chains
    stuck for 800 sweeps in either). The proposal is symmetric (the visited bit's position
    in the scan does not depend on the state, and its partner is drawn from a fixed list),
-   so the plain Metropolis ratio applies.
+   so the plain Metropolis ratio applies. With feature constraints (a model with
+   ``features``: one bit per feature) a bit's partner is drawn uniformly from every other
+   feature instead: siblings are states, which features the data couple depends on the
+   layout, and with the few features a layout has (K - 1 partners) a uniform partner is cheap
+   to find; the proposal stays symmetric.
 4. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
    likelihood ``l_j`` is evaluated at the midpoints (in prior quantile) of ``K`` cells of
    equal prior mass, one solve each, warm-started from the previous sweep's grid.
@@ -66,7 +70,9 @@ One step of :class:`GibbsSweep` is a sweep:
    ``log_mass_bound`` keeps its smallest bound. The check looks across chains, so
    :class:`~bicrl.samplers.chunked.ChunkedMCMC` makes it between chunks
    (:meth:`GibbsSweep.chain_check_steps`, :meth:`GibbsSweep.check_chains`), whatever the
-   chain method; ``numpyro.infer.MCMC`` runs the kernel without restarts.
+   chain method; ``numpyro.infer.MCMC`` runs the kernel without restarts. The bound holds
+   for feature bits as it does for state bits (it uses only the bits' prior and the
+   likelihood), so restarts stay on with feature constraints.
 
 Penalty priors without ``cdf``/``icdf`` get Gaussian random-walk moves with prior jumps
 instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), no
