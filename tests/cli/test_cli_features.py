@@ -129,3 +129,11 @@ def test_predict_refuses_a_layout_without_features_and_a_posterior_over_states(c
     assert_one_line_error(status, err, f"{problem['env']}: features: missing")
     status, _, err = run(capsys, "predict", "--posterior", path, "--env", problem["other"], "--out", "map.txt")
     assert_one_line_error(status, err, "--out: must end in .csv or .json, got map.txt")
+
+
+def test_predict_refuses_to_overwrite_its_posterior(capsys, problem):
+    posterior = problem["folder"] / "posterior.nc"
+    posterior.write_text("x")
+    status, _, err = run(capsys, "predict", "--posterior", posterior, "--env", problem["other"], "--out", posterior)
+    assert_one_line_error(status, err, "is the same file as the input --posterior")
+    assert posterior.read_text() == "x"
