@@ -19,7 +19,7 @@ from bicrl.analysis.exact import exact_posterior
 from bicrl.model import bicrl_model, gridworld, make_problem, simulate_boltzmann_demonstrations
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.features import state_constraints
-from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.registry import KERNELS, run_sampler
 from bicrl.samplers.run_settings import make_run_settings
 from tests.samplers.test_kernels_exact import RANDOM_WALK, assert_close_to_exact
 
@@ -75,6 +75,14 @@ def test_enumeration_over_features_equals_enumeration_over_the_states_they_mark(
     np.testing.assert_allclose(
         exact.constraint_marginals, exact.configuration_probabilities @ exact.configurations, atol=1e-12
     )
+
+
+@pytest.mark.parametrize("name", [name for name, spec in KERNELS.items() if not spec.feature_constraints])
+def test_kernels_not_tested_with_features_are_refused_by_name(name):
+    environment, demonstrations, features = feature_problem()
+    problem = make_problem(environment.mdp, demonstrations, features=features, **PRIORS)
+    with pytest.raises(ValueError, match=f"^sampler {name}: feature constraints"):
+        run_sampler(name, problem, make_run_settings(num_samples=10, num_chains=1, seed=0))
 
 
 @pytest.mark.slow
