@@ -16,6 +16,7 @@ from bicrl.cli.options import (
     sampler_list,
     seed,
 )
+from bicrl.cli.report import refuse_feature_environment
 from bicrl.samplers.registry import KERNEL_NAMES
 
 __all__ = ["EXACT_MAX_STATES", "add_parser", "files", "run"]
@@ -73,6 +74,7 @@ def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prio
 
     with jax.enable_x64(True):
         environment = read_environment(env_path)
+        refuse_feature_environment(environment, env_path, "compare")
         demonstrations = read_demonstrations(demos_path, environment)
         return exact_posterior(
             environment.mdp,
@@ -98,6 +100,7 @@ def run(args) -> int:
     from bicrl.samplers.run_settings import make_run_settings
 
     environment = read_environment(args.env)
+    refuse_feature_environment(environment, args.env, "compare")
     demonstrations = read_demonstrations(args.demos, environment)
     problem = make_problem(
         environment.mdp, demonstrations, beta=args.beta, penalty_prior=penalty_prior, constraint_prior=constraint_prior

@@ -115,6 +115,40 @@ def _positions(tree):
     return None
 
 
+def refuse_feature_environment(environment, env_label, command: str) -> None:
+    """Refuse an ENV.json with ``constraint_on: "feature"`` in a command not implemented for it.
+
+    Raises
+    ------
+    UsageError
+        ``"ENV.json: constraint_on: ..."``, naming the command.
+    """
+    from bicrl.cli.options import UsageError
+
+    if environment.constrains_features:
+        raise UsageError(
+            f'{env_label}: constraint_on: "feature" is not implemented for bicrl {command} '
+            "(bicrl infer, summarize and predict take it)"
+        )
+
+
+def refuse_feature_posterior(tree, posterior_label, command: str) -> None:
+    """Refuse a posterior over feature constraints in a command not implemented for it.
+
+    Raises
+    ------
+    UsageError
+        ``"POSTERIOR.nc: posterior/constraints: ..."``, naming the command.
+    """
+    from bicrl.cli.options import UsageError
+
+    if "feature" in tree["posterior"]["constraints"].dims:
+        raise UsageError(
+            f"{posterior_label}: posterior/constraints: feature constraints are not implemented for bicrl "
+            f"{command} (bicrl summarize and predict take them)"
+        )
+
+
 def check_environment_matches(environment, tree, env_label, posterior_label) -> None:
     """Refuse an ``--env`` whose states (or grid shape) are not those of the posterior ``tree``.
 

@@ -78,6 +78,14 @@ def test_infer_summarize_and_predict_a_new_layout(capsys, problem):
     assert status == 0, err
     assert json.loads(json_path.read_text()) == {"grid_shape": [2, 2], "probability": expected.tolist()}
 
+    # Commands not implemented for feature constraints say so, naming the file and field.
+    status, _, err = run(capsys, "plot", path, "--out", problem["folder"] / "figures")
+    assert_one_line_error(status, err, f"{path}: posterior/constraints: feature constraints are not implemented")
+    status, _, err = run(capsys, "plan", "--posterior", path, "--out", problem["folder"] / "policy.json")
+    assert_one_line_error(status, err, f"{path}: posterior/constraints: feature constraints are not implemented")
+    status, _, err = run(capsys, "compare", "--env", problem["env"], "--demos", problem["demos"])
+    assert_one_line_error(status, err, f'{problem["env"]}: constraint_on: "feature" is not implemented for bicrl')
+
     renamed = problem["folder"] / "renamed.json"
     renamed.write_text(json.dumps({**OTHER_SPEC, "feature_names": ["lava", "sand", "mud"]}))
     status, _, err = run(capsys, "predict", "--posterior", path, "--env", renamed)
