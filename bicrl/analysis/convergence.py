@@ -29,6 +29,7 @@ import xarray as xr
 
 from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, RESTARTS_ATTRIBUTE
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE
+from bicrl.model.features import FEATURE_DIM
 
 __all__ = [
     "BitDiagnostics",
@@ -205,8 +206,13 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
         rhats.append(rhat[0])
         bulks.append(bulk[0])
         tails.append(tail[0])
+    constraints = posterior[CONSTRAINTS_SITE]
+    # Feature constraints: a bit is named by its feature (constraints[lava]).
+    feature_names = constraints.coords[FEATURE_DIM].values.tolist() if FEATURE_DIM in constraints.dims else None
     for index in range(bit_rhat.shape[0]):
-        names.append(_bit_name(index, bit_shape))
+        names.append(
+            _bit_name(index, bit_shape) if feature_names is None else f"{CONSTRAINTS_SITE}[{feature_names[index]}]"
+        )
         rhats.append(bit_rhat[index])
         if uncertain[index]:
             bulks.append(bit_bulk[index])
