@@ -155,7 +155,10 @@ def make_problem(
         that do not fit it (:func:`~bicrl.model.validate_demonstrations`), a bad ``beta``
         (:func:`~bicrl.model.likelihood.validate_beta`) or prior
         (:func:`~bicrl.model.validate_penalty_prior`, :func:`~bicrl.model.validate_constraint_prior`,
-        :func:`~bicrl.model.priors.validate_rationality_prior`).
+        :func:`~bicrl.model.priors.validate_rationality_prior`); ``features`` that are not an
+        (S, K) matrix of 0/1, ``feature_names`` that are not K unique strings (or come without
+        ``features``), a Bernoulli ``constraint_prior`` with features whose p is neither scalar
+        nor of shape (K,).
     """
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
