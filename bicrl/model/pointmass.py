@@ -91,6 +91,13 @@ class PointMassEnvironment(NamedTuple):
     action_heading: np.ndarray
     action_speed: np.ndarray
 
+    # A point mass has no state-feature matrix: these read as Environment's defaults do.
+    features = None
+    feature_names = None
+    constraint_on = "state"
+    true_features = None
+    constrains_features = False
+
     @property
     def environment(self) -> Environment:
         """The plain :class:`~bicrl.model.environment.Environment` (without the geometry)."""
