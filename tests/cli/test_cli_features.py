@@ -90,6 +90,8 @@ def test_infer_summarize_and_predict_a_new_layout(capsys, problem):
     renamed.write_text(json.dumps({**OTHER_SPEC, "feature_names": ["lava", "sand", "mud"]}))
     status, _, err = run(capsys, "predict", "--posterior", path, "--env", renamed)
     assert_one_line_error(status, err, f"{renamed}: feature_names: ['lava', 'sand', 'mud'] differ from {path}'s")
+    status, _, err = run(capsys, "summarize", path, "--env", renamed)
+    assert_one_line_error(status, err, f"{renamed}: feature_names: ['lava', 'sand', 'mud'] are not the features of")
 
 
 @pytest.mark.parametrize("sampler", [name for name, spec in KERNELS.items() if not spec.feature_constraints])
