@@ -28,7 +28,11 @@ One step of :class:`GibbsSweep` is a sweep:
    "one on" does not, and single flips cannot cross between the two (measured: chains
    stuck for 800 sweeps in either). The proposal is symmetric (the visited bit's position
    in the scan does not depend on the state, and its partner is drawn from a fixed list),
-   so the plain Metropolis ratio applies.
+   so the plain Metropolis ratio applies. With feature constraints (a model with
+   ``features``: one bit per feature) a bit's partner is drawn uniformly from every other
+   feature instead: siblings are states, which features the data couple depends on the
+   layout, and with the few features a layout has (K - 1 partners) a uniform partner is cheap
+   to find; the proposal stays symmetric.
 4. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
    likelihood ``l_j`` is evaluated at the midpoints (in prior quantile) of ``K`` cells of
    equal prior mass, one solve each, warm-started from the previous sweep's grid.
@@ -66,7 +70,9 @@ One step of :class:`GibbsSweep` is a sweep:
    ``log_mass_bound`` keeps its smallest bound. The check looks across chains, so
    :class:`~bicrl.samplers.chunked.ChunkedMCMC` makes it between chunks
    (:meth:`GibbsSweep.chain_check_steps`, :meth:`GibbsSweep.check_chains`), whatever the
-   chain method; ``numpyro.infer.MCMC`` runs the kernel without restarts.
+   chain method; ``numpyro.infer.MCMC`` runs the kernel without restarts. The bound holds
+   for feature bits as it does for state bits (it uses only the bits' prior and the
+   likelihood), so restarts stay on with feature constraints.
 
 Penalty priors without ``cdf``/``icdf`` get Gaussian random-walk moves with prior jumps
 instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), no
@@ -276,7 +282,9 @@ class GibbsSweep(ChainBatchedKernel):
     def _init_chains(self, keys, init_params, model_args, model_kwargs):
         z, key_state = self._starting_points(keys, init_params, model_args, model_kwargs)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
-        n_chains, n_states = z[CONSTRAINTS_SITE].shape
+        # With feature constraints the bits (K) and the value function's states (S) differ.
+        n_chains, n_bits = z[CONSTRAINTS_SITE].shape
+        n_states = mdp.n_states
         dtype = mdp.rewards.dtype
         cold_start = jnp.zeros((n_chains, n_states), dtype)
         parts = self._evaluate_one_per_chain(z, cold_start, model_args, model_kwargs)
@@ -292,7 +300,7 @@ class GibbsSweep(ChainBatchedKernel):
             log_likelihood=log_likelihood,
             value_function=values,
             grid_values=jnp.broadcast_to(values[:, None], (n_chains, n_grid, n_states)),
-            conditional_probability=jnp.zeros((n_chains, n_states), dtype),
+            conditional_probability=jnp.zeros((n_chains, n_bits), dtype),
             accept_prob=zero,
             mean_accept_prob=zero,
             flip_rate=zero,
@@ -603,6 +611,11 @@ class GibbsSweep(ChainBatchedKernel):
         as a jitted argument) gives every state every other state as partner instead, which
         is valid but proposes mostly pairs the data do not couple.
         """
+        if model_kwargs.get("features") is not None:
+            # Feature bits: every other feature is a partner (n_states is then K). Siblings are
+            # states; which features the data couple depends on the layout, and with the few
+            # features a layout has, every pair is few enough to propose uniformly.
+            return None, jnp.full(n_states, n_states - 1, jnp.int32)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
         if isinstance(mdp.next_state, jax.core.Tracer) or isinstance(mdp.prob, jax.core.Tracer):
             return None, jnp.full(n_states, n_states - 1, jnp.int32)
