@@ -335,11 +335,14 @@ def run_identity(args) -> dict:
     """What makes two ``infer`` runs the same Markov chain (a resume must match it)."""
     from bicrl.checkpoint import file_digest
 
+    # --beta's default is applied when the priors are parsed (it is None on the parsed line, so that
+    # it can be refused beside --beta-prior); the identity is the same before and after.
+    beta = DEFAULT_BETA if args.beta is None and args.beta_prior is None else args.beta
     return {
         "bicrl": __version__,
         "sampler": args.sampler,
         "sampler_settings": _sampler_settings(args),
-        **run_record(_run_settings(args), args.beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
+        **run_record(_run_settings(args), beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
         "seed": args.seed,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
     }
