@@ -19,7 +19,6 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl.io.values import SpecError, has_non_number
-from bicrl.model.features import validate_feature_names, validate_features
 
 __all__ = ["CONSTRAINT_TARGETS", "FEATURE_KEYS", "FeatureSpec", "spec_features"]
 
@@ -70,6 +69,10 @@ def spec_features(spec: dict, n_states: int) -> FeatureSpec:
         if constraint_on == "feature":
             raise SpecError("constraint_on", '"feature" needs a "features" matrix')
         return FeatureSpec(None, None, constraint_on, None)
+    # Here, not at the top: importing bicrl.model imports NumPyro, and an ENV.json without
+    # features is checked without it.
+    from bicrl.model.features import validate_feature_names, validate_features
+
     value = spec["features"]
     # Booleans are not numbers here (as everywhere in ENV.json): 0 and 1 only.
     if not isinstance(value, list) or has_non_number(value, depth=2):

@@ -31,7 +31,7 @@ from bicrl.io.values import (
     spec_state_ids,
     spec_true_penalty,
 )
-from bicrl.model.limits import MAX_STATES, ROW_SUM_TOLERANCE
+from bicrl.limits import MAX_STATES, ROW_SUM_TOLERANCE
 from bicrl.samplers.source_signatures import keyword_defaults
 
 if TYPE_CHECKING:

@@ -1,10 +1,50 @@
-"""MDPs, planning, demonstrations and the BICRL NumPyro model.
+"""MDPs, planning, demonstrations and the BICRL NumPyro model."""
 
-The names below are imported when first used (PEP 562 ``__getattr__``), so that importing one
-submodule (``bicrl.model.mdp`` from a file reader, say) does not import NumPyro with the model.
-"""
-
-from bicrl.lazy_exports import lazy_exports
+from bicrl.model.bicrl_model import (
+    CONSTRAINT_PROBABILITY_SITE,
+    CONSTRAINTS_SITE,
+    DEMONSTRATOR_DIM,
+    PENALTY_SITE,
+    RATIONALITY_SITE,
+    bicrl_model,
+    bicrl_prior,
+)
+from bicrl.model.demonstrations import (
+    Demonstrations,
+    DemonstratorNames,
+    make_demonstrations,
+    simulate_boltzmann_demonstrations,
+    state_visitation_counts,
+    validate_demonstrations,
+    validate_demonstrator_names,
+)
+from bicrl.model.environment import Environment
+from bicrl.model.features import FEATURE_DIM, posterior_predictive_constraints, state_constraints
+from bicrl.model.gridworld import ACTION_NAMES, PAPER_CONSTRAINT_CELLS, gridworld, paper_gridworld
+from bicrl.model.implicit_planning import value_iteration_fixed_sweeps, value_iteration_implicit
+from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_policy
+from bicrl.model.mdp import TabularMDP, dense_transitions, mdp_from_dense, mdp_from_successors
+from bicrl.model.planning import (
+    ValueIterationResult,
+    bellman_q_values,
+    constrained_rewards,
+    value_iteration,
+)
+from bicrl.model.pointmass import PointMassEnvironment, pointmass
+from bicrl.model.positions import positions_to_demonstrations
+from bicrl.model.priors import (
+    DEFAULT_CONSTRAINT_PRIOR,
+    DEFAULT_PENALTY_PRIOR,
+    PAPER_CONSTRAINT_PRIOR,
+    default_constraint_prior,
+    default_penalty_prior,
+    paper_constraint_prior,
+    parse_distribution,
+    validate_constraint_prior,
+    validate_penalty_prior,
+    validate_rationality_prior,
+)
+from bicrl.model.problem import Problem, make_problem, model_keyword_arguments
 
 __all__ = [
     "ACTION_NAMES",
@@ -58,58 +98,3 @@ __all__ = [
     "value_iteration_fixed_sweeps",
     "value_iteration_implicit",
 ]
-
-_MODULE_OF = {
-    "ACTION_NAMES": "gridworld",
-    "CONSTRAINT_PROBABILITY_SITE": "bicrl_model",
-    "CONSTRAINTS_SITE": "bicrl_model",
-    "DEFAULT_CONSTRAINT_PRIOR": "priors",
-    "DEFAULT_PENALTY_PRIOR": "priors",
-    "PAPER_CONSTRAINT_PRIOR": "priors",
-    "PAPER_CONSTRAINT_CELLS": "gridworld",
-    "PENALTY_SITE": "bicrl_model",
-    "RATIONALITY_SITE": "bicrl_model",
-    "DEMONSTRATOR_DIM": "bicrl_model",
-    "FEATURE_DIM": "features",
-    "DemonstratorNames": "demonstrations",
-    "Demonstrations": "demonstrations",
-    "Environment": "environment",
-    "PointMassEnvironment": "pointmass",
-    "Problem": "problem",
-    "TabularMDP": "mdp",
-    "ValueIterationResult": "planning",
-    "bellman_q_values": "planning",
-    "bicrl_model": "bicrl_model",
-    "bicrl_prior": "bicrl_model",
-    "boltzmann_log_likelihood": "likelihood",
-    "boltzmann_policy": "likelihood",
-    "constrained_rewards": "planning",
-    "default_constraint_prior": "priors",
-    "default_penalty_prior": "priors",
-    "dense_transitions": "mdp",
-    "gridworld": "gridworld",
-    "make_demonstrations": "demonstrations",
-    "make_problem": "problem",
-    "mdp_from_dense": "mdp",
-    "mdp_from_successors": "mdp",
-    "model_keyword_arguments": "problem",
-    "posterior_predictive_constraints": "features",
-    "state_constraints": "features",
-    "paper_constraint_prior": "priors",
-    "paper_gridworld": "gridworld",
-    "pointmass": "pointmass",
-    "positions_to_demonstrations": "positions",
-    "parse_distribution": "priors",
-    "simulate_boltzmann_demonstrations": "demonstrations",
-    "state_visitation_counts": "demonstrations",
-    "validate_constraint_prior": "priors",
-    "validate_demonstrations": "demonstrations",
-    "validate_demonstrator_names": "demonstrations",
-    "validate_penalty_prior": "priors",
-    "validate_rationality_prior": "priors",
-    "value_iteration": "planning",
-    "value_iteration_fixed_sweeps": "implicit_planning",
-    "value_iteration_implicit": "implicit_planning",
-}
-
-__getattr__, __dir__ = lazy_exports(__name__, _MODULE_OF, globals(), __all__)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 # Defined without JAX, for the file readers; re-exported here, where they were first.
-from bicrl.model.limits import MAX_STATES, ROW_SUM_TOLERANCE
+from bicrl.limits import MAX_STATES, ROW_SUM_TOLERANCE
 
 __all__ = [
     "MAX_STATES",

@@ -122,6 +122,18 @@ def parse_distribution(text: str, name: str = "prior") -> dist.Distribution:
     return distribution
 
 
+def _check_continuous_scalar(prior, name: str) -> None:
+    """Refuse anything but a continuous, scalar NumPyro distribution (the penalty's and beta's priors)."""
+    if not isinstance(prior, dist.Distribution):
+        raise ValueError(f"{name} must be a numpyro distribution, got {type(prior).__name__}")
+    if prior.is_discrete:
+        raise ValueError(f"{name} must be continuous, got {type(prior).__name__}")
+    if prior.batch_shape != () or prior.event_shape != ():
+        raise ValueError(
+            f"{name} must be scalar, got batch shape {prior.batch_shape} and event shape {prior.event_shape}"
+        )
+
+
 def validate_penalty_prior(prior, name: str = "penalty_prior") -> dist.Distribution:
     """Check that ``prior`` is a scalar continuous distribution with support <= 0.
 
@@ -131,14 +143,7 @@ def validate_penalty_prior(prior, name: str = "penalty_prior") -> dist.Distribut
         If the prior is not a NumPyro distribution, is discrete, is not scalar, or its
         support reaches above 0 (the penalty of a constraint state must be <= 0).
     """
-    if not isinstance(prior, dist.Distribution):
-        raise ValueError(f"{name} must be a numpyro distribution, got {type(prior).__name__}")
-    if prior.is_discrete:
-        raise ValueError(f"{name} must be continuous, got {type(prior).__name__}")
-    if prior.batch_shape != () or prior.event_shape != ():
-        raise ValueError(
-            f"{name} must be scalar, got batch shape {prior.batch_shape} and event shape {prior.event_shape}"
-        )
+    _check_continuous_scalar(prior, name)
     upper_bound = getattr(prior.support, "upper_bound", None)
     if upper_bound is None:
         raise ValueError(
@@ -184,14 +189,7 @@ def validate_rationality_prior(prior, name: str = "beta_prior") -> dist.Distribu
         Naming ``name``: not a NumPyro distribution, discrete, not scalar, a support not
         bounded below by 0, or a log density that is not finite at its own draw.
     """
-    if not isinstance(prior, dist.Distribution):
-        raise ValueError(f"{name} must be a numpyro distribution, got {type(prior).__name__}")
-    if prior.is_discrete:
-        raise ValueError(f"{name} must be continuous, got {type(prior).__name__}")
-    if prior.batch_shape != () or prior.event_shape != ():
-        raise ValueError(
-            f"{name} must be scalar, got batch shape {prior.batch_shape} and event shape {prior.event_shape}"
-        )
+    _check_continuous_scalar(prior, name)
     lower_bound = getattr(prior.support, "lower_bound", None)
     lower_value = _concrete(lower_bound) if lower_bound is not None else None
     if lower_bound is None or (lower_value is not None and not float(lower_value) >= 0.0):

@@ -138,6 +138,28 @@ def _run_until_checkpoint(argv, n_checkpoints: int, stop_signal):
     return process.returncode, "".join(lines) + remaining
 
 
+def interrupted_run_resumes_to_the_reference(env, demos, folder, options, sites=("constraints", "penalty")):
+    """Run ``infer`` once whole and once Ctrl-C'd after its 3rd checkpoint and resumed; return the resumed posterior.
+
+    Asserts that the interruption was reported and that ``sites`` are the uninterrupted run's, draw for draw.
+    """
+    import signal
+
+    from bicrl import cli
+
+    reference = folder / "reference.nc"
+    assert cli.main(_infer_argv(env, demos, reference, *options)) == 0
+    resumed = folder / "resumed.nc"
+    argv = _infer_argv(env, demos, resumed, *options)
+    status, err = _run_until_checkpoint(argv, 3, signal.SIGINT)
+    assert status != 0 and "interrupted" in err, err
+    assert cli.main([*argv, "--resume"]) == 0
+    ours, theirs = read_posterior(resumed), read_posterior(reference)
+    for name in sites:
+        np.testing.assert_array_equal(ours["posterior"][name].values, theirs["posterior"][name].values, err_msg=name)
+    return ours
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_sigkill_at_a_random_checkpoint_then_resume_gives_identical_draws(inputs, tmp_path, seed):
     out = tmp_path / "posterior.nc"

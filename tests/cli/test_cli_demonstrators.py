@@ -85,21 +85,10 @@ def test_bad_demonstrator_cells_are_one_line_errors(capsys, problem, text, fragm
 
 @pytest.mark.slow
 def test_an_interrupted_run_with_a_beta_per_demonstrator_resumes_to_the_same_draws(problem):
-    import signal
+    from tests.cli.test_cli_checkpoint import interrupted_run_resumes_to_the_reference
 
-    from bicrl import cli
-    from tests.cli.test_cli_checkpoint import _infer_argv, _run_until_checkpoint
-
-    folder = problem["folder"]
     options = ("--beta-prior", "LogNormal(0, 1)", "--checkpoint-every", "20")
-    reference = folder / "reference.nc"
-    assert cli.main(_infer_argv(problem["env"], problem["demos"], reference, *options)) == 0
-    resumed = folder / "resumed.nc"
-    argv = _infer_argv(problem["env"], problem["demos"], resumed, *options)
-    status, err = _run_until_checkpoint(argv, 3, signal.SIGINT)
-    assert status != 0 and "interrupted" in err, err
-    assert cli.main([*argv, "--resume"]) == 0
-    ours, theirs = read_posterior(resumed), read_posterior(reference)
-    assert ours["posterior"]["beta"].dims == ("chain", "draw", "demonstrator")
-    for name in ("constraints", "penalty", "beta"):
-        np.testing.assert_array_equal(ours["posterior"][name].values, theirs["posterior"][name].values)
+    resumed = interrupted_run_resumes_to_the_reference(
+        problem["env"], problem["demos"], problem["folder"], options, sites=("constraints", "penalty", "beta")
+    )
+    assert resumed["posterior"]["beta"].dims == ("chain", "draw", "demonstrator")
