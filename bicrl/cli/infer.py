@@ -335,14 +335,11 @@ def run_identity(args) -> dict:
     """What makes two ``infer`` runs the same Markov chain (a resume must match it)."""
     from bicrl.checkpoint import file_digest
 
-    # --beta's default is applied when the priors are parsed (it is None on the parsed line, so that
-    # it can be refused beside --beta-prior); the identity is the same before and after.
-    beta = DEFAULT_BETA if args.beta is None and args.beta_prior is None else args.beta
     return {
         "bicrl": __version__,
         "sampler": args.sampler,
         "sampler_settings": _sampler_settings(args),
-        **run_record(_run_settings(args), beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
+        **run_record(_run_settings(args), fixed_beta(args), args.penalty_prior, args.constraint_prior, args.beta_prior),
         "seed": args.seed,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
     }
@@ -385,8 +382,19 @@ def run(args) -> int:
         return _infer_holding_the_lock(args, out)
 
 
+def fixed_beta(args) -> float | None:
+    """The fixed rationality: ``--beta``, :data:`DEFAULT_BETA` without it, None with ``--beta-prior``.
+
+    ``--beta`` is None on the parsed line when not given, so that argparse can refuse it beside
+    ``--beta-prior``; every use of the fixed beta reads it here.
+    """
+    if args.beta_prior is not None:
+        return None
+    return DEFAULT_BETA if args.beta is None else args.beta
+
+
 def _rationality_prior(args):
-    """The prior of a latent beta (``--beta-prior``) or None; fills in ``args.beta``'s default.
+    """The prior of a latent beta (``--beta-prior``) or None.
 
     Raises
     ------
@@ -395,8 +403,6 @@ def _rationality_prior(args):
         cannot move a latent beta (before anything is compiled).
     """
     if args.beta_prior is None:
-        if args.beta is None:
-            args.beta = DEFAULT_BETA
         return None
     prior = parse_rationality_prior(args.beta_prior)
     if args.sampler not in KERNELS_WITH_LATENT_BETA:
@@ -420,7 +426,7 @@ def _check_demonstrators(args, demonstrations, beta_prior) -> None:
         return
     if beta_prior is None:
         print(
-            f"bicrl: note: {args.demos}: {len(names)} demonstrators share the fixed --beta {args.beta:g}; "
+            f"bicrl: note: {args.demos}: {len(names)} demonstrators share the fixed --beta {fixed_beta(args):g}; "
             "give --beta-prior for one beta each",
             file=sys.stderr,
         )
@@ -472,7 +478,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
         if discretisation is not None:
             print(discretisation)
-        if args.beta == DEFAULT_BETA and beta_prior is None and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
+        if fixed_beta(args) == DEFAULT_BETA and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
             prior_note = POSITIONS_PRIOR_NOTE.format(prior=DEFAULT_CONSTRAINT_PRIOR)
             print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
@@ -501,7 +507,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         environment.mdp,
         demonstrations,
         # With --beta-prior the model ignores beta; a valid number keeps make_problem's check.
-        beta=DEFAULT_BETA if args.beta is None else args.beta,
+        beta=DEFAULT_BETA if beta_prior is not None else fixed_beta(args),
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
         beta_prior=beta_prior,
@@ -529,7 +535,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         return exit_status_of(outcome.interrupt)
     settings = {
         **_sampler_settings(args),
-        **run_record(run_settings, args.beta, args.penalty_prior, args.constraint_prior, args.beta_prior),
+        **run_record(run_settings, fixed_beta(args), args.penalty_prior, args.constraint_prior, args.beta_prior),
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
