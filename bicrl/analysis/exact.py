@@ -343,6 +343,19 @@ def _log_rationality_range(prior, beta_range):
     return np.log(low), np.log(high)
 
 
+def _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes ``beta`` (B,) of the rule on ``log(beta)`` and their log weights times the prior's density there.
+
+    The density of ``log(beta)`` is ``prior(beta) * beta``.
+    """
+    log_betas, log_beta_weights = _quadrature(
+        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
+    )
+    betas = np.exp(log_betas)
+    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
+    return betas, log_prior_beta + np.log(log_beta_weights)
+
+
 def _posteriors_over_rationality(
     mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors, beta_prior,
     beta_range, n_beta_panels, panel_order,
@@ -360,14 +373,8 @@ def _posteriors_over_rationality(
             mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors,
             beta_prior, beta_range, n_beta_panels, panel_order,
         )  # fmt: skip
-    log_betas, log_beta_weights = _quadrature(
-        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
-    )
     dtype = mdp.rewards.dtype
-    betas = np.exp(log_betas)
-    # The density of log(beta) is prior(beta) * beta.
-    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
-    log_beta_measure = log_prior_beta + np.log(log_beta_weights)
+    betas, log_beta_measure = _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype)
 
     def log_likelihoods(constraints, penalty, beta_nodes):
         # beta = 1 is a placeholder: only the solve (the Q values) is kept, shared by every beta node.
@@ -424,13 +431,8 @@ def _posteriors_over_demonstrator_rationalities(
     tensor product rule over ``(beta_1, ..., beta_D)`` of ``B`` nodes each equals this
     product of ``D`` one-dimensional rules, and so do its moments of each ``beta_d``.
     """
-    log_betas, log_beta_weights = _quadrature(
-        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
-    )
     dtype = mdp.rewards.dtype
-    betas = np.exp(log_betas)
-    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
-    log_beta_measure = log_prior_beta + np.log(log_beta_weights)
+    betas, log_beta_measure = _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype)
     counts = pair_counts(demonstrations, mdp.n_states, mdp.n_actions, dtype, by_demonstrator=True).counts
 
     def log_likelihoods(constraints, penalty, beta_nodes):

@@ -235,18 +235,12 @@ class GridWalk(MetropolisKernel):
         alone: the betas are conditionally independent given the bits and the penalty, so that
         one at a time, each with its own accept test, is a valid Metropolis-within-Gibbs scan."""
         key_noise, key_accept = jax.random.split(rng_key)
-        if demonstrator is not None:
-            current = z[RATIONALITY_SITE]
+        current = z[RATIONALITY_SITE]
+        if demonstrator is None:
+            proposed, log_correction = propose_log_rationality(key_noise, current)
+        else:
             proposed, log_correction = propose_log_rationality(key_noise, current[demonstrator])
-            proposal = {**z, RATIONALITY_SITE: current.at[demonstrator].set(proposed)}
-            proposal_log_joint, proposal_values = self._log_joint(proposal, values, model_args, model_kwargs)
-            test = metropolis_accept(key_accept, proposal_log_joint + potential_energy + log_correction, values.dtype)
-            return (
-                select(test.accept, proposal, z),
-                jnp.where(test.accept, -proposal_log_joint, potential_energy),
-                jnp.where(test.accept, proposal_values, values),
-            )
-        proposed, log_correction = propose_log_rationality(key_noise, z[RATIONALITY_SITE])
+            proposed = current.at[demonstrator].set(proposed)
         proposal = {**z, RATIONALITY_SITE: proposed}
         # The rewards are unchanged: the solve from the current value function converges at once.
         proposal_log_joint, proposal_values = self._log_joint(proposal, values, model_args, model_kwargs)
