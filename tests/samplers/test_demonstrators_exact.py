@@ -18,12 +18,13 @@ from jax.scipy.special import logsumexp
 
 from bicrl.analysis.convert import mcmc_to_datatree
 from bicrl.analysis.exact import _log_prior_configurations, _log_rationality_range, _quadrature, exact_posterior
-from bicrl.model import gridworld, make_demonstrations, make_problem, simulate_boltzmann_demonstrations
+from bicrl.model import gridworld, make_demonstrations, make_problem
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.model.likelihood import boltzmann_log_likelihood
 from bicrl.model.priors import default_constraint_prior
 from bicrl.samplers.registry import run_sampler
 from bicrl.samplers.run_settings import make_run_settings
+from tests.problems import demonstrations_of_the_truth
 from tests.samplers.test_kernels_exact import N_MCSE, RANDOM_WALK, assert_close_to_exact
 
 PRIORS = {"penalty_prior": dist.Uniform(-20.0, -2.0), "beta_prior": dist.LogNormal(0.0, 1.0)}
@@ -36,15 +37,7 @@ def two_demonstrators(environment, betas=(0.3, 3.0), n_trajectories=5):
     """Boltzmann trajectories of the environment's truth by two demonstrators of rationality ``betas``."""
     parts = []
     for index, beta in enumerate(betas):
-        pairs = simulate_boltzmann_demonstrations(
-            jax.random.key(10 + index),
-            environment.mdp,
-            environment.true_constraints.astype(np.int32),
-            environment.true_penalty,
-            beta,
-            n_trajectories,
-            environment.start_states,
-        )
+        pairs = demonstrations_of_the_truth(environment, n_trajectories, seed=10 + index, beta=beta)
         parts.append(
             (pairs.state, pairs.action, np.asarray(pairs.trajectory) + 100 * index, np.full(pairs.n_pairs, index))
         )
