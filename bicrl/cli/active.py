@@ -293,7 +293,7 @@ def run(args) -> int:
     _check_expert_options(args)
     out = _prepare_out(Path(args.out))
     # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
-    environment = read_environment(args.env)
+    environment = read_environment(args.env, demonstrations=args.demos)
     refuse_feature_environment(environment, args.env, "active")
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     demonstrations = read_demonstrations(args.demos, environment)

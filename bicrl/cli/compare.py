@@ -94,7 +94,7 @@ def run(args) -> int:
     from bicrl.io import atomic_write_all, read_demonstrations, read_environment, text_writer
 
     # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
-    environment = read_environment(args.env)
+    environment = read_environment(args.env, demonstrations=args.demos)
     refuse_feature_environment(environment, args.env, "compare")
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)

@@ -465,11 +465,15 @@ def _feature_arguments(environment) -> dict:
 
 def _infer_holding_the_lock(args, out: Path) -> int:
     from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
+    from bicrl.io.demonstrations import check_demonstrations_file
 
     # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
     # Its keys are checked before anything imports JAX (parsing a prior imports NumPyro, building the
     # environment JAX): a bad ENV.json fails at once.
     spec = load_environment_spec(args.env)
+    if args.demos is not None:
+        # DEMOS.csv as far as the spec alone allows (a gridworld's ids included), before JAX.
+        check_demonstrations_file(args.demos, spec)
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     beta_prior = _rationality_prior(args)

@@ -6,10 +6,12 @@ import csv
 import io
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from bicrl.demonstrator_checks import shared_trajectory
+from bicrl.grid_conventions import ACTION_NAMES
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import read_utf8_text
 from bicrl.io.values import MAX_INT32
@@ -21,7 +23,14 @@ if TYPE_CHECKING:
 # bicrl.model.demonstrations makes JAX arrays: imported by the functions that need it, so that
 # importing bicrl.io (every command does) does not import JAX.
 
-__all__ = ["demonstrations_text", "read_demonstrations", "write_demonstrations"]
+__all__ = [
+    "PairShape",
+    "check_demonstrations_file",
+    "demonstrations_text",
+    "pair_shape_of_spec",
+    "read_demonstrations",
+    "write_demonstrations",
+]
 
 _INTEGER_CELL = re.compile(r"[+-]?[0-9]+")
 # The optional column naming each pair's demonstrator (any non-empty text; one beta each).
@@ -63,6 +72,61 @@ def _cell_integer(text: str, column: str, source: str, line: int) -> int:
     return -int(digits) if text.startswith("-") else int(digits)
 
 
+class PairShape(NamedTuple):
+    """What DEMOS.csv's ids are checked against.
+
+    Attributes
+    ----------
+    n_states, n_actions : int or None
+        The ids' upper bounds; None where not yet known (checked once the environment is built).
+    grid_shape : (int, int) or None
+        ``(rows, cols)`` of a grid (``row,col`` columns allowed; ``(None, None)``: a grid of a
+        size not yet known), else None.
+    """
+
+    n_states: int | None
+    n_actions: int | None
+    grid_shape: tuple | None
+
+
+class _ParsedPairs(NamedTuple):
+    columns: dict
+    demonstrator_names: list
+    grid_form: bool
+
+
+def pair_shape_of_spec(spec: dict) -> PairShape:
+    """The pairs' bounds that an ENV.json object gives without building its environment (no JAX).
+
+    A gridworld's ``rows`` and ``cols`` give every bound; a tabular MDP allows no ``row,col``
+    columns; other types, and keys their builder will refuse, give no bound yet
+    (``grid_shape`` ``(None, None)``: ``row,col`` columns allowed, checked once built).
+    """
+    kind = spec.get("type")
+    if kind == "tabular":
+        return PairShape(None, None, None)
+    rows, cols = spec.get("rows"), spec.get("cols")
+    sizes = all(isinstance(value, int) and not isinstance(value, bool) and value >= 1 for value in (rows, cols))
+    if kind == "gridworld" and sizes:
+        return PairShape(rows * cols, len(ACTION_NAMES), (rows, cols))
+    return PairShape(None, None, (None, None))
+
+
+def check_demonstrations_file(path, spec: dict) -> None:
+    """Refuse a bad DEMOS.csv before JAX is imported, as far as ENV.json's spec alone allows.
+
+    Every check of :func:`read_demonstrations` is made, except the id ranges that only the
+    built environment knows (none is left for a gridworld). The file is read and closed;
+    :func:`read_demonstrations` reads it again and checks everything.
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_demonstrations`.
+    """
+    _parse_pairs(Path(path), pair_shape_of_spec(spec), allow_no_pairs=False)
+
+
 def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool = False) -> Demonstrations | None:
     """Read DEMOS.csv as :class:`~bicrl.model.demonstrations.Demonstrations` for ``environment``.
 
@@ -90,17 +154,51 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
         of range, an empty demonstrator name or a trajectory id of two demonstrators.
     """
     path = Path(path)
-    source = str(path)
-    text = read_utf8_text(path)
-
     mdp = environment.mdp
     grid_shape = environment.grid_shape
+    parsed = _parse_pairs(path, PairShape(mdp.n_states, mdp.n_actions, grid_shape), allow_no_pairs)
+    if parsed is None:
+        return None
+    columns = parsed.columns
+    if parsed.grid_form:
+        state = np.asarray(columns["row"]) * grid_shape[1] + np.asarray(columns["col"])
+    else:
+        state = np.asarray(columns["state"])
+    from bicrl.model.demonstrations import make_demonstrations
+
+    try:
+        return make_demonstrations(
+            state,
+            np.asarray(columns["action"]),
+            np.asarray(columns["trajectory"]) if "trajectory" in columns else None,
+            n_states=mdp.n_states,
+            n_actions=mdp.n_actions,
+            **(
+                {
+                    "demonstrator": np.asarray(columns[DEMONSTRATOR_COLUMN]),
+                    "demonstrator_names": parsed.demonstrator_names,
+                }
+                if DEMONSTRATOR_COLUMN in columns
+                else {}
+            ),
+        )
+    except ValueError as error:  # every check above should have caught it first
+        raise ValueError(f"{path}: {error}") from error
+
+
+def _parse_pairs(path: Path, shape: PairShape, allow_no_pairs: bool) -> _ParsedPairs | None:
+    """DEMOS.csv's columns, every cell checked against ``shape`` (None bounds: only >= 0); None for no pairs."""
+    source = str(path)
+    text = read_utf8_text(path)
     reader = csv.reader(io.StringIO(text, newline=""), strict=True)
     names = None
     grid_form = False
     columns: dict[str, list[int]] = {}
     demonstrator_ids: dict[str, int] = {}
     lines: list[int] = []  # each pair's line, for the checks across rows
+    bounds = {"state": shape.n_states, "action": shape.n_actions, "trajectory": MAX_INT32 + 1}
+    if shape.grid_shape is not None:
+        bounds["row"], bounds["col"] = shape.grid_shape
     try:
         for fields in reader:
             line = reader.line_num
@@ -109,7 +207,7 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
             if names is None:
                 if line != 1:
                     raise ValueError(f"{source}: line {line}: the header must be on line 1")
-                names, grid_form = _parse_header(fields, source, grid_shape)
+                names, grid_form = _parse_header(fields, source, shape.grid_shape)
                 columns = {name: [] for name in names}
                 continue
             if len(fields) != len(names):
@@ -126,19 +224,19 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
                     )
                 columns[DEMONSTRATOR_COLUMN].append(demonstrator_ids.setdefault(demonstrator, len(demonstrator_ids)))
             values = {name: _cell_integer(field, name, source, line) for name, field in cells.items()}
-            bounds = {"state": mdp.n_states, "action": mdp.n_actions, "trajectory": MAX_INT32 + 1}
-            if grid_form:
-                bounds["row"], bounds["col"] = grid_shape
             for name in values:
-                if not 0 <= values[name] < bounds[name]:
-                    raise ValueError(f"{source}: line {line}: {name} {values[name]} out of range [0, {bounds[name]})")
+                bound = bounds[name]
+                if values[name] < 0 or (bound is not None and values[name] >= bound):
+                    raise ValueError(
+                        f"{source}: line {line}: {name} {values[name]} out of range [0, {bound})"
+                        if bound is not None
+                        else f"{source}: line {line}: {name} {values[name]} is negative"
+                    )
                 columns[name].append(values[name])
             lines.append(line)
     except csv.Error as error:
         raise ValueError(f"{source}: line {reader.line_num}: malformed CSV: {error}") from error
     if DEMONSTRATOR_COLUMN in columns and "trajectory" in columns:
-        from bicrl.model.demonstrations import shared_trajectory
-
         shared = shared_trajectory(columns["trajectory"], columns[DEMONSTRATOR_COLUMN])
         if shared is not None:
             first, second = shared
@@ -155,27 +253,7 @@ def read_demonstrations(path, environment: Environment, *, allow_no_pairs: bool 
         raise ValueError(f"{source}: line 1: the file is empty (expected a header such as 'state,action')")
     if not columns["action"]:
         raise ValueError(f"{source}: line 2: no state-action pairs after the header")
-    if grid_form:
-        state = np.asarray(columns["row"]) * grid_shape[1] + np.asarray(columns["col"])
-    else:
-        state = np.asarray(columns["state"])
-    from bicrl.model.demonstrations import make_demonstrations
-
-    try:
-        return make_demonstrations(
-            state,
-            np.asarray(columns["action"]),
-            np.asarray(columns["trajectory"]) if "trajectory" in columns else None,
-            n_states=mdp.n_states,
-            n_actions=mdp.n_actions,
-            **(
-                {"demonstrator": np.asarray(columns[DEMONSTRATOR_COLUMN]), "demonstrator_names": list(demonstrator_ids)}
-                if DEMONSTRATOR_COLUMN in columns
-                else {}
-            ),
-        )
-    except ValueError as error:  # every check above should have caught it first
-        raise ValueError(f"{source}: {error}") from error
+    return _ParsedPairs(columns, list(demonstrator_ids), grid_form)
 
 
 def demonstrations_text(demonstrations: Demonstrations, environment: Environment) -> str:

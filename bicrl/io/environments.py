@@ -326,16 +326,28 @@ def environment_from_spec(spec: dict, source: str = "environment", folder=None) 
         raise ValueError(f"{source}: {error}") from error
 
 
-def read_environment(path) -> Environment:
+def read_environment(path, *, demonstrations=None) -> Environment:
     """Read and validate ENV.json (see the module docstring for the format).
+
+    Parameters
+    ----------
+    path : str or Path
+    demonstrations : str or Path, optional
+        A DEMOS.csv to check, as far as the spec alone allows, before the environment is built
+        (building it imports JAX): :func:`bicrl.io.demonstrations.check_demonstrations_file`.
 
     Raises
     ------
     ValueError
-        ``"<path>: <key>: <what is wrong>"``.
+        ``"<path>: <key>: <what is wrong>"``, or DEMOS.csv's ``"<file>: line <n>: ..."``.
     """
     path = Path(path)
-    return environment_from_spec(load_environment_spec(path), source=str(path), folder=path.parent)
+    spec = load_environment_spec(path)
+    if demonstrations is not None:
+        from bicrl.io.demonstrations import check_demonstrations_file
+
+        check_demonstrations_file(demonstrations, spec)
+    return environment_from_spec(spec, source=str(path), folder=path.parent)
 
 
 def environment_files(path) -> list[Path]:

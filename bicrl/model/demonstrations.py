@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicrl.demonstrator_checks import shared_trajectory
 from bicrl.model.blocks import map_in_blocks
 from bicrl.model.likelihood import boltzmann_policy, validate_beta
 from bicrl.model.mdp import TabularMDP, validate_value_scale
@@ -185,18 +186,6 @@ def make_demonstrations(
         demonstrator=jnp.asarray(demonstrator_ids, jnp.int32),
         demonstrator_names=names,
     )
-
-
-def shared_trajectory(trajectory_ids, demonstrator_ids) -> tuple[int, int] | None:
-    """The first pair whose trajectory id an earlier pair of another demonstrator holds:
-    ``(that earlier pair, this pair)``, or None where each trajectory is one demonstrator's."""
-    demonstrators = np.asarray(demonstrator_ids).tolist()
-    first_pair: dict[int, int] = {}
-    for index, trajectory in enumerate(np.asarray(trajectory_ids).tolist()):
-        first = first_pair.setdefault(trajectory, index)
-        if demonstrators[first] != demonstrators[index]:
-            return first, index
-    return None
 
 
 def validate_demonstrator_names(names) -> DemonstratorNames:

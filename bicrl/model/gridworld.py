@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from bicrl.grid_conventions import ACTION_NAMES, ACTION_OFFSETS
 from bicrl.model.environment import Environment, cells_to_states
 from bicrl.model.mdp import MAX_STATES, mdp_from_successors, validate_value_scale
 
 __all__ = ["ACTION_NAMES", "ACTION_OFFSETS", "gridworld", "paper_gridworld", "PAPER_CONSTRAINT_CELLS"]
-
-ACTION_NAMES = ("up", "down", "left", "right")
-ACTION_OFFSETS = np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])
 _PERPENDICULAR = ((2, 3), (2, 3), (0, 1), (0, 1))
 
 PAPER_CONSTRAINT_CELLS = ((4, 0), (4, 1), (4, 2), (0, 4), (1, 4), (2, 4))
