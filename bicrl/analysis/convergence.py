@@ -12,9 +12,14 @@ The verdict covers the penalty, the shared constraint probability and the ration
   been sampled: it counts as unconverged.
 - A conditional that is exactly constant over every draw of every chain is known exactly
   (its Monte Carlo error is 0): it counts as converged.
-- Every quantity needs split R-hat <= ``max_rhat``; the penalty and every bit whose
-  posterior mean lies in ``[0.05, 0.95]`` also need bulk and tail ESS >= ``min_ess``
-  (a bit at 0.001 needs no 400 effective draws to be known to be rare).
+- The penalty, the other scalar sites and every *uncertain* bit (posterior mean in
+  ``[0.05, 0.95]``) need split R-hat <= ``max_rhat`` and bulk and tail ESS >= ``min_ess``.
+- A *rare* bit (posterior mean below 0.05) or a *near-certain* one (above 0.95) needs every
+  chain to agree: each chain's own mean must lie on the same side of the band as the pooled
+  mean. Its R-hat is not judged: the conditional of a bit at 1e-6 is a nuisance function of
+  the penalty, whose rank R-hat swings with one chain's excursion while the bit's mean moves
+  by 1e-6 (measured: ``benchmarks/README.md``, "The verdict's rare bits"). A chain that
+  visits a mode where the bit is common shows as a chain mean across the band.
 """
 
 from __future__ import annotations
@@ -39,12 +44,14 @@ __all__ = [
     "format_convergence",
     "MAX_RHAT",
     "MIN_ESS",
+    "UNCERTAIN_BAND",
     "CONDITIONAL_FIELD",
 ]
 
 MAX_RHAT = 1.01
 MIN_ESS = 400.0
-_UNCERTAIN = (0.05, 0.95)
+UNCERTAIN_BAND = (0.05, 0.95)
+"""A bit whose posterior mean lies in this band is uncertain: judged by R-hat and ESS."""
 
 
 class Convergence(NamedTuple):
@@ -54,12 +61,16 @@ class Convergence(NamedTuple):
     ----------
     converged : bool
     max_rhat : float
-        Worst split R-hat over every quantity (inf where a bit never moved).
+        Worst split R-hat over the judged quantities: the scalar sites, the uncertain bits,
+        the rare bits the chains disagree on, and the bits that never moved (inf).
     min_ess_bulk, min_ess_tail : float
         Smallest bulk and tail ESS over the penalty and the uncertain bits.
     n_chains, n_draws : int
     never_moved : int
         Bits whose 0/1 draws never changed and that have no recorded conditional.
+    disagreeing_bits : int
+        Rare or near-certain bits (pooled mean outside :data:`UNCERTAIN_BAND`) on which some
+        chain's own mean lies on the other side of the band.
     worst : str
         The quantity with the worst R-hat (``penalty`` or ``constraints[row, col]``).
     cause : str
@@ -82,6 +93,7 @@ class Convergence(NamedTuple):
     n_chains: int
     n_draws: int
     never_moved: int
+    disagreeing_bits: int
     worst: str
     cause: str
     remedy: str
@@ -97,6 +109,7 @@ class Convergence(NamedTuple):
             "convergence_min_ess_bulk": float(self.min_ess_bulk),
             "convergence_min_ess_tail": float(self.min_ess_tail),
             "convergence_never_moved": int(self.never_moved),
+            "convergence_disagreeing_bits": int(self.disagreeing_bits),
             "convergence_cause": self.cause,
             "convergence_remedy": self.remedy,
         }
@@ -128,6 +141,8 @@ class BitDiagnostics(NamedTuple):
         inf / 0 / 0 for a bit never sampled; 1 / inf / inf for an exactly constant conditional.
     mean : ndarray, shape (S,)
         Posterior mean of the trace (the Rao-Blackwellised marginal where recorded).
+    chain_mean : ndarray, shape (C, S)
+        Each chain's mean of the trace.
     never_moved : ndarray, shape (S,), bool
         0/1 draws constant in every chain, with no conditional recorded.
     rao_blackwellised : bool
@@ -138,6 +153,7 @@ class BitDiagnostics(NamedTuple):
     ess_bulk: np.ndarray
     ess_tail: np.ndarray
     mean: np.ndarray
+    chain_mean: np.ndarray
     never_moved: np.ndarray
     rao_blackwellised: bool
 
@@ -161,9 +177,25 @@ def bit_diagnostics(tree) -> BitDiagnostics:
     bit_rhat = np.where(constant, 1.0 if conditional is not None else np.inf, bit_rhat)
     bit_bulk = np.where(constant, np.inf if conditional is not None else 0.0, bit_bulk)
     bit_tail = np.where(constant, np.inf if conditional is not None else 0.0, bit_tail)
-    bit_mean = traces.mean(axis=(0, 1))
+    chain_mean = traces.mean(axis=1)
     never_moved = constant if conditional is None else np.zeros_like(constant)
-    return BitDiagnostics(bit_rhat, bit_bulk, bit_tail, bit_mean, never_moved, conditional is not None)
+    return BitDiagnostics(
+        bit_rhat, bit_bulk, bit_tail, chain_mean.mean(axis=0), chain_mean, never_moved, conditional is not None
+    )
+
+
+def disagreeing_bits(bit: BitDiagnostics) -> np.ndarray:
+    """Which rare or near-certain bits some chain puts on the other side of :data:`UNCERTAIN_BAND`.
+
+    Returns
+    -------
+    ndarray, shape (S,), bool
+        False for the uncertain bits and for the bits that never moved (judged otherwise).
+    """
+    low, high = UNCERTAIN_BAND
+    rare = (bit.mean < low) & np.any(bit.chain_mean >= low, axis=0)
+    near_certain = (bit.mean > high) & np.any(bit.chain_mean <= high, axis=0)
+    return (rare | near_certain) & ~bit.never_moved
 
 
 def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> Convergence:
@@ -197,7 +229,9 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     bit = bit_diagnostics(tree)
     never_moved = int(bit.never_moved.sum())
     bit_rhat, bit_bulk, bit_tail = bit.rhat, bit.ess_bulk, bit.ess_tail
-    uncertain = (bit.mean >= _UNCERTAIN[0]) & (bit.mean <= _UNCERTAIN[1])
+    uncertain = (bit.mean >= UNCERTAIN_BAND[0]) & (bit.mean <= UNCERTAIN_BAND[1])
+    disagreeing = disagreeing_bits(bit)
+    judged_by_rhat = uncertain | disagreeing | bit.never_moved
 
     names, rhats, bulks, tails = [], [], [], []
     for name, values in scalars.items():
@@ -213,7 +247,8 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
         names.append(
             _bit_name(index, bit_shape) if feature_names is None else f"{CONSTRAINTS_SITE}[{feature_names[index]}]"
         )
-        rhats.append(bit_rhat[index])
+        # A rare bit all chains agree on is judged by that agreement, not by its R-hat.
+        rhats.append(bit_rhat[index] if judged_by_rhat[index] else 1.0)
         if uncertain[index]:
             bulks.append(bit_bulk[index])
             tails.append(bit_tail[index])
@@ -226,7 +261,10 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     tails = np.where(np.isnan(tails), 0.0, tails)
     worst_index = int(np.argmax(rhats))
     worst_rhat, min_bulk, min_tail = float(rhats[worst_index]), float(bulks.min()), float(tails.min())
-    converged = bool(worst_rhat <= max_rhat and min_bulk >= min_ess and min_tail >= min_ess and n_chains >= 2)
+    n_disagreeing = int(disagreeing.sum())
+    converged = bool(
+        worst_rhat <= max_rhat and min_bulk >= min_ess and min_tail >= min_ess and n_chains >= 2 and not n_disagreeing
+    )
 
     chain_means = tuple(float(m) for m in penalty.mean(axis=1))
     cause, remedy = "", ""
@@ -235,6 +273,7 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
             n_chains,
             n_draws,
             never_moved,
+            n_disagreeing,
             worst_rhat,
             min_bulk,
             min_tail,
@@ -251,6 +290,7 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
         n_chains=n_chains,
         n_draws=n_draws,
         never_moved=never_moved,
+        disagreeing_bits=n_disagreeing,
         worst=names[worst_index],
         cause=cause,
         remedy=remedy,
@@ -272,7 +312,9 @@ def _restarts(attrs) -> dict:
     }
 
 
-def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, worst, penalty, max_rhat, min_ess):
+def _explain(
+    n_chains, n_draws, never_moved, n_disagreeing, worst_rhat, min_bulk, min_tail, worst, penalty, max_rhat, min_ess
+):
     """The likely cause of non-convergence and a remedy, as two sentences."""
     if n_chains < 2:
         return (
@@ -287,12 +329,19 @@ def _explain(n_chains, n_draws, never_moved, worst_rhat, min_bulk, min_tail, wor
             f"{never_moved} constraint bit(s) never changed in any chain: they were not sampled",
             "use a kernel that visits every bit each step (--sampler gibbs) or run longer",
         )
-    if worst_rhat > max_rhat and spread > 2.0 * pooled_sd:
+    if (worst_rhat > max_rhat or n_disagreeing) and spread > 2.0 * pooled_sd:
         per_chain = ", ".join(f"{m:.1f}" for m in chain_means)
         return (
             f"the chains sit in different modes (E[penalty] per chain: {per_chain}; worst R-hat {worst_rhat:.2f} "
             f"at {worst})",
             "run longer with more warm-up (--steps, --warmup), or a sparser constraint prior (--constraint-prior)",
+        )
+    if n_disagreeing and min(min_bulk, min_tail) >= min_ess:
+        return (
+            f"the chains disagree on whether {n_disagreeing} rare or near-certain bit(s) are so (some chain's mean "
+            f"lies across [{UNCERTAIN_BAND[0]}, {UNCERTAIN_BAND[1]}] from the others'; worst R-hat "
+            f"{worst_rhat:.3f} at {worst})",
+            "run longer with more warm-up (--steps, --warmup)",
         )
     longer = f"run longer (--steps {int(n_draws * max(2, np.ceil(min_ess / max(min(min_bulk, min_tail), 1.0))))})"
     if min(min_bulk, min_tail) >= min_ess:
@@ -313,8 +362,10 @@ def format_convergence(verdict: Convergence) -> str:
     """The verdict as two to four lines of text for the terminal."""
     head = (
         f"Convergence: worst split R-hat {verdict.max_rhat:.3f}, smallest bulk ESS {verdict.min_ess_bulk:.0f}, "
-        f"tail ESS {verdict.min_ess_tail:.0f} (penalty and every bit; {verdict.n_chains} chain(s) x "
-        f"{verdict.n_draws} draws)"
+        f"tail ESS {verdict.min_ess_tail:.0f} (penalty and every bit with mean in [{UNCERTAIN_BAND[0]}, "
+        f"{UNCERTAIN_BAND[1]}]; {verdict.n_chains} chain(s) x {verdict.n_draws} draws); rare and near-certain "
+        f"bits: "
+        + (f"{verdict.disagreeing_bits} the chains disagree on" if verdict.disagreeing_bits else "every chain agrees")
     )
     if verdict.restarted_chains:
         bounds = ", ".join(f"e^{bound:.0f}" for bound in verdict.restart_log_mass_bounds)

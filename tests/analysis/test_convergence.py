@@ -123,3 +123,55 @@ def test_warm_up_restarts_are_reported_with_their_bounds_and_survive_a_posterior
     text = format_convergence(verdict)
     assert "chain(s) 1, 3 restarted from another chain" in text and "e^-37, e^-10" in text
     assert text.splitlines()[-1].startswith("Verdict: converged")
+
+
+def _conditionals(seed, level=0.3):
+    rng = np.random.default_rng(seed)
+    return np.full((N_CHAINS, N_DRAWS, N_STATES), level) + rng.normal(0.0, 0.01, (N_CHAINS, N_DRAWS, N_STATES))
+
+
+def test_a_rare_bit_every_chain_agrees_on_is_not_judged_by_its_r_hat():
+    # The conditional of a bit at about 1e-7 whose scale differs between chains (as when it is a steep function of
+    # the penalty, and one chain made an excursion): its rank R-hat is large, its mean is 1e-7 in every chain.
+    penalty, constraints = _independent_draws()
+    conditional = _conditionals(4)
+    rng = np.random.default_rng(5)
+    conditional[..., 2] = 1e-7 * rng.random((N_CHAINS, N_DRAWS)) * np.array([1.0, 1.0, 1.0, 3.0])[:, None]
+    tree = _tree(penalty, constraints, conditional)
+    from bicrl.analysis.convergence import bit_diagnostics
+
+    assert bit_diagnostics(tree).rhat[2] > 1.1  # what a per-bit R-hat would have judged
+    verdict = convergence(tree)
+    assert verdict.converged, verdict
+    assert verdict.disagreeing_bits == 0
+    assert "every chain agrees" in format_convergence(verdict)
+
+
+def test_a_rare_bit_one_chain_finds_common_is_unconverged():
+    penalty, constraints = _independent_draws()
+    conditional = _conditionals(6)
+    conditional[..., 2] = 1e-4
+    conditional[3, :, 2] = 0.12  # pooled mean 0.03, below the band; chain 3 puts it inside
+    verdict = convergence(_tree(penalty, constraints, conditional))
+    assert not verdict.converged
+    assert verdict.disagreeing_bits == 1
+    assert "disagree" in verdict.cause and "--warmup" in verdict.remedy
+    assert "1 the chains disagree on" in format_convergence(verdict)
+    assert verdict.as_attributes()["convergence_disagreeing_bits"] == 1
+
+
+def test_a_near_certain_bit_one_chain_doubts_is_unconverged():
+    penalty, constraints = _independent_draws()
+    conditional = _conditionals(7)
+    conditional[..., 5] = 1.0 - 1e-4
+    conditional[0, :, 5] = 0.85  # pooled mean 0.96
+    verdict = convergence(_tree(penalty, constraints, conditional))
+    assert not verdict.converged and verdict.disagreeing_bits == 1
+
+
+def test_a_rare_bit_that_never_moved_still_counts_as_unsampled():
+    # 0/1 draws, no conditional: a bit at 0 in every draw of every chain is rare *and* never sampled.
+    penalty, constraints = _independent_draws()
+    constraints[..., 3] = 0
+    verdict = convergence(_tree(penalty, constraints))
+    assert not verdict.converged and verdict.never_moved == 1 and verdict.max_rhat == np.inf
