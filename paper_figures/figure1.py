@@ -118,7 +118,12 @@ def main(argv=None) -> dict:
     top_mask = top_m_constraints(posterior_mean, int(truth.sum()))
 
     figure = figure1(posterior_mean, environment, demonstrations)
-    how = "gibbs, 4 chains x 800 sweeps, Beta(1, 9)" if options.default else f"Grid Walk {STEPS} steps"
+    if options.default:
+        from bicrl.samplers.registry import KERNELS
+
+        how = f"gibbs, {DEFAULT_CHAINS} chains x {KERNELS['gibbs'].default_samples} sweeps, Beta(1, 9)"
+    else:
+        how = f"Grid Walk {STEPS} steps"
     figure.suptitle(
         f"BICRL, {N_TRAJECTORIES} Boltzmann demonstrations (beta {BETA:g}), {how}: "
         f"E[penalty] = {posterior_mean_penalty(tree):.2f} (true {environment.true_penalty:g})"

@@ -17,7 +17,7 @@ rate) and ``figure2.json`` (settings, the rates of each run at the end, timings)
 
 With ``--default`` the same demonstrations (same keys) are inferred as ``bicrl infer`` does
 with no options instead: :func:`bicrl.samplers.registry.run_sampler` with the ``gibbs``
-kernel's defaults (200 warm-up + 800 kept sweeps, chains started from prior draws), 4
+kernel's defaults (its warm-up and kept sweeps, chains started from prior draws), 4
 chains, priors Uniform(-30, 0) x Beta(1, 9), one run after the other. The warm-up draws are
 recorded too: the warm-up is run again from the same key with NumPyro's
 ``MCMC.warmup(..., collect_warmup=True)`` on the returned MCMC (the same steps; checked
@@ -203,7 +203,14 @@ def main(argv=None) -> dict:
 # ---------------------------------------------------------------------------- --default
 
 DEFAULT_CHAINS = 4
-DEFAULT_CHECKPOINTS = (1, 10, 50, 100, 150, 200, 201, 300, 500, 1000)
+
+
+def default_checkpoints(warmup: int, n_sweeps: int) -> tuple[int, ...]:
+    """The sweeps reported in figure2_default.json: early ones, the warm-up's end and the first kept sweep."""
+    marks = {1, 10, 50, 100, warmup // 2, warmup, warmup + 1, (warmup + n_sweeps) // 2, n_sweeps}
+    return tuple(sorted(sweep for sweep in marks if 1 <= sweep <= n_sweeps))
+
+
 ESTIMATES = {
     "map": "running MAP (best log joint so far, 4 chains pooled, warm-up included)",
     "top6": "top 6 by running posterior mean (kept draws, 4 chains pooled)",
@@ -434,8 +441,7 @@ def main_default(options) -> dict:
                 for estimate in curves
                 if not np.isnan(curves[estimate]["tpr"][:, sweep - 1]).any()
             }
-            for sweep in DEFAULT_CHECKPOINTS
-            if sweep <= n_sweeps
+            for sweep in default_checkpoints(spec.default_warmup, n_sweeps)
         },
         "rates_per_run_at_end": {
             estimate: {rate: curves[estimate][rate][:, -1].round(4).tolist() for rate in RATES} for estimate in curves

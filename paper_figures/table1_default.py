@@ -4,7 +4,7 @@ The same 60 layouts and demonstrations as ``table1.py`` (8 x 10 MDP of ``paper_g
 m = 6, 8, 10 random constraints with reward -10, 20 layouts each, 40 Boltzmann
 demonstrations with beta 1, seed 0). Each layout is inferred as ``bicrl infer`` does with no
 options: :func:`bicrl.samplers.registry.run_sampler` with the ``gibbs`` kernel's defaults
-(200 warm-up + 800 kept sweeps, chains started from prior draws), 4 chains, priors
+(its warm-up and kept sweeps, chains started from prior draws), 4 chains, priors
 Uniform(-30, 0) x Beta(1, 9). The estimate is the m states of largest posterior mean; each
 layout's convergence verdict (:func:`bicrl.analysis.convergence.convergence`) is recorded.
 

@@ -131,8 +131,8 @@ def active_learning_batch(
     run_settings : sequence of RunSettings
         Each experiment's seed; the same ``num_samples``, ``num_warmup`` and ``num_chains``
         for all. None draws or warm-up: the kernel's defaults in
-        :data:`bicrl.samplers.registry.KERNELS` (``gibbs``: 200 warm-up and 800 kept
-        sweeps; ``gridwalk``: 4000 steps). The warm-up is round 0's; ``gridwalk`` takes
+        :data:`bicrl.samplers.registry.KERNELS` (``gibbs``: a warm-up and kept sweeps;
+        ``gridwalk``: 4000 steps and no warm-up). The warm-up is round 0's; ``gridwalk`` takes
         none (``num_warmup`` None or 0). Several chains (``bicrl active`` runs 4) are what
         lets the verdict tell whether a round has converged.
     n_queries : int

@@ -271,7 +271,7 @@ def kernel_option_help(setting: str, text: str, show=_number, with_default: bool
 def kernel_default(field: str) -> str:
     """A :class:`~bicrl.samplers.registry.KernelSpec` field's value per kernel, in words (see :func:`per_kernel`).
 
-    ``kernel_default("default_warmup")`` -> ``"200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise"``.
+    ``kernel_default("default_warmup")`` -> ``"400 for gibbs; 200 for dhmcgibbs and mixedhmc; 0 otherwise"``.
     """
     return per_kernel({name: str(getattr(spec, field)) for name, spec in KERNELS.items()})
 

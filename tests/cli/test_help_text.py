@@ -25,7 +25,7 @@ def test_infer_help_derives_the_kernel_lists_from_the_registry_without_importing
     assert "multiflip only: scale in (0, 1] of every bit's flip probability (default 0.5)" in help_text
     assert "dhmcgibbs only: the Metropolised (modified) Gibbs proposal (default: False)" in help_text
     assert "tempered only: likelihood temperatures 1 = t0 > t1 > ... >= 0 (default 1,0.3,0.1,0)" in help_text
-    assert "discarded draws per chain (default 200 for gibbs, dhmcgibbs and mixedhmc; 0 otherwise)" in help_text
+    assert "discarded draws per chain (default 400 for gibbs; 200 for dhmcgibbs and mixedhmc; 0 otherwise)" in help_text
     assert "start of each chain (default: prior draws for gibbs; all bits off otherwise)" in help_text
     vectorized = ", ".join(name for name, spec in KERNELS.items() if spec.vectorized)
     assert f"batched by the kernel ({vectorized}) or under jax.vmap (dhmcgibbs, mixedhmc)" in help_text
