@@ -24,8 +24,10 @@ so ``dV/dR = A^{-1}`` with ``A = I - gamma * diag(m) P_pi``, and the returned
 ``V``. For output cotangents ``(g_V, g_Q)`` the reward cotangent is
 
     g_R = sum_a g_Q[:, a] + lambda,     A^T lambda = h,
-    h   = g_V + gamma * P^T (m * g_Q)   (the cotangent reaching V through Q),
+    h   = g_V + gamma * P^T (m * g_Q)   (the cotangent reaching V through Q)
 
+(for a reward table ``R(s, a)``, ``V = R_pi + gamma * m * (P_pi V)`` with
+``R_pi(s) = R(s, pi(s))``, so ``g_R[s, a] = g_Q[s, a] + lambda[s] * [a == pi(s)]``),
 and ``A^T lambda = h`` is solved as ``lambda <- h + gamma * P_pi^T (m * lambda)``, a
 gamma-contraction in the l1 norm (``P_pi^T`` has unit column sums). Products with
 ``P^T`` are scatter-adds over the successor lists (``.at[next_state].add``), never an
@@ -66,6 +68,7 @@ from bicrl.model.planning import (
     bellman_sweep,
     convergence_threshold,
     default_tolerance,
+    initial_values_of,
     transition_table,
     value_iteration,
 )
@@ -91,10 +94,11 @@ def value_iteration_implicit(
     Parameters
     ----------
     mdp : TabularMDP
-    rewards : Array, shape (S,)
-        State rewards to plan with (typically :func:`~bicrl.model.planning.constrained_rewards`).
+    rewards : Array, shape (S,) or (S, A)
+        State rewards to plan with (typically :func:`~bicrl.model.planning.constrained_rewards`),
+        or a reward per state and action (state-action constraints).
     initial_values : Array, shape (S,), optional
-        Warm start; defaults to ``rewards``. Gets a zero cotangent.
+        Warm start; defaults to ``rewards`` (``max_a`` of a table). Gets a zero cotangent.
     tolerance : float, optional
         Relative sup-norm residual of the forward solve (and relative l1 residual of the
         adjoint solve); :func:`~bicrl.model.planning.default_tolerance` by default.
@@ -110,7 +114,9 @@ def value_iteration_implicit(
     rewards = jnp.asarray(rewards)
     if tolerance is None:
         tolerance = default_tolerance(rewards.dtype)
-    initial_values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
+    initial_values = (
+        initial_values_of(rewards) if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
+    )
     # The layout is chosen here, where the transitions may still be concrete: inside the
     # custom_vjp they are traced, and only concrete ones get the merged successor lists.
     table = transition_table(mdp)
@@ -130,11 +136,12 @@ def _implicit_solve(tolerance, max_iterations, mdp, table, rewards, initial_valu
 def _implicit_solve_fwd(tolerance, max_iterations, mdp, table, rewards, initial_values):
     outputs = _implicit_solve(tolerance, max_iterations, mdp, table, rewards, initial_values)
     values, q_values = outputs[0], outputs[1]
-    return outputs, (mdp, values, q_values)
+    # The rewards ride along for their shape only: a table (S, A) gets a cotangent per entry.
+    return outputs, (mdp, values, q_values, rewards)
 
 
 def _implicit_solve_bwd(tolerance, max_iterations, residuals, cotangents):
-    mdp, values, q_values = residuals
+    mdp, values, q_values, rewards = residuals
     # Cotangents of iterations / residual / converged are ignored: those outputs are not differentiable.
     g_values, g_q_values = cotangents[0], cotangents[1]
     dtype = values.dtype
@@ -175,11 +182,18 @@ def _implicit_solve_bwd(tolerance, max_iterations, residuals, cotangents):
     carry = (first, jnp.asarray(1, jnp.int32), jnp.sum(jnp.abs(first - h)))
     lam, _, _ = lax.while_loop(not_done, body, carry)
 
-    g_rewards = jnp.sum(g_q_values, axis=-1) + lam
+    # Q(s, a) holds R(s) (or R(s, a)) once, and V(s) = Q(s, pi(s)) holds it through lambda:
+    # a state reward collects every action's cotangent, a table's entry its own (and lambda
+    # on the greedy action's).
+    greedy = jax.nn.one_hot(policy, mdp.n_actions, dtype=dtype)
+    if rewards.ndim == 1:
+        g_rewards = jnp.sum(g_q_values, axis=-1) + lam
+    else:
+        g_rewards = g_q_values + lam[:, None] * greedy
 
     # dT/dgamma and dT/dprob at fixed V, weighted by the cotangent of every (s, a) row:
     # g_Q itself plus lambda on the greedy action (V(s) = Q(s, pi(s)) on non-terminal states).
-    row_weight = g_q_values + lam[:, None] * jax.nn.one_hot(policy, mdp.n_actions, dtype=dtype)
+    row_weight = g_q_values + lam[:, None] * greedy
     row_weight = non_terminal[:, None] * row_weight
     next_values = values[mdp.next_state]
     g_prob = (gamma * row_weight)[..., None] * next_values
@@ -208,11 +222,11 @@ def value_iteration_fixed_sweeps(mdp: TabularMDP, rewards, n_sweeps: int, initia
     Parameters
     ----------
     mdp : TabularMDP
-    rewards : Array, shape (S,)
+    rewards : Array, shape (S,) or (S, A)
     n_sweeps : int
         Number of sweeps, >= 1 (static).
     initial_values : Array, shape (S,), optional
-        Starting ``V``; defaults to ``rewards``.
+        Starting ``V``; defaults to ``rewards`` (``max_a`` of a table).
 
     Returns
     -------
@@ -229,7 +243,7 @@ def value_iteration_fixed_sweeps(mdp: TabularMDP, rewards, n_sweeps: int, initia
     if isinstance(n_sweeps, bool) or not isinstance(n_sweeps, int) or n_sweeps < 1:
         raise ValueError(f"n_sweeps must be a positive integer, got {n_sweeps!r}")
     rewards = jnp.asarray(rewards)
-    values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
+    values = initial_values_of(rewards) if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
 
     def sweep(carry, _):
         values, _, _ = carry

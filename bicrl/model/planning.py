@@ -6,7 +6,10 @@ The Bellman backup used everywhere in bicrl is
     Q(s, a) = R'(s)                                                            (s terminal)
     V(s)    = max_a Q(s, a)
 
-with ``R'`` the constrained reward of :func:`constrained_rewards`. Value iteration
+with ``R'`` the constrained reward of :func:`constrained_rewards`. Every solver here also
+takes a reward table ``R'(s, a)`` of shape (S, A) in place of ``R'(s)`` (state-action
+constraints, :mod:`bicrl.model.state_actions`): ``R'(s)`` is then ``R'(s, a)`` in the
+backup of action ``a``, and a state reward is the table whose columns are all equal. Value iteration
 stops when the sup-norm Bellman residual ``max_s |V_new(s) - V(s)|`` falls to
 ``tolerance * (1 + max_s |V(s)|)`` (a relative tolerance, so that float32 can reach
 it at any reward scale); the error of ``V`` is then at most ``gamma / (1 - gamma)``
@@ -41,6 +44,7 @@ __all__ = [
     "constrained_rewards",
     "convergence_threshold",
     "default_tolerance",
+    "initial_values_of",
     "transition_table",
     "value_iteration",
     "DEFAULT_MAX_ITERATIONS",
@@ -196,7 +200,7 @@ def _action_values(mdp: TabularMDP, table: TransitionTable, rewards, values):
     if n_actions * width > MAX_UNROLLED_TERMS:
         gathered = values[table.successors]  # (G, N, S)
         expected = jnp.sum(table.weights * gathered, axis=1)  # (A, S)
-        return [_backup(mdp, rewards, expected[a]) for a in range(n_actions)]
+        return [_backup(mdp, rewards, expected[a], a) for a in range(n_actions)]
     # promise_in_bounds: ids were checked when the MDP was built; no clamp in the loop.
     gathered = [
         [values.at[table.successors[g, n]].get(mode="promise_in_bounds") for n in range(width)] for g in range(n_groups)
@@ -207,13 +211,24 @@ def _action_values(mdp: TabularMDP, table: TransitionTable, rewards, values):
         expected = table.weights[a, 0] * row[0]
         for n in range(1, width):
             expected = expected + table.weights[a, n] * row[n]
-        q_values.append(_backup(mdp, rewards, expected))
+        q_values.append(_backup(mdp, rewards, expected, a))
     return q_values
 
 
-def _backup(mdp: TabularMDP, rewards, expected_next_value):
+def _backup(mdp: TabularMDP, rewards, expected_next_value, action: int):
+    # A reward table (S, A) gives each action its own column; a state reward (S,) is the
+    # same for every action (the arrays, and so the state case's draws, as before).
+    reward = rewards if rewards.ndim == 1 else rewards[:, action]
     # where, not a zero discount: a terminal state's Q is its reward exactly, whatever V.
-    return rewards + jnp.where(mdp.terminal, 0.0, mdp.gamma * expected_next_value)
+    return reward + jnp.where(mdp.terminal, 0.0, mdp.gamma * expected_next_value)
+
+
+def initial_values_of(rewards):
+    """The default warm start: ``rewards`` (S,), or a table's best reward per state ``max_a R'(s, a)``.
+
+    Either is exact on terminal states (their ``V`` is their best reward).
+    """
+    return rewards if rewards.ndim == 1 else jnp.max(rewards, axis=1)
 
 
 def bellman_q_values(mdp: TabularMDP, rewards, values, table: TransitionTable | None = None):
@@ -222,7 +237,8 @@ def bellman_q_values(mdp: TabularMDP, rewards, values, table: TransitionTable | 
     Parameters
     ----------
     mdp : TabularMDP
-    rewards : Array, shape (S,)
+    rewards : Array, shape (S,) or (S, A)
+        State rewards, or a reward per state and action.
     values : Array, shape (S,)
     table : TransitionTable, optional
         ``transition_table(mdp)``, when the caller has it already.
@@ -284,10 +300,12 @@ def value_iteration(
     Parameters
     ----------
     mdp : TabularMDP
-    rewards : Array, shape (S,)
-        State rewards to plan with (typically :func:`constrained_rewards`).
+    rewards : Array, shape (S,) or (S, A)
+        State rewards to plan with (typically :func:`constrained_rewards`), or a reward
+        per state and action (:func:`~bicrl.model.state_actions.constrained_action_rewards`).
     initial_values : Array, shape (S,), optional
-        Warm start; defaults to ``rewards`` (exact on terminal states).
+        Warm start; defaults to ``rewards`` (``max_a R'(s, a)`` for a table; exact on
+        terminal states).
     tolerance : float, optional
         Relative sup-norm residual at which to stop; :func:`default_tolerance` of the
         reward dtype by default.
@@ -303,7 +321,7 @@ def value_iteration(
     rewards = jnp.asarray(rewards)
     if tolerance is None:
         tolerance = default_tolerance(rewards.dtype)
-    values = rewards if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
+    values = initial_values_of(rewards) if initial_values is None else jnp.asarray(initial_values, rewards.dtype)
 
     table = transition_table(mdp) if table is None else table
 
