@@ -7,6 +7,9 @@ Latent sites
     accept the site). With ``features`` (S, K) it is one bit per feature instead, shape
     (K,) inside ``plate("feature")``, and a state is constrained when any of its
     constrained features is present (:func:`~bicrl.model.features.state_constraints`).
+    With ``constraint_on="state_action"`` it is one bit per (state, action), shape (S * A,),
+    state-major, inside ``plate("state_action")``: a constrained action's reward is the
+    penalty (:mod:`bicrl.model.state_actions`).
 ``penalty`` : float, shape ()
     The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
 ``constraint_probability`` : float, shape ()
@@ -39,6 +42,12 @@ from bicrl.model.priors import (
     validate_constraint_prior,
     validate_penalty_prior,
     validate_rationality_prior,
+)
+from bicrl.model.state_actions import (
+    STATE_ACTION_DIM,
+    constrained_action_rewards,
+    n_constraint_bits,
+    validate_constraint_on,
 )
 
 __all__ = [
@@ -81,7 +90,9 @@ def constraint_log_likelihood(
     ----------
     mdp : TabularMDP
     demonstrations : Demonstrations
-    constraints : Array, shape (S,), 0/1
+    constraints : Array, shape (S,) or (S, A), 0/1
+        One bit per state, or one per (state, action) (a constrained action's reward is
+        then the penalty, :func:`~bicrl.model.state_actions.constrained_action_rewards`).
     penalty : Array, shape ()
     beta : float
     warm_start, tolerance, max_iterations
@@ -93,7 +104,10 @@ def constraint_log_likelihood(
         NaN when value iteration did not converge (so that no sampler trusts a wrong Q).
     solution : ValueIterationResult
     """
-    rewards = constrained_rewards(mdp.rewards, constraints, penalty)
+    if constraints.ndim == 2:
+        rewards = constrained_action_rewards(mdp.rewards, constraints, penalty)
+    else:
+        rewards = constrained_rewards(mdp.rewards, constraints, penalty)
     solution = value_iteration_implicit(mdp, rewards, warm_start, tolerance=tolerance, max_iterations=max_iterations)
     log_likelihood = boltzmann_log_likelihood(solution.q_values, demonstrations, beta)
     return jnp.where(solution.converged, log_likelihood, jnp.nan), solution
@@ -110,6 +124,7 @@ def bicrl_model(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     beta_prior: dist.Distribution | None = None,
     features=None,
+    constraint_on: str = "state",
 ):
     """BICRL: a posterior over constraint states and penalty given demonstrations.
 
@@ -149,17 +164,27 @@ def bicrl_model(
         plate ``feature``) and a state is constrained when any of its constrained features
         is present. A Bernoulli ``constraint_prior`` then has p scalar or of shape (K,).
         Default None: one bit per state, exactly the model without this argument.
+    constraint_on : {"state", "state_action"}
+        ``"state_action"``: ``constraints`` is one bit per (state, action), shape (S * A,)
+        (bit ``s * A + a``, plate ``state_action``), and taking a constrained action pays
+        the penalty instead of the state's reward (:mod:`bicrl.model.state_actions`). A
+        Bernoulli ``constraint_prior`` then has p scalar or of shape (S * A,). Not with
+        ``features``. Default ``"state"``: exactly the model without this argument.
 
     Raises
     ------
     ValueError
-        If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
+        If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``; if
+        ``constraint_on`` is unknown or ``"state_action"`` comes with ``features``.
     """
-    constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
+    constraint_on = validate_constraint_on(constraint_on, features)
+    constraints, penalty = _latent_sites(mdp, penalty_prior, constraint_prior, features, constraint_on)
     if beta_prior is not None:
         beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations))
     if features is not None:
         constraints = state_constraints(features, constraints)
+    if constraint_on == "state_action":
+        constraints = constraints.reshape(mdp.n_states, mdp.n_actions)
     log_likelihood, solution = constraint_log_likelihood(
         mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
     )
@@ -176,6 +201,7 @@ def bicrl_prior(
     constraint_prior: dist.Distribution | None = None,
     beta_prior: dist.Distribution | None = None,
     features=None,
+    constraint_on: str = "state",
     **solver_options,
 ):
     """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
@@ -184,7 +210,7 @@ def bicrl_prior(
     so that ``Predictive(bicrl_prior, num_samples=n)(key, *model_args, **model_kwargs)``
     draws from the prior of a run without solving an MDP per draw.
     """
-    _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
+    _latent_sites(mdp, penalty_prior, constraint_prior, features, validate_constraint_on(constraint_on, features))
     if beta_prior is not None:
         _rationality_site(beta_prior, None if demonstrations is None else n_demonstrators_of(demonstrations))
 
@@ -201,10 +227,12 @@ def _rationality_site(beta_prior, n_demonstrators=None):
         return numpyro.sample(RATIONALITY_SITE, prior)
 
 
-def _latent_sites(n_states: int, penalty_prior, constraint_prior, features=None):
+def _latent_sites(mdp: TabularMDP, penalty_prior, constraint_prior, features=None, constraint_on: str = "state"):
     """Sample ``constraint_probability`` (Beta prior only), ``constraints`` and ``penalty``; return the last two.
 
-    ``constraints`` has one bit per state, or one per feature (plate ``feature``) with ``features``.
+    ``constraints`` has one bit per state, one per feature (plate ``feature``) with
+    ``features``, or one per (state, action) (plate ``state_action``, flat) with
+    ``constraint_on="state_action"``.
     """
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
     constraint_prior = validate_constraint_prior(
@@ -214,7 +242,12 @@ def _latent_sites(n_states: int, penalty_prior, constraint_prior, features=None)
         probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, constraint_prior)
     else:
         probability = constraint_prior.probs
-    plate_name, n_bits = ("state", n_states) if features is None else (FEATURE_DIM, features.shape[-1])
+    if features is not None:
+        plate_name, n_bits = FEATURE_DIM, features.shape[-1]
+    elif constraint_on == "state_action":
+        plate_name, n_bits = STATE_ACTION_DIM, n_constraint_bits(mdp.n_states, mdp.n_actions, constraint_on)
+    else:
+        plate_name, n_bits = "state", mdp.n_states
     with numpyro.plate(plate_name, n_bits):
         constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
     penalty = numpyro.sample(PENALTY_SITE, penalty_prior)

@@ -20,6 +20,7 @@ from bicrl.model.blocks import map_in_blocks
 from bicrl.model.likelihood import boltzmann_policy, validate_beta
 from bicrl.model.mdp import TabularMDP, validate_value_scale
 from bicrl.model.planning import constrained_rewards, value_iteration
+from bicrl.model.state_actions import constrained_action_rewards
 
 __all__ = [
     "DemonstratorNames",
@@ -260,8 +261,9 @@ def simulate_boltzmann_demonstrations(
     ----------
     rng_key : jax.random key
     mdp : TabularMDP
-    constraints : array_like, shape (S,), 0/1
-        The expert's true constraint states.
+    constraints : array_like, shape (S,) or (S, A), 0/1
+        The expert's true constraint states, or (state-action constraints) its true
+        constrained (state, action) pairs, whose reward is the penalty.
     penalty : float
         The expert's true penalty ``r_p``.
     beta : float
@@ -286,8 +288,11 @@ def simulate_boltzmann_demonstrations(
     if start_ids.size == 0 or np.any((start_ids < 0) | (start_ids >= mdp.n_states)):
         raise ValueError(f"start_states must be non-empty ids in [0, {mdp.n_states}), got {start_ids.tolist()}")
     constraint_mask = np.asarray(constraints)
-    if constraint_mask.shape != (mdp.n_states,):
-        raise ValueError(f"constraints must have shape ({mdp.n_states},), got {constraint_mask.shape}")
+    if constraint_mask.shape not in ((mdp.n_states,), (mdp.n_states, mdp.n_actions)):
+        raise ValueError(
+            f"constraints must have shape ({mdp.n_states},) or ({mdp.n_states}, {mdp.n_actions}), "
+            f"got {constraint_mask.shape}"
+        )
     max_length = 10 * mdp.n_states if max_length is None else int(max_length)
 
     states, actions, alive, converged = _simulate(
@@ -314,7 +319,10 @@ def simulate_boltzmann_demonstrations(
 @functools.partial(jax.jit, static_argnames=("n_trajectories", "max_length"))
 def _simulate(rng_key, mdp, constraints, penalty, beta, start_states, n_trajectories, max_length):
     """The expert's policy and its rollouts, in one compilation (eagerly, each op would compile apart)."""
-    rewards = constrained_rewards(mdp.rewards, constraints, penalty)
+    if constraints.ndim == 2:  # state-action bits: a reward per (state, action)
+        rewards = constrained_action_rewards(mdp.rewards, constraints, penalty)
+    else:
+        rewards = constrained_rewards(mdp.rewards, constraints, penalty)
     solution = value_iteration(mdp, rewards)
     policy = boltzmann_policy(solution.q_values, beta)
     states, actions, alive = _rollout(rng_key, mdp, policy, start_states, n_trajectories, max_length)

@@ -29,6 +29,7 @@ from bicrl.model.features import validate_feature_names, validate_features
 from bicrl.model.likelihood import PairCounts, pair_counts, validate_beta
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.priors import validate_constraint_prior, validate_penalty_prior, validate_rationality_prior
+from bicrl.model.state_actions import n_constraint_bits, validate_constraint_on
 
 __all__ = ["Problem", "make_problem", "model_keyword_arguments"]
 
@@ -70,6 +71,7 @@ class Problem(NamedTuple):
     beta_prior: dist.Distribution | None = None
     features: np.ndarray | None = None
     feature_names: tuple | None = None
+    constraint_on: str = "state"
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -81,6 +83,9 @@ class Problem(NamedTuple):
         if self.features is not None:
             # int32: the model counts the constrained features present, exact in integers.
             model_kwargs["features"] = jnp.asarray(self.features, jnp.int32)
+        if self.constraint_on != "state":
+            # Left out for state bits, so that their model's arguments stay as they were.
+            model_kwargs["constraint_on"] = self.constraint_on
         return model_kwargs
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:
@@ -117,6 +122,7 @@ def make_problem(
     beta_prior: dist.Distribution | None = None,
     features=None,
     feature_names=None,
+    constraint_on: str = "state",
 ) -> Problem:
     """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
 
@@ -142,6 +148,10 @@ def make_problem(
         Default None (one bit per state, the problem exactly as without it).
     feature_names : sequence of K unique str, optional
         With ``features`` only; default ``"0" .. "K-1"``.
+    constraint_on : {"state", "state_action"}
+        ``"state_action"``: one constraint bit per (state, action), ``S * A`` of them,
+        state-major (bit ``s * A + a``); a constrained action's reward is the penalty.
+        Not with ``features``. Default ``"state"``.
 
     Returns
     -------
@@ -158,16 +168,27 @@ def make_problem(
         :func:`~bicrl.model.priors.validate_rationality_prior`); ``features`` that are not an
         (S, K) matrix of 0/1, ``feature_names`` that are not K unique strings (or come without
         ``features``), a Bernoulli ``constraint_prior`` with features whose p is neither scalar
-        nor of shape (K,).
+        nor of shape (K,); ``constraint_on`` unknown or ``"state_action"`` with ``features``,
+        a Bernoulli ``constraint_prior`` with state-action bits whose p is neither scalar nor
+        of shape (S * A,).
     """
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
     arguments = _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior)
+    constraint_on = validate_constraint_on(constraint_on, features)
+    if constraint_on == "state_action":
+        n_bits = n_constraint_bits(mdp.n_states, mdp.n_actions, constraint_on)
+        prior = arguments[2]
+        if isinstance(prior, dist.BernoulliProbs) and np.shape(prior.probs) not in ((), (n_bits,)):
+            raise ValueError(
+                f"constraint_prior: with state-action constraints, a Bernoulli probability must be scalar or one "
+                f"per (state, action) ({n_bits},), got shape {np.shape(prior.probs)}"
+            )
     if features is None:
         if feature_names is not None:
             raise ValueError("feature_names given without features")
-        return Problem(mdp, demonstrations, *arguments)
+        return Problem(mdp, demonstrations, *arguments, constraint_on=constraint_on)
     features = validate_features(features, mdp.n_states)
     n_features = features.shape[1]
     if feature_names is None:
