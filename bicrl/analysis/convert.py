@@ -4,7 +4,9 @@ Layout of the DataTree
 ----------------------
 ``posterior``
     ``constraints`` with dims ``(chain, draw, row, col)`` for a gridworld and
-    ``(chain, draw, state)`` otherwise; ``penalty`` ``(chain, draw)``; and
+    ``(chain, draw, state)`` otherwise (``(chain, draw, feature)`` with feature constraints;
+    ``(chain, draw, row, col, action)`` or ``(chain, draw, state, action)`` with state-action
+    constraints, the ``action`` coordinate the action names); ``penalty`` ``(chain, draw)``; and
     ``constraint_probability`` under a Beta prior.
 ``sample_stats``
     ``lp`` (the log joint, NumPyro's ``-potential_energy``) and ``acceptance_rate``; with
@@ -50,6 +52,7 @@ import xarray as xr
 
 from bicrl.model.bicrl_model import CONSTRAINTS_SITE, DEMONSTRATOR_DIM, RATIONALITY_SITE
 from bicrl.model.features import FEATURE_DIM
+from bicrl.model.state_actions import ACTION_DIM
 
 CONDITIONAL_FIELD = "conditional_probability"
 # Per-draw acceptance rates of each move type (GibbsSweep's), kept in sample_stats under these names.
@@ -153,6 +156,7 @@ def samples_to_datatree(
     state_coords: dict | None = None,
     demonstrator_names=None,
     feature_names=None,
+    action_names=None,
 ) -> xr.DataTree:
     """Build the DataTree from arrays with leading ``(chain, draw)`` dims.
 
@@ -178,11 +182,16 @@ def samples_to_datatree(
         Feature constraints: ``constraints`` (chain, draw, K) gets dims (chain, draw,
         feature) with these names as the ``feature`` coordinate (``grid_shape`` and
         ``state_coords`` then do not apply to it).
+    action_names : sequence of A str, optional
+        State-action constraints: ``constraints`` (chain, draw, S * A), state-major, gets
+        dims (chain, draw, row, col, action) on a grid, else (chain, draw, state, action),
+        with these names as the ``action`` coordinate (``state_coords`` sit on the state dims).
 
     Raises
     ------
     ValueError
-        If ``feature_names`` does not name each of ``constraints``' K bits; if a
+        If ``feature_names`` does not name each of ``constraints``' K bits, or ``action_names``
+        do not divide its bits into states; if a
         ``state_coords`` entry does not have one value per state, or its name is a
         dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``.
     """
@@ -198,6 +207,18 @@ def samples_to_datatree(
         dims, coords = [FEATURE_DIM], {FEATURE_DIM: names}
     else:
         dims, coords = constraint_dims(grid_shape)
+    n_actions = None
+    if action_names is not None:
+        if feature_names is not None:
+            raise ValueError("action_names: state-action constraints with feature_names are not implemented")
+        action_names = np.asarray(list(action_names))
+        n_actions = len(action_names)
+        n_bits = np.shape(samples[CONSTRAINTS_SITE])[-1]
+        if action_names.ndim != 1 or n_actions == 0 or n_bits % n_actions:
+            raise ValueError(
+                f"action_names must name the actions of {n_bits} state-action bits, got {action_names.tolist()!r:.80}"
+            )
+        dims, coords = [*dims, ACTION_DIM], {**coords, ACTION_DIM: action_names}
     stat_dims = {CONSTRAINTS_SITE: dims, CONDITIONAL_FIELD: dims, "swap_rate": [SWAP_DIM]}
     beta = samples.get(RATIONALITY_SITE)
     if beta is not None and np.ndim(beta) == 3:
@@ -211,16 +232,23 @@ def samples_to_datatree(
         stat_dims[RATIONALITY_SITE] = [DEMONSTRATOR_DIM]
         coords = {**coords, DEMONSTRATOR_DIM: names}
     posterior = {name: np.asarray(value) for name, value in samples.items()}
-    n_states = posterior[CONSTRAINTS_SITE].shape[-1]
+    n_states = posterior[CONSTRAINTS_SITE].shape[-1] // (n_actions or 1)
     coordinates = _state_coordinates(state_coords, grid_shape, n_states)
-    posterior[CONSTRAINTS_SITE] = grid_constraints(posterior[CONSTRAINTS_SITE], grid_shape)
+
+    def layout(bits):
+        """A trailing axis of bits in the layout of ``dims``: (rows, cols) or (S,), then (A,) per state."""
+        bits = np.asarray(bits)
+        if n_actions is not None:
+            bits = np.moveaxis(bits.reshape(*bits.shape[:-1], n_states, n_actions), -1, 0)
+        bits = grid_constraints(bits, grid_shape)
+        return bits if n_actions is None else np.moveaxis(bits, 0, -1)
+
+    posterior[CONSTRAINTS_SITE] = layout(posterior[CONSTRAINTS_SITE])
     groups = {"posterior": posterior}
     if sample_stats:
         groups["sample_stats"] = {name: np.asarray(value) for name, value in sample_stats.items()}
         if CONDITIONAL_FIELD in groups["sample_stats"]:
-            groups["sample_stats"][CONDITIONAL_FIELD] = grid_constraints(
-                groups["sample_stats"][CONDITIONAL_FIELD], grid_shape
-            )
+            groups["sample_stats"][CONDITIONAL_FIELD] = layout(groups["sample_stats"][CONDITIONAL_FIELD])
     tree = az.from_dict(groups, dims=stat_dims, coords=coords)
     if coordinates:
         tree["posterior"] = tree["posterior"].to_dataset().assign_coords(coordinates)
@@ -229,7 +257,7 @@ def samples_to_datatree(
         for name, value in map_estimate.items():
             value = np.asarray(value)
             if name == CONSTRAINTS_SITE:
-                data_vars[name] = (["chain", *dims], grid_constraints(value, grid_shape))
+                data_vars[name] = (["chain", *dims], layout(value))
             elif name == RATIONALITY_SITE and name in stat_dims:
                 data_vars[name] = (["chain", *stat_dims[name]], value)
             else:
@@ -252,6 +280,7 @@ def mcmc_to_datatree(
     prior_seed: int = 0,
     demonstrator_names=None,
     feature_names=None,
+    action_names=None,
 ) -> xr.DataTree:
     """Convert a finished :class:`numpyro.infer.MCMC` run of a BICRL kernel.
 
@@ -270,10 +299,15 @@ def mcmc_to_datatree(
     per demonstrator, ``beta`` has dims (chain, draw, demonstrator), its coordinate
     ``demonstrator_names`` (by default the names in ``demonstrations``, else ``0 .. D-1``).
     With feature constraints, ``feature_names`` (the problem's) gives ``constraints`` dims
-    (chain, draw, feature); the model's groups are then not implemented (refused).
+    (chain, draw, feature); the model's groups are then not implemented (refused). With
+    state-action constraints, ``action_names`` (the environment's) gives ``constraints`` dims
+    (chain, draw, row, col, action) on a grid (:func:`samples_to_datatree`); the model's
+    groups are not implemented for them either.
     """
     if feature_names is not None and environment is not None:
         raise ValueError("mcmc_to_datatree: the model's groups with feature constraints are not implemented")
+    if action_names is not None and environment is not None:
+        raise ValueError("mcmc_to_datatree: the model's groups with state-action constraints are not implemented")
     if demonstrator_names is None and demonstrations is not None:
         demonstrator_names = getattr(demonstrations, "demonstrator_names", None)
     samples = {name: np.asarray(value) for name, value in mcmc.get_samples(group_by_chain=True).items()}
@@ -329,6 +363,7 @@ def mcmc_to_datatree(
         state_coords,
         demonstrator_names=demonstrator_names,
         feature_names=feature_names,
+        action_names=action_names,
     )
     if (environment is None) != (demonstrations is None):
         raise ValueError("mcmc_to_datatree: the model's groups need both environment= and demonstrations=")

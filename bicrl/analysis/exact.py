@@ -11,6 +11,11 @@ the tensor product of that rule over the ``D`` betas; given the bits and the pen
 betas are independent (each sees its own demonstrator's pairs alone), so that the tensor
 rule factorises into ``D`` one-dimensional sums, and costs ``D`` times one, not ``B^D``.
 Used by the tests as ground truth for every sampler; practical up to about 12 states.
+
+With state-action constraints (``constraint_on="state_action"``) the bits are the ``S * A``
+(state, action) pairs; only the bits that a Bernoulli prior leaves free (p neither 0 nor 1,
+the same in every prior) are enumerated, the others held at their prior's one value, so
+that a small grid with a few free pairs is enumerable.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from bicrl.model.priors import (
     validate_penalty_prior,
     validate_rationality_prior,
 )
+from bicrl.model.state_actions import validate_constraint_on
 
 __all__ = ["ExactPosterior", "exact_posterior", "exact_posteriors", "MAX_EXACT_STATES"]
 
@@ -143,6 +149,7 @@ def exact_posterior(
     beta_range=None,
     n_beta_panels: int = 16,
     features=None,
+    constraint_on: str = "state",
 ) -> ExactPosterior:
     """Compute the BICRL posterior exactly (up to quadrature and solver tolerance).
 
@@ -173,6 +180,12 @@ def exact_posterior(
         vectors are enumerated (K at most :data:`MAX_EXACT_STATES`, any number of states),
         and ``constraint_marginals`` and ``configurations`` are over features. Not with a
         ``beta_prior``.
+    constraint_on : {"state", "state_action"}
+        ``"state_action"``: the bits are the ``S * A`` (state, action) pairs, state-major
+        (:func:`~bicrl.model.bicrl_model`), and ``constraint_marginals`` and
+        ``configurations`` are over them. Only the bits free under the constraint prior
+        are enumerated (at most :data:`MAX_EXACT_STATES`): a Bernoulli p of 0 or 1 pins a
+        bit. Not with ``features`` or a ``beta_prior``.
 
     Returns
     -------
@@ -196,6 +209,7 @@ def exact_posterior(
         beta_range=beta_range,
         n_beta_panels=n_beta_panels,
         features=features,
+        constraint_on=constraint_on,
     )
     return posterior
 
@@ -214,6 +228,7 @@ def exact_posteriors(
     beta_range=None,
     n_beta_panels: int = 16,
     features=None,
+    constraint_on: str = "state",
 ) -> list[ExactPosterior]:
     """:func:`exact_posterior` under each of several constraint priors, sharing one likelihood table.
 
@@ -224,7 +239,7 @@ def exact_posteriors(
     constraint_priors : sequence of numpyro Distribution or None
         None means the default prior.
     mdp, demonstrations, beta, penalty_prior, penalty_range, n_panels, panel_order
-    beta_prior, beta_range, n_beta_panels
+    beta_prior, beta_range, n_beta_panels, features, constraint_on
         As in :func:`exact_posterior`.
 
     Returns
@@ -232,6 +247,10 @@ def exact_posteriors(
     list of ExactPosterior
         One per prior, in order.
     """
+    constraint_on = validate_constraint_on(constraint_on, features)
+    state_action = constraint_on == "state_action"
+    if state_action and beta_prior is not None:
+        raise ValueError("constraint_on: exact enumeration of state-action bits with a beta_prior is not implemented")
     if features is not None:
         features = validate_features(features, mdp.n_states)
         if features.shape[1] > MAX_EXACT_STATES:
@@ -240,7 +259,7 @@ def exact_posteriors(
             )
         if beta_prior is not None:
             raise ValueError("features: exact enumeration with a beta_prior is not implemented")
-    elif mdp.n_states > MAX_EXACT_STATES:
+    elif not state_action and mdp.n_states > MAX_EXACT_STATES:
         raise ValueError(f"mdp has {mdp.n_states} states; exact enumeration allows at most {MAX_EXACT_STATES}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
@@ -250,9 +269,12 @@ def exact_posteriors(
     low, high = _penalty_range(penalty_prior, penalty_range)
     grid, grid_weights = _quadrature(low, high, n_panels, panel_order)
 
-    # One bit per state, or one per feature.
-    n_bits = mdp.n_states if features is None else features.shape[1]
-    configurations = (np.arange(2**n_bits)[:, None] >> np.arange(n_bits)[None, :]) & 1
+    # One bit per state, one per feature, or one per (state, action) (those left free only).
+    if state_action:
+        configurations = _free_bit_configurations(mdp.n_states * mdp.n_actions, constraint_priors)
+    else:
+        n_bits = mdp.n_states if features is None else features.shape[1]
+        configurations = (np.arange(2**n_bits)[:, None] >> np.arange(n_bits)[None, :]) & 1
     dtype = mdp.rewards.dtype
     log_prior_penalty = np.asarray(penalty_prior.log_prob(jnp.asarray(grid, dtype)), dtype=np.float64)
 
@@ -274,6 +296,8 @@ def exact_posteriors(
     def log_likelihood(constraints, penalty):
         if features is not None:
             constraints = state_constraints(features, constraints)
+        if state_action:
+            constraints = constraints.reshape(mdp.n_states, mdp.n_actions)
         return constraint_log_likelihood(mdp, demonstrations, constraints, penalty, beta)[0]
 
     over_penalties = jax.vmap(log_likelihood, in_axes=(None, 0))
@@ -294,6 +318,36 @@ def exact_posteriors(
         )
         for prior in constraint_priors
     ]
+
+
+def _free_bit_configurations(n_bits: int, constraint_priors) -> np.ndarray:
+    """Every value of the bits no prior pins, the pinned ones at their one value: shape (2^F, n_bits).
+
+    A bit is pinned when every prior is a Bernoulli whose p there is the same 0 or 1 (a
+    configuration with it at the other value has prior 0); a Beta prior pins none.
+
+    Raises
+    ------
+    ValueError
+        If more than :data:`MAX_EXACT_STATES` bits are free.
+    """
+    pinned_value = None
+    for prior in constraint_priors:
+        if not isinstance(prior, dist.BernoulliProbs):
+            pinned_value = np.full(n_bits, np.nan)
+            break
+        probs = np.broadcast_to(np.asarray(prior.probs, dtype=np.float64), (n_bits,))
+        value = np.where((probs == 0) | (probs == 1), probs, np.nan)
+        pinned_value = value if pinned_value is None else np.where(pinned_value == value, value, np.nan)
+    free = np.flatnonzero(np.isnan(pinned_value))
+    if free.size > MAX_EXACT_STATES:
+        raise ValueError(
+            f"constraint_on: {free.size} state-action bits are free under the constraint prior; exact enumeration "
+            f"allows at most {MAX_EXACT_STATES} (pin the others with a Bernoulli p of 0 or 1)"
+        )
+    configurations = np.broadcast_to(np.nan_to_num(pinned_value), (2**free.size, n_bits)).astype(np.int64)
+    configurations[:, free] = (np.arange(2**free.size)[:, None] >> np.arange(free.size)[None, :]) & 1
+    return configurations
 
 
 def _posterior_from_table(

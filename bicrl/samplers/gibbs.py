@@ -32,7 +32,11 @@ One step of :class:`GibbsSweep` is a sweep:
    ``features``: one bit per feature) a bit's partner is drawn uniformly from every other
    feature instead: siblings are states, which features the data couple depends on the
    layout, and with the few features a layout has (K - 1 partners) a uniform partner is cheap
-   to find; the proposal stays symmetric.
+   to find; the proposal stays symmetric. With state-action constraints
+   (``constraint_on="state_action"``) a bit's partners are the other actions of its state
+   (:func:`~bicrl.model.state_actions.same_state_partners`): the data at a state compare its
+   actions, so "two of its actions constrained" and "neither" can explain an answer alike
+   where one flip alone does not; the list is fixed, so the proposal stays symmetric.
 4. **Penalty.** Given the bits, the penalty's conditional is one-dimensional. Its log
    likelihood ``l_j`` is evaluated at the midpoints (in prior quantile) of ``K`` cells of
    equal prior mass, one solve each, warm-started from the previous sweep's grid.
@@ -104,6 +108,7 @@ from bicrl.model.bicrl_model import (
     bicrl_model,
 )
 from bicrl.model.mdp import sibling_states
+from bicrl.model.state_actions import same_state_partners
 from bicrl.samplers import penalty_grid, restarts
 from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty
@@ -617,6 +622,9 @@ class GibbsSweep(ChainBatchedKernel):
             # features a layout has, every pair is few enough to propose uniformly.
             return None, jnp.full(n_states, n_states - 1, jnp.int32)
         mdp = model_args[0] if model_args else model_kwargs["mdp"]
+        if model_kwargs.get("constraint_on") == "state_action":
+            partners, degree = same_state_partners(mdp.n_states, mdp.n_actions)
+            return jnp.asarray(partners), jnp.asarray(degree)
         if isinstance(mdp.next_state, jax.core.Tracer) or isinstance(mdp.prob, jax.core.Tracer):
             return None, jnp.full(n_states, n_states - 1, jnp.int32)
         partners, degree = sibling_states(mdp.next_state, mdp.prob)

@@ -55,6 +55,7 @@ __all__ = [
     "KernelSpec",
     "build_kernel",
     "check_feature_constraints",
+    "check_state_action_constraints",
     "chain_method",
     "extra_fields",
     "kernel_run_settings",
@@ -113,6 +114,10 @@ class KernelSpec(NamedTuple):
     feature_constraints : bool
         Whether it samples feature constraints (a problem with ``features``: one bit per
         feature; tested against enumeration). :func:`run_sampler` refuses the others.
+    state_action_constraints : bool
+        Whether it samples state-action constraints (a problem with
+        ``constraint_on="state_action"``: one bit per (state, action); tested against
+        enumeration). :func:`run_sampler` refuses the others.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -131,6 +136,7 @@ class KernelSpec(NamedTuple):
     latent_rationality: bool = False
     per_demonstrator_rationality: bool = False
     feature_constraints: bool = False
+    state_action_constraints: bool = False
 
     @property
     def build(self):
@@ -198,6 +204,7 @@ KERNELS: dict[str, KernelSpec] = {
         latent_rationality=True,
         per_demonstrator_rationality=True,
         feature_constraints=True,
+        state_action_constraints=True,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -210,6 +217,7 @@ KERNELS: dict[str, KernelSpec] = {
         latent_rationality=True,
         per_demonstrator_rationality=True,
         feature_constraints=True,
+        state_action_constraints=True,
     ),
     "dhmcgibbs": KernelSpec(
         summary="NumPyro DiscreteHMCGibbs(NUTS): a Gibbs sweep over the bits, then NUTS on the penalty",
@@ -412,6 +420,24 @@ def check_feature_constraints(name: str, problem: Problem) -> None:
     raise ValueError(f"sampler {name}: feature constraints (features) need sampler {supported}, not {name}")
 
 
+def check_state_action_constraints(name: str, problem: Problem) -> None:
+    """Refuse state-action constraints (``constraint_on="state_action"``) for a kernel not tested on them.
+
+    Raises
+    ------
+    ValueError
+        ``"sampler <name>: ..."``, naming the kernels that take them.
+    """
+    spec = KERNELS.get(name)
+    # An unknown name is build_kernel's to refuse.
+    if getattr(problem, "constraint_on", "state") != "state_action" or spec is None or spec.state_action_constraints:
+        return
+    supported = " or ".join(kernel for kernel, spec in KERNELS.items() if spec.state_action_constraints)
+    raise ValueError(
+        f"sampler {name}: state-action constraints (constraint_on state_action) need sampler {supported}, not {name}"
+    )
+
+
 def run_sampler(
     name: str,
     problem: Problem,
@@ -467,6 +493,7 @@ def run_sampler(
     from bicrl.samplers.run import run_kernel
 
     check_feature_constraints(name, problem)
+    check_state_action_constraints(name, problem)
     kernel = build_kernel(name, model, **settings)
     return run_kernel(
         kernel,
