@@ -4,10 +4,11 @@ Shared by the ``gridworld`` and ``tabular`` types:
 
 - ``"features"``: an S x K matrix of 0/1, one row per state (row-major on a grid);
 - ``"feature_names"``: K unique non-empty strings (default ``"0" .. "K-1"``);
-- ``"constraint_on"``: ``"state"`` (the default: one constraint bit per state) or
-  ``"feature"`` (one per feature; needs ``"features"``). With ``"feature"``,
-  ``"true_constraints"`` lists feature names, and a state is truly constrained when any of
-  those features is present.
+- ``"constraint_on"``: ``"state"`` (the default: one constraint bit per state),
+  ``"feature"`` (one per feature; needs ``"features"``) or ``"state_action"`` (one per
+  (state, action) pair; not with ``"features"``, see
+  :mod:`bicrl.io.environment_state_actions`). With ``"feature"``, ``"true_constraints"``
+  lists feature names, and a state is truly constrained when any of those features is present.
 
 Every check raises :class:`~bicrl.io.values.SpecError` naming the key.
 """
@@ -23,7 +24,7 @@ from bicrl.io.values import SpecError, has_non_number
 __all__ = ["CONSTRAINT_TARGETS", "FEATURE_KEYS", "FeatureSpec", "spec_features"]
 
 FEATURE_KEYS = ("features", "feature_names", "constraint_on")
-CONSTRAINT_TARGETS = ("state", "feature")
+CONSTRAINT_TARGETS = ("state", "feature", "state_action")
 
 
 class FeatureSpec(NamedTuple):
@@ -33,7 +34,7 @@ class FeatureSpec(NamedTuple):
     ----------
     features : ndarray, shape (S, K), int32, or None
     feature_names : tuple of K str, or None
-    constraint_on : {"state", "feature"}
+    constraint_on : {"state", "feature", "state_action"}
     true_features : ndarray, shape (K,), bool, or None
         With ``constraint_on == "feature"`` and ``true_constraints``: the features named there.
     """
@@ -56,13 +57,15 @@ def spec_features(spec: dict, n_states: int) -> FeatureSpec:
     ------
     SpecError
         Naming the key: ``features`` not an S x K matrix of 0/1, ``feature_names`` not K
-        unique strings (or given without ``features``), ``constraint_on`` unknown or
-        ``"feature"`` without ``features``, ``true_constraints`` not a list of known
-        feature names.
+        unique strings (or given without ``features``), ``constraint_on`` unknown,
+        ``"feature"`` without ``features`` or ``"state_action"`` with them,
+        ``true_constraints`` not a list of known feature names.
     """
     constraint_on = spec.get("constraint_on", "state")
     if not isinstance(constraint_on, str) or constraint_on not in CONSTRAINT_TARGETS:
         raise SpecError("constraint_on", f"must be one of {', '.join(CONSTRAINT_TARGETS)}, got {constraint_on!r:.80}")
+    if constraint_on == "state_action" and "features" in spec:
+        raise SpecError("constraint_on", '"state_action" with a "features" matrix is not implemented')
     if "features" not in spec:
         if "feature_names" in spec:
             raise SpecError("feature_names", "given without features")

@@ -17,6 +17,7 @@ import numpy as np
 from bicrl.io.atomic_writes import atomic_write, text_writer
 from bicrl.io.bounded_reads import load_npy, read_utf8_text
 from bicrl.io.environment_features import FEATURE_KEYS, FeatureSpec, spec_features
+from bicrl.io.environment_state_actions import spec_true_grid_actions, spec_true_state_actions
 from bicrl.io.gymnasium_environments import GYMNASIUM_KEYS, build_gymnasium
 from bicrl.io.values import (
     SpecError,
@@ -89,12 +90,26 @@ def _build_gridworld(spec: dict, source: str, folder: Path) -> Environment:
         if key in spec:
             arguments[key] = spec_number(spec, key)
     feature_spec = spec_features(spec, rows * cols)
-    if "true_constraints" in spec and not feature_spec.true_features_named:
+    true_state_actions = None
+    if "true_constraints" in spec and feature_spec.constraint_on == "state":
         arguments["true_constraints"] = spec_cells(spec, "true_constraints", rows, cols, non_empty=False)
+    elif "true_constraints" in spec and feature_spec.constraint_on == "state_action":
+        true_state_actions = spec_true_grid_actions(spec, rows, cols)
     arguments["true_penalty"] = spec_true_penalty(spec)
     from bicrl.model.gridworld import gridworld
 
-    return _with_features(gridworld(rows, cols, **arguments), feature_spec)
+    environment = _with_features(gridworld(rows, cols, **arguments), feature_spec)
+    return _with_state_actions(environment, feature_spec, true_state_actions)
+
+
+def _with_state_actions(environment: Environment, feature_spec: FeatureSpec, true_state_actions) -> Environment:
+    """``environment`` with ``constraint_on: "state_action"`` and its true pairs (unchanged otherwise)."""
+    if feature_spec.constraint_on != "state_action":
+        return environment
+    # No state is "truly constrained" here: the truth is the pairs, judged as such.
+    return environment._replace(
+        true_constraints=None, constraint_on="state_action", true_state_actions=true_state_actions
+    )
 
 
 def _with_features(environment: Environment, feature_spec: FeatureSpec) -> Environment:
@@ -176,8 +191,10 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
             "transitions", f"row (state {state}, action {action}) sums to {row_sums[state, action]:.6g}, not 1"
         )
     feature_spec = spec_features(spec, n_states)
-    true_constraints = None
-    if "true_constraints" in spec and not feature_spec.true_features_named:
+    true_constraints = true_state_actions = None
+    if "true_constraints" in spec and feature_spec.constraint_on == "state_action":
+        true_state_actions = spec_true_state_actions(spec, n_states, transitions.shape[1])
+    elif "true_constraints" in spec and feature_spec.constraint_on == "state":
         true_constraints = np.zeros(n_states, dtype=bool)
         true_constraints[spec_state_ids(spec, "true_constraints", n_states, non_empty=False)] = True
     from bicrl.model.environment import Environment
@@ -191,7 +208,7 @@ def _build_tabular(spec: dict, source: str, folder: Path) -> Environment:
         true_constraints=true_constraints,
         true_penalty=spec_true_penalty(spec),
     )
-    return _with_features(environment, feature_spec)
+    return _with_state_actions(_with_features(environment, feature_spec), feature_spec, true_state_actions)
 
 
 # The JSON keys of a point mass are pointmass()'s parameters, so the two cannot drift apart (read

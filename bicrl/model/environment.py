@@ -29,11 +29,15 @@ class Environment(NamedTuple):
         A state-feature matrix (0/1), where the layout has one.
     feature_names : tuple of K str, or None
         The features' names (with ``features``).
-    constraint_on : {"state", "feature"}
-        What a constraint bit is about: a state (the default) or a feature of ``features``
-        (then ``true_constraints`` is the states that have a feature of ``true_features``).
+    constraint_on : {"state", "feature", "state_action"}
+        What a constraint bit is about: a state (the default), a feature of ``features``
+        (then ``true_constraints`` is the states that have a feature of ``true_features``),
+        or a (state, action) pair (then ``true_constraints`` is None and the truth is
+        ``true_state_actions``).
     true_features : ndarray, shape (K,), bool, or None
         The truly constrained features, where known (``constraint_on == "feature"``).
+    true_state_actions : ndarray, shape (S, A), bool, or None
+        The truly constrained (state, action) pairs, where known (``constraint_on == "state_action"``).
     """
 
     mdp: TabularMDP
@@ -45,11 +49,17 @@ class Environment(NamedTuple):
     feature_names: tuple | None = None
     constraint_on: str = "state"
     true_features: np.ndarray | None = None
+    true_state_actions: np.ndarray | None = None
 
     @property
     def constrains_features(self) -> bool:
         """Whether the constraint bits are features (``constraint_on == "feature"``)."""
         return self.constraint_on == "feature"
+
+    @property
+    def constrains_state_actions(self) -> bool:
+        """Whether the constraint bits are (state, action) pairs (``constraint_on == "state_action"``)."""
+        return self.constraint_on == "state_action"
 
 
 def cells_to_states(cells, rows: int, cols: int, name: str) -> np.ndarray:

@@ -97,6 +97,8 @@ class PointMassEnvironment(NamedTuple):
     constraint_on = "state"
     true_features = None
     constrains_features = False
+    true_state_actions = None
+    constrains_state_actions = False
 
     @property
     def environment(self) -> Environment:
