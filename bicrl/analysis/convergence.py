@@ -30,6 +30,7 @@ import xarray as xr
 from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, RESTARTS_ATTRIBUTE
 from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE
 from bicrl.model.features import FEATURE_DIM
+from bicrl.model.state_actions import ACTION_DIM
 
 __all__ = [
     "BitDiagnostics",
@@ -209,10 +210,16 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     constraints = posterior[CONSTRAINTS_SITE]
     # Feature constraints: a bit is named by its feature (constraints[lava]).
     feature_names = constraints.coords[FEATURE_DIM].values.tolist() if FEATURE_DIM in constraints.dims else None
+    # State-action constraints: the last index is named by its action (constraints[2, 2, up]).
+    action_names = constraints.coords[ACTION_DIM].values.tolist() if ACTION_DIM in constraints.dims else None
     for index in range(bit_rhat.shape[0]):
-        names.append(
-            _bit_name(index, bit_shape) if feature_names is None else f"{CONSTRAINTS_SITE}[{feature_names[index]}]"
-        )
+        if feature_names is not None:
+            names.append(f"{CONSTRAINTS_SITE}[{feature_names[index]}]")
+        elif action_names is not None:
+            *state, action = np.unravel_index(index, bit_shape)
+            names.append(f"{CONSTRAINTS_SITE}[{', '.join(str(int(i)) for i in state)}, {action_names[int(action)]}]")
+        else:
+            names.append(_bit_name(index, bit_shape))
         rhats.append(bit_rhat[index])
         if uncertain[index]:
             bulks.append(bit_bulk[index])

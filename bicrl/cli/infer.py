@@ -439,28 +439,45 @@ def _check_demonstrators(args, demonstrations, beta_prior) -> None:
         )
 
 
-def _check_feature_constraints(args, environment) -> None:
-    """Refuse, before compilation, feature constraints with a sampler that does not sample them.
+def _check_constraint_target(args, environment) -> None:
+    """Refuse, before compilation, feature or state-action constraints with a sampler that does not sample them.
 
     Raises
     ------
     UsageError
         ``"--sampler: ..."``, naming the sampler and the ENV.json field.
     """
-    if not environment.constrains_features or KERNELS[args.sampler].feature_constraints:
-        return
-    supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
-    raise UsageError(
-        f"--sampler: {args.sampler} does not sample feature constraints ({args.env}: constraint_on is "
-        f'"feature"); use --sampler {supported}'
-    )
+    if environment.constrains_features and not KERNELS[args.sampler].feature_constraints:
+        supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
+        raise UsageError(
+            f"--sampler: {args.sampler} does not sample feature constraints ({args.env}: constraint_on is "
+            f'"feature"); use --sampler {supported}'
+        )
+    if environment.constrains_state_actions and not KERNELS[args.sampler].state_action_constraints:
+        supported = " or ".join(name for name, spec in KERNELS.items() if spec.state_action_constraints)
+        raise UsageError(
+            f"--sampler: {args.sampler} does not sample state-action constraints ({args.env}: constraint_on is "
+            f'"state_action"); use --sampler {supported}'
+        )
 
 
-def _feature_arguments(environment) -> dict:
-    """``make_problem``'s ``features`` and ``feature_names`` for ``constraint_on: "feature"``, else none."""
+def _constraint_arguments(environment) -> dict:
+    """``make_problem``'s ``features`` and ``feature_names`` for ``constraint_on: "feature"``,
+    ``constraint_on`` for ``"state_action"``, else none."""
+    if environment.constrains_state_actions:
+        return {"constraint_on": "state_action"}
     if not environment.constrains_features:
         return {}
     return {"features": environment.features, "feature_names": environment.feature_names}
+
+
+def _n_bits(environment) -> int:
+    """How many constraint bits a draw holds: S, K with feature constraints, S * A with state-action ones."""
+    if environment.constrains_features:
+        return environment.features.shape[1]
+    if environment.constrains_state_actions:
+        return environment.mdp.n_states * environment.mdp.n_actions
+    return environment.mdp.n_states
 
 
 def _infer_holding_the_lock(args, out: Path) -> int:
@@ -484,11 +501,11 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     else:
         demonstrations = read_demonstrations(args.demos, environment)
         _check_demonstrators(args, demonstrations, beta_prior)
-    _check_feature_constraints(args, environment)
-    # Every kept draw holds S constraint bits (K with feature constraints) and a few float32 scalars;
-    # the posterior file is built from copies.
+    _check_constraint_target(args, environment)
+    # Every kept draw holds S constraint bits (K with feature constraints, S * A with state-action
+    # ones) and a few float32 scalars; the posterior file is built from copies.
     n_states = environment.mdp.n_states
-    n_bits = environment.features.shape[1] if environment.constrains_features else n_states
+    n_bits = _n_bits(environment)
     check_memory(
         "--steps",
         f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
@@ -511,7 +528,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
         beta_prior=beta_prior,
-        **_feature_arguments(environment),
+        **_constraint_arguments(environment),
     )
     run_settings = _run_settings(args)
 

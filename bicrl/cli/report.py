@@ -6,12 +6,17 @@ import sys
 
 import numpy as np
 
+# The dim of the actions of state-action bits (bicrl.model.state_actions.ACTION_DIM, which is
+# JAX-free to import but stated here too so that a refusal imports nothing of the model).
+ACTION_DIM = "action"
+
 __all__ = [
     "COMPACT_ABOVE_COLS",
     "COMPACT_ABOVE_STATES",
     "format_compact",
     "format_grid",
     "format_metrics",
+    "format_state_actions",
     "judge_convergence",
     "is_large",
     "posterior_tree",
@@ -116,7 +121,7 @@ def _positions(tree):
 
 
 def refuse_feature_environment(environment, env_label, command: str) -> None:
-    """Refuse an ENV.json with ``constraint_on: "feature"`` in a command not implemented for it.
+    """Refuse an ENV.json with ``constraint_on: "feature"`` or ``"state_action"`` in a command not implemented for it.
 
     Raises
     ------
@@ -130,10 +135,15 @@ def refuse_feature_environment(environment, env_label, command: str) -> None:
             f'{env_label}: constraint_on: "feature" is not implemented for bicrl {command} '
             "(bicrl infer, summarize and predict take it)"
         )
+    if getattr(environment, "constrains_state_actions", False):
+        raise UsageError(
+            f'{env_label}: constraint_on: "state_action" is not implemented for bicrl {command} '
+            "(bicrl infer and summarize take it)"
+        )
 
 
 def refuse_feature_posterior(tree, posterior_label, command: str) -> None:
-    """Refuse a posterior over feature constraints in a command not implemented for it.
+    """Refuse a posterior over feature or state-action constraints in a command not implemented for it.
 
     Raises
     ------
@@ -142,10 +152,16 @@ def refuse_feature_posterior(tree, posterior_label, command: str) -> None:
     """
     from bicrl.cli.options import UsageError
 
-    if "feature" in tree["posterior"]["constraints"].dims:
+    dims = tree["posterior"]["constraints"].dims
+    if "feature" in dims:
         raise UsageError(
             f"{posterior_label}: posterior/constraints: feature constraints are not implemented for bicrl "
             f"{command} (bicrl summarize and predict take them)"
+        )
+    if ACTION_DIM in dims:
+        raise UsageError(
+            f"{posterior_label}: posterior/constraints: state-action constraints are not implemented for bicrl "
+            f"{command} (bicrl summarize takes them)"
         )
 
 
@@ -170,8 +186,17 @@ def check_environment_matches(environment, tree, env_label, posterior_label) -> 
                 f"{posterior_label} ({names})"
             )
         return
+    state_actions = ACTION_DIM in constraints.dims
+    if state_actions != bool(getattr(environment, "constrains_state_actions", False)):
+        on = "state_action" if state_actions else "state"
+        raise UsageError(
+            f"{env_label}: constraint_on: {environment.constraint_on} does not match {posterior_label} "
+            f"(its constraints are on {on})"
+        )
     grid_shape = grid_shape_of_posterior(tree)
-    n_states = int(np.prod(constraints.shape[2:]))
+    n_states = int(
+        np.prod([size for dim, size in constraints.sizes.items() if dim not in ("chain", "draw", ACTION_DIM)])
+    )
     if environment.mdp.n_states != n_states or (
         environment.grid_shape is not None and grid_shape is not None and environment.grid_shape != grid_shape
     ):
@@ -217,6 +242,8 @@ def report(tree, grid_shape, truth) -> str:
     mean_constraints = posterior_mean_constraints(tree)
     if "feature" in mean_constraints.dims:
         return _feature_report(tree, mean_constraints, truth)
+    if ACTION_DIM in mean_constraints.dims:
+        return _state_action_report(tree, mean_constraints, grid_shape, truth)
     mean = state_vector(mean_constraints)
     heading = "Posterior mean P(constraint | D)" + (f" ({grid_shape[0]} x {grid_shape[1]})" if grid_shape else "")
     if is_large(grid_shape, mean.size):
@@ -249,6 +276,33 @@ def _feature_report(tree, mean, truth) -> str:
     parts.append(format_features(mean))
     if truth is not None:
         parts += ["", format_metrics(tree, truth)]
+    return "\n".join(parts)
+
+
+def format_state_actions(mean, grid_shape) -> str:
+    """The posterior mean of each action's bits: a grid (or ``state: p`` lines) per action, in action order."""
+    from bicrl.analysis.summary import state_vector
+
+    parts = []
+    for name in mean.coords[ACTION_DIM].values:
+        parts += [f" {name}:", format_grid(state_vector(mean.sel({ACTION_DIM: name})), grid_shape)]
+    return "\n".join(parts)
+
+
+def _state_action_report(tree, mean, grid_shape, truth) -> str:
+    """:func:`report` of state-action constraints: the summary, each action's map, the metrics (over pairs)."""
+    from bicrl.analysis.summary import summary_table
+
+    shape = f" ({grid_shape[0]} x {grid_shape[1]})" if grid_shape else ""
+    parts = [
+        "ArviZ summary:",
+        summary_table(tree).to_string(),
+        "",
+        f"Posterior mean P(constraint | D) per action{shape}:",
+    ]
+    parts.append(format_state_actions(mean, grid_shape))
+    if truth is not None:
+        parts += ["", format_metrics(tree, truth).replace("true constraints", "true constrained (state, action) pairs")]
     return "\n".join(parts)
 
 
@@ -292,7 +346,9 @@ def posterior_tree(
     With ``demonstrations``, also the groups of :func:`bicrl.analysis.model_groups.add_model_groups`
     (prior, observed data, pointwise log-likelihood, the environment), the prior drawn with ``seed``.
     With ``feature_names`` (feature constraints), ``constraints`` has dims (chain, draw, feature)
-    and the model's groups are left out (not implemented for feature bits).
+    and the model's groups are left out (not implemented for feature bits); with state-action
+    constraints, dims (chain, draw, row, col, action) on a grid (else (chain, draw, state,
+    action)), the model's groups left out too.
     """
     from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
     from bicrl.io import posterior_attributes
@@ -307,6 +363,13 @@ def posterior_tree(
     )
     if feature_names is not None:
         return mcmc_to_datatree(mcmc, attrs={**attrs, "constraint_on": "feature"}, feature_names=feature_names)
+    if getattr(environment, "constrains_state_actions", False):
+        return mcmc_to_datatree(
+            mcmc,
+            environment.grid_shape,
+            {**attrs, "constraint_on": "state_action"},
+            action_names=action_names_of(environment),
+        )
     # A point mass's posterior carries each state's (x, y) as coordinates x and y.
     return mcmc_to_datatree(
         mcmc,
@@ -317,6 +380,15 @@ def posterior_tree(
         demonstrations=demonstrations,
         prior_seed=seed,
     )
+
+
+def action_names_of(environment) -> tuple[str, ...]:
+    """The names of an environment's actions: a gridworld's ``up, down, left, right``, else ``"0" .. "A-1"``."""
+    from bicrl.model.gridworld import ACTION_NAMES
+
+    if environment.grid_shape is not None and environment.mdp.n_actions == len(ACTION_NAMES):
+        return ACTION_NAMES
+    return tuple(str(action) for action in range(environment.mdp.n_actions))
 
 
 def judge_convergence(tree, out_label: str):

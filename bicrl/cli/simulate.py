@@ -42,8 +42,10 @@ def run(args) -> int:
 
     out = check_output_file(Path(args.out), "--out")
     environment = read_environment(args.env)
-    if environment.true_constraints is None or environment.true_penalty is None:
-        missing = "true_constraints" if environment.true_constraints is None else "true_penalty"
+    # With constraint_on state_action the expert's truth is its constrained (state, action) pairs.
+    truth = environment.true_state_actions if environment.constrains_state_actions else environment.true_constraints
+    if truth is None or environment.true_penalty is None:
+        missing = "true_constraints" if truth is None else "true_penalty"
         raise UsageError(f"{args.env}: {missing}: needed to simulate an expert (add it to the environment file)")
     starts = np.asarray(environment.start_states)
     if np.all(np.asarray(environment.mdp.terminal)[starts]):
@@ -63,7 +65,7 @@ def run(args) -> int:
     demonstrations = simulate_boltzmann_demonstrations(
         jax.random.key(args.seed),
         environment.mdp,
-        environment.true_constraints.astype(int),
+        truth.astype(int),
         environment.true_penalty,
         args.beta,
         args.trajectories,

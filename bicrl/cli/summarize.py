@@ -42,6 +42,9 @@ def run(args) -> int:
         # Feature constraints are judged by feature (the ENV.json's true_constraints named them).
         feature_bits = "feature" in tree["posterior"]["constraints"].dims
         truth = environment.true_features if feature_bits else environment.true_constraints
+        if environment.constrains_state_actions and environment.true_state_actions is not None:
+            # State-action constraints are judged by pair, state-major as the bits.
+            truth = environment.true_state_actions.reshape(-1)
     elif "constant_data" in tree.children and "true_constraints" in tree["constant_data"].data_vars:
         # The environment stored with the posterior (checked on reading: 0/1 of the constraints' shape).
         truth = np.asarray(tree["constant_data"]["true_constraints"].values).reshape(-1).astype(bool)

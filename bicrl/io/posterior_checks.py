@@ -13,8 +13,9 @@ import numpy as np
 __all__ = ["validate_posterior_tree"]
 
 _SAMPLE_DIMS = ("chain", "draw")
-# One bit per state (flat or on a grid), or one per feature (feature constraints).
-_STATE_DIMS = (("state",), ("row", "col"), ("feature",))
+# One bit per state (flat or on a grid), one per feature (feature constraints), or one per
+# (state, action) pair (state-action constraints).
+_STATE_DIMS = (("state",), ("row", "col"), ("feature",), ("state", "action"), ("row", "col", "action"))
 
 
 def _fail(source, where: str, detail: str):
@@ -58,7 +59,8 @@ def _state_dims(source, posterior) -> tuple[str, ...]:
     _fail(
         source,
         "posterior/constraints",
-        f"dims {dims}, expected (chain, draw, state), (chain, draw, row, col) or (chain, draw, feature)",
+        f"dims {dims}, expected (chain, draw, state), (chain, draw, row, col), (chain, draw, feature), "
+        "(chain, draw, state, action) or (chain, draw, row, col, action)",
     )
 
 
@@ -91,7 +93,8 @@ def validate_posterior_tree(tree, source) -> None:
     """Refuse a posterior DataTree whose layout or values are not those bicrl writes.
 
     Checked: a ``posterior`` group with ``constraints`` of dims ``(chain, draw, state)``,
-    ``(chain, draw, row, col)`` or ``(chain, draw, feature)`` (feature constraints), integer
+    ``(chain, draw, row, col)``, ``(chain, draw, feature)`` (feature constraints),
+    ``(chain, draw, state, action)`` or ``(chain, draw, row, col, action)`` (state-action constraints), integer
     bits all 0 or 1, and ``penalty`` of dims
     ``(chain, draw)``, finite and <= 0 (the penalty prior's support); at least one chain
     and one draw; ``constraint_probability`` in [0, 1] where present; ``sample_stats``
