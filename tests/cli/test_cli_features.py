@@ -110,7 +110,7 @@ def test_a_sampler_without_feature_constraints_is_refused_before_compiling(capsy
         ({"feature_names": ["lava", "lava", "mud"]}, "feature_names: names must be unique"),
         ({"feature_names": ["lava", "grass"]}, "feature_names: names must be 3 non-empty strings"),
         ({"feature_names": ["lava", 3, "mud"]}, "feature_names: names must be 3 non-empty strings"),
-        ({"constraint_on": "cell"}, "constraint_on: must be one of state, feature, got 'cell'"),
+        ({"constraint_on": "cell"}, "constraint_on: must be one of state, feature, state_action, got 'cell'"),
         ({"true_constraints": ["rock"]}, "true_constraints: unknown feature 'rock'"),
         ({"true_constraints": [[1, 1]]}, "true_constraints: with constraint_on feature, must list feature names"),
     ],
