@@ -98,3 +98,33 @@ def test_bad_state_action_keys_are_one_line_errors_naming_the_file_and_field(cap
     status, _, err, path = _infer(capsys, problem, *PAPER_RUN)
     assert_one_line_error(status, err, f"{problem['env']}: {fragment}")
     assert "compiling" not in err and not path.exists()
+
+
+# Three states, two actions: from 0, action 0 goes to 1 and action 1 to 2; 1 and 2 lead to 2, the terminal goal.
+TABULAR_SPEC = {
+    "type": "tabular",
+    "transitions": [[[0, 1, 0], [0, 0, 1]], [[0, 0, 1], [0, 0, 1]], [[0, 0, 1], [0, 0, 1]]],
+    "rewards": [-1.0, -1.0, 2.0],
+    "terminal": [2],
+    "start": [0],
+    "gamma": 0.9,
+    "constraint_on": "state_action",
+    "true_constraints": [[0, 1]],
+    "true_penalty": -5.0,
+}
+
+
+def test_a_tabular_environment_has_dims_state_and_action(capsys, tmp_path):
+    env = tmp_path / "tabular.json"
+    env.write_text(json.dumps(TABULAR_SPEC))
+    demos = tmp_path / "demos.csv"
+    demos.write_text("state,action\n0,0\n1,0\n0,0\n1,1\n")
+    path = tmp_path / "posterior.nc"
+    status, _, err = run(capsys, "infer", "--env", env, "--demos", demos, "--out", path, *PAPER_RUN, "--steps", 50)
+    assert status == 0, err
+    constraints = read_posterior(path)["posterior"]["constraints"]
+    assert constraints.dims == ("chain", "draw", "state", "action") and constraints.shape == (1, 50, 3, 2)
+    assert constraints.coords["action"].values.tolist() == ["0", "1"]
+    status, out, err = run(capsys, "summarize", path, "--env", env)
+    assert status == 0, err
+    assert " 0:\n  state 0:" in out and "Metrics against 1 true constrained (state, action) pairs" in out
