@@ -6,8 +6,9 @@ import sys
 
 import numpy as np
 
-# The dim of the actions of state-action bits (bicrl.model.state_actions.ACTION_DIM, which is
-# JAX-free to import but stated here too so that a refusal imports nothing of the model).
+# The dim of the actions of state-action bits: bicrl.model.state_actions.ACTION_DIM, stated here
+# too because importing bicrl.model imports JAX, and the refusals run before it is needed
+# (tests/cli/test_cli_state_actions.py checks the two agree).
 ACTION_DIM = "action"
 
 __all__ = [

@@ -45,8 +45,10 @@ from bicrl.model.priors import (
     validate_rationality_prior,
 )
 from bicrl.model.problem import Problem, make_problem, model_keyword_arguments
+from bicrl.model.state_actions import ACTION_DIM, STATE_ACTION_DIM, constrained_action_rewards
 
 __all__ = [
+    "ACTION_DIM",
     "ACTION_NAMES",
     "CONSTRAINT_PROBABILITY_SITE",
     "CONSTRAINTS_SITE",
@@ -58,6 +60,7 @@ __all__ = [
     "RATIONALITY_SITE",
     "DEMONSTRATOR_DIM",
     "FEATURE_DIM",
+    "STATE_ACTION_DIM",
     "DemonstratorNames",
     "Demonstrations",
     "Environment",
@@ -70,6 +73,7 @@ __all__ = [
     "bicrl_prior",
     "boltzmann_log_likelihood",
     "boltzmann_policy",
+    "constrained_action_rewards",
     "constrained_rewards",
     "default_constraint_prior",
     "default_penalty_prior",

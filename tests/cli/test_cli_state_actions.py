@@ -7,7 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from bicrl.cli import report
 from bicrl.io import read_posterior
+from bicrl.model.state_actions import ACTION_DIM
 from bicrl.samplers.registry import KERNELS
 from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run, write_problem
 
@@ -18,6 +20,10 @@ STATE_ACTION_SPEC = {
     "constraint_on": "state_action",
     "true_constraints": [[2, 2, "up"], [1, 2, "left"]],
 }
+
+
+def test_the_report_names_the_action_dim_as_the_model_does():
+    assert report.ACTION_DIM == ACTION_DIM
 
 
 @pytest.fixture
