@@ -134,3 +134,13 @@ def test_a_tabular_environment_has_dims_state_and_action(capsys, tmp_path):
     status, out, err = run(capsys, "summarize", path, "--env", env)
     assert status == 0, err
     assert " 0:\n  state 0:" in out and "Metrics against 1 true constrained (state, action) pairs" in out
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_with_state_action_constraints_resumes_to_the_same_draws(problem):
+    from tests.cli.test_cli_checkpoint import interrupted_run_resumes_to_the_reference
+
+    resumed = interrupted_run_resumes_to_the_reference(
+        problem["env"], problem["demos"], problem["folder"], ("--checkpoint-every", "20")
+    )
+    assert resumed["posterior"]["constraints"].dims == ("chain", "draw", "row", "col", "action")
