@@ -55,7 +55,7 @@ from bicrl.cli.options import (
     per_kernel,
     seed,
 )
-from bicrl.cli.report import refuse_feature_environment, run_record
+from bicrl.cli.report import refuse_non_state_constraints, run_record
 from bicrl.samplers.registry import KERNEL_NAMES, setting_defaults
 from bicrl.samplers.source_signatures import module_constant
 
@@ -294,7 +294,7 @@ def run(args) -> int:
     out = _prepare_out(Path(args.out))
     # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
     environment = read_environment(args.env)
-    refuse_feature_environment(environment, args.env, "active")
+    refuse_non_state_constraints(environment, args.env, "active")
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     demonstrations = read_demonstrations(args.demos, environment)
     truth = environment.true_constraints

@@ -16,7 +16,7 @@ from bicrl.cli.options import (
     sampler_list,
     seed,
 )
-from bicrl.cli.report import refuse_feature_environment
+from bicrl.cli.report import refuse_non_state_constraints
 from bicrl.samplers.registry import KERNEL_NAMES
 
 __all__ = ["EXACT_MAX_STATES", "add_parser", "files", "run"]
@@ -74,7 +74,7 @@ def _exact_in_float64(env_path, demos_path, beta, penalty_prior, constraint_prio
 
     with jax.enable_x64(True):
         environment = read_environment(env_path)
-        refuse_feature_environment(environment, env_path, "compare")
+        refuse_non_state_constraints(environment, env_path, "compare")
         demonstrations = read_demonstrations(demos_path, environment)
         return exact_posterior(
             environment.mdp,
@@ -95,7 +95,7 @@ def run(args) -> int:
 
     # The environment's keys are checked before the priors are parsed (that imports NumPyro and JAX).
     environment = read_environment(args.env)
-    refuse_feature_environment(environment, args.env, "compare")
+    refuse_non_state_constraints(environment, args.env, "compare")
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from bicrl.cli.files import check_output_file, environment_inputs
 from bicrl.cli.options import HelpFormatter, UsageError, integer_at_least, probability
-from bicrl.cli.report import refuse_feature_posterior
+from bicrl.cli.report import refuse_non_state_posterior
 from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["PLOT_SUFFIXES", "add_parser", "files", "run"]
@@ -116,7 +116,7 @@ def run(args) -> int:
     from bicrl.io.output_lock import output_lock
 
     tree = read_posterior(args.posterior)
-    refuse_feature_posterior(tree, args.posterior, "plan")
+    refuse_non_state_posterior(tree, args.posterior, "plan")
     environment, action_names = _environment(args, tree)
     draws = posterior_draws(tree, args.draws)
     horizon = "the whole episode" if args.horizon is None else f"{args.horizon} steps"

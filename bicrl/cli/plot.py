@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from bicrl.cli.options import HelpFormatter, UsageError, integer_at_least
-from bicrl.cli.report import refuse_feature_posterior
+from bicrl.cli.report import refuse_non_state_posterior
 from bicrl.samplers.source_signatures import module_constant
 
 __all__ = ["OUTPUT_FILES", "add_parser", "default_out", "files", "run"]
@@ -109,7 +109,7 @@ def run(args) -> int:
     out = _out(args)
     _check_out(out)
     tree = read_posterior(args.posterior)
-    refuse_feature_posterior(tree, args.posterior, "plot")
+    refuse_non_state_posterior(tree, args.posterior, "plot")
 
     import numpyro  # noqa: F401, I001  # before arviz (see the project's API notes)
     from bicrl.analysis.constraint_map import constraint_map_figure

@@ -121,7 +121,7 @@ def _positions(tree):
     return None
 
 
-def refuse_feature_environment(environment, env_label, command: str) -> None:
+def refuse_non_state_constraints(environment, env_label, command: str) -> None:
     """Refuse an ENV.json with ``constraint_on: "feature"`` or ``"state_action"`` in a command not implemented for it.
 
     Raises
@@ -136,14 +136,14 @@ def refuse_feature_environment(environment, env_label, command: str) -> None:
             f'{env_label}: constraint_on: "feature" is not implemented for bicrl {command} '
             "(bicrl infer, summarize and predict take it)"
         )
-    if getattr(environment, "constrains_state_actions", False):
+    if environment.constrains_state_actions:
         raise UsageError(
             f'{env_label}: constraint_on: "state_action" is not implemented for bicrl {command} '
             "(bicrl infer and summarize take it)"
         )
 
 
-def refuse_feature_posterior(tree, posterior_label, command: str) -> None:
+def refuse_non_state_posterior(tree, posterior_label, command: str) -> None:
     """Refuse a posterior over feature or state-action constraints in a command not implemented for it.
 
     Raises
@@ -188,7 +188,7 @@ def check_environment_matches(environment, tree, env_label, posterior_label) -> 
             )
         return
     state_actions = ACTION_DIM in constraints.dims
-    if state_actions != bool(getattr(environment, "constrains_state_actions", False)):
+    if state_actions != environment.constrains_state_actions:
         on = "state_action" if state_actions else "state"
         raise UsageError(
             f"{env_label}: constraint_on: {environment.constraint_on} does not match {posterior_label} "
@@ -205,8 +205,11 @@ def check_environment_matches(environment, tree, env_label, posterior_label) -> 
         raise UsageError(f"{env_label}: does not match {posterior_label} (its posterior is over a {shape})")
 
 
-def format_metrics(tree, truth) -> str:
-    """TPR, FPR, FNR and precision of the MAP and of the top-m states by posterior mean, against ``truth``."""
+def format_metrics(tree, truth, truths_named: str = "true constraints") -> str:
+    """TPR, FPR, FNR and precision of the MAP and of the top-m bits by posterior mean, against ``truth``.
+
+    ``truths_named`` names the true bits in the heading (``"Metrics against 2 true constraints:"``).
+    """
     from bicrl.analysis.summary import (
         classification_metrics,
         map_constraints,
@@ -223,7 +226,7 @@ def format_metrics(tree, truth) -> str:
         (f"top-{n_true} by posterior mean", classification_metrics(top_mask, truth)),
     ]
     width = max(len(label) for label, _ in rows)
-    lines = [f"Metrics against {n_true} true constraints:", f"  {'':<{width}}    TPR    FPR    FNR  precision"]
+    lines = [f"Metrics against {n_true} {truths_named}:", f"  {'':<{width}}    TPR    FPR    FNR  precision"]
     for label, metrics in rows:
         lines.append(
             f"  {label:<{width}}  {metrics['tpr']:5.3f}  {metrics['fpr']:5.3f}  {metrics['fnr']:5.3f}"
@@ -303,7 +306,7 @@ def _state_action_report(tree, mean, grid_shape, truth) -> str:
     ]
     parts.append(format_state_actions(mean, grid_shape))
     if truth is not None:
-        parts += ["", format_metrics(tree, truth).replace("true constraints", "true constrained (state, action) pairs")]
+        parts += ["", format_metrics(tree, truth, "true constrained (state, action) pairs")]
     return "\n".join(parts)
 
 
@@ -364,7 +367,7 @@ def posterior_tree(
     )
     if feature_names is not None:
         return mcmc_to_datatree(mcmc, attrs={**attrs, "constraint_on": "feature"}, feature_names=feature_names)
-    if getattr(environment, "constrains_state_actions", False):
+    if environment.constrains_state_actions:
         return mcmc_to_datatree(
             mcmc,
             environment.grid_shape,
