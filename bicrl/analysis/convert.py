@@ -141,9 +141,16 @@ def _state_coordinates(state_coords, grid_shape, n_states: int) -> dict:
     return coordinates
 
 
-def grid_constraints(values, grid_shape) -> np.ndarray:
-    """A trailing ``(S,)`` state axis reshaped to ``(rows, cols)`` (unchanged without a grid); see flat_constraints."""
+def grid_constraints(values, grid_shape, n_actions: int | None = None) -> np.ndarray:
+    """A trailing ``(S,)`` state axis reshaped to ``(rows, cols)`` (unchanged without a grid); see flat_constraints.
+
+    With ``n_actions``, the trailing axis holds ``S * A`` state-action bits, state-major (bit
+    ``s * A + a``), and becomes ``(rows, cols, A)``, or ``(S, A)`` without a grid.
+    """
     values = np.asarray(values)
+    if n_actions is not None:
+        states = (-1,) if grid_shape is None else tuple(grid_shape)
+        return values.reshape(*values.shape[:-1], *states, n_actions)
     return values if grid_shape is None else values.reshape(*values.shape[:-1], *grid_shape)
 
 
@@ -234,21 +241,14 @@ def samples_to_datatree(
     posterior = {name: np.asarray(value) for name, value in samples.items()}
     n_states = posterior[CONSTRAINTS_SITE].shape[-1] // (n_actions or 1)
     coordinates = _state_coordinates(state_coords, grid_shape, n_states)
-
-    def layout(bits):
-        """A trailing axis of bits in the layout of ``dims``: (rows, cols) or (S,), then (A,) per state."""
-        bits = np.asarray(bits)
-        if n_actions is not None:
-            bits = np.moveaxis(bits.reshape(*bits.shape[:-1], n_states, n_actions), -1, 0)
-        bits = grid_constraints(bits, grid_shape)
-        return bits if n_actions is None else np.moveaxis(bits, 0, -1)
-
-    posterior[CONSTRAINTS_SITE] = layout(posterior[CONSTRAINTS_SITE])
+    posterior[CONSTRAINTS_SITE] = grid_constraints(posterior[CONSTRAINTS_SITE], grid_shape, n_actions)
     groups = {"posterior": posterior}
     if sample_stats:
         groups["sample_stats"] = {name: np.asarray(value) for name, value in sample_stats.items()}
         if CONDITIONAL_FIELD in groups["sample_stats"]:
-            groups["sample_stats"][CONDITIONAL_FIELD] = layout(groups["sample_stats"][CONDITIONAL_FIELD])
+            groups["sample_stats"][CONDITIONAL_FIELD] = grid_constraints(
+                groups["sample_stats"][CONDITIONAL_FIELD], grid_shape, n_actions
+            )
     tree = az.from_dict(groups, dims=stat_dims, coords=coords)
     if coordinates:
         tree["posterior"] = tree["posterior"].to_dataset().assign_coords(coordinates)
@@ -257,7 +257,7 @@ def samples_to_datatree(
         for name, value in map_estimate.items():
             value = np.asarray(value)
             if name == CONSTRAINTS_SITE:
-                data_vars[name] = (["chain", *dims], layout(value))
+                data_vars[name] = (["chain", *dims], grid_constraints(value, grid_shape, n_actions))
             elif name == RATIONALITY_SITE and name in stat_dims:
                 data_vars[name] = (["chain", *stat_dims[name]], value)
             else:
