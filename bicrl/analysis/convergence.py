@@ -33,7 +33,13 @@ import numpy as np
 import xarray as xr
 
 from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, RESTARTS_ATTRIBUTE
-from bicrl.model.bicrl_model import CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE
+from bicrl.model.bicrl_model import (
+    CONSTRAINT_PROBABILITY_SITE,
+    CONSTRAINTS_SITE,
+    PENALTY_SITE,
+    RATIONALITY_SCALE_SITE,
+    RATIONALITY_SITE,
+)
 from bicrl.model.features import FEATURE_DIM
 
 __all__ = [
@@ -225,6 +231,8 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
                 scalars[f"{RATIONALITY_SITE}[{name}]"] = np.asarray(beta.values[:, :, index], dtype=float)
         else:
             scalars[RATIONALITY_SITE] = np.asarray(beta.values, dtype=float)
+    if RATIONALITY_SCALE_SITE in posterior:  # the demonstrators' shared scale (a hierarchical rationality)
+        scalars[RATIONALITY_SCALE_SITE] = np.asarray(posterior[RATIONALITY_SCALE_SITE].values, dtype=float)
 
     bit = bit_diagnostics(tree)
     never_moved = int(bit.never_moved.sum())

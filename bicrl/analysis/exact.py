@@ -10,6 +10,9 @@ With one ``beta`` per demonstrator (demonstrations with a demonstrator column) t
 the tensor product of that rule over the ``D`` betas; given the bits and the penalty the
 betas are independent (each sees its own demonstrator's pairs alone), so that the tensor
 rule factorises into ``D`` one-dimensional sums, and costs ``D`` times one, not ``B^D``.
+With a hierarchical rationality (a ``beta_scale_prior``: the betas independent given a
+shared ``beta_scale``) one more rule on ``log(beta_scale)`` of ``K`` nodes is added: given
+the scale the betas still factorise, so the cost is ``K x D`` one-dimensional sums.
 Used by the tests as ground truth for every sampler; practical up to about 12 states.
 """
 
@@ -69,6 +72,9 @@ class ExactPosterior(NamedTuple):
     rationality_mean, rationality_sd : float, ndarray of shape (n_demonstrators,), or None
         ``E[beta | D]`` and the posterior standard deviation of ``beta`` with a beta prior
         (each demonstrator's, with one beta per demonstrator), else None.
+    rationality_scale_mean, rationality_scale_sd : float or None
+        ``E[beta_scale | D]`` and its posterior standard deviation with a ``beta_scale_prior``,
+        else None.
     """
 
     constraint_marginals: np.ndarray
@@ -83,6 +89,8 @@ class ExactPosterior(NamedTuple):
     log_evidence: float
     rationality_mean: float | np.ndarray | None = None
     rationality_sd: float | np.ndarray | None = None
+    rationality_scale_mean: float | None = None
+    rationality_scale_sd: float | None = None
 
 
 def _penalty_range(prior, penalty_range):
@@ -143,6 +151,9 @@ def exact_posterior(
     beta_range=None,
     n_beta_panels: int = 16,
     features=None,
+    beta_scale_prior=None,
+    scale_range=None,
+    n_scale_panels: int = 16,
 ) -> ExactPosterior:
     """Compute the BICRL posterior exactly (up to quadrature and solver tolerance).
 
@@ -173,6 +184,17 @@ def exact_posterior(
         vectors are enumerated (K at most :data:`MAX_EXACT_STATES`, any number of states),
         and ``constraint_marginals`` and ``configurations`` are over features. Not with a
         ``beta_prior``.
+    beta_scale_prior : numpyro Distribution, optional
+        A hierarchical rationality, as in :func:`~bicrl.model.bicrl_model` (needs ``beta_prior``
+        and a demonstrator column): ``beta_scale`` is integrated by a rule on its log, and
+        each ``beta_d`` on the rule above with density ``beta_prior(beta_d / s) / s`` given
+        the scale ``s``; its moments are ``rationality_scale_mean`` and ``rationality_scale_sd``.
+        The default ``beta_range`` is then the prior's range times ``scale_range``'s.
+    scale_range : (low, high), optional
+        Integration range of ``beta_scale`` (0 < low < high); by default the scale prior's
+        1e-6 and 1 - 1e-6 quantiles.
+    n_scale_panels : int
+        Panels of ``panel_order`` nodes on ``log(beta_scale)``.
 
     Returns
     -------
@@ -196,6 +218,9 @@ def exact_posterior(
         beta_range=beta_range,
         n_beta_panels=n_beta_panels,
         features=features,
+        beta_scale_prior=beta_scale_prior,
+        scale_range=scale_range,
+        n_scale_panels=n_scale_panels,
     )
     return posterior
 
@@ -214,6 +239,9 @@ def exact_posteriors(
     beta_range=None,
     n_beta_panels: int = 16,
     features=None,
+    beta_scale_prior=None,
+    scale_range=None,
+    n_scale_panels: int = 16,
 ) -> list[ExactPosterior]:
     """:func:`exact_posterior` under each of several constraint priors, sharing one likelihood table.
 
@@ -224,7 +252,7 @@ def exact_posteriors(
     constraint_priors : sequence of numpyro Distribution or None
         None means the default prior.
     mdp, demonstrations, beta, penalty_prior, penalty_range, n_panels, panel_order
-    beta_prior, beta_range, n_beta_panels
+    beta_prior, beta_range, n_beta_panels, beta_scale_prior, scale_range, n_scale_panels
         As in :func:`exact_posterior`.
 
     Returns
@@ -243,6 +271,13 @@ def exact_posteriors(
     elif mdp.n_states > MAX_EXACT_STATES:
         raise ValueError(f"mdp has {mdp.n_states} states; exact enumeration allows at most {MAX_EXACT_STATES}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
+    scale = None
+    if beta_scale_prior is not None:
+        if beta_prior is None or demonstrations.demonstrator_names is None:
+            raise ValueError("beta_scale_prior needs a beta_prior and demonstrations with a demonstrator column")
+        scale = _ScaleRule(
+            validate_rationality_prior(beta_scale_prior, "beta_scale_prior"), scale_range, n_scale_panels
+        )
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
     constraint_priors = [
         validate_constraint_prior(default_constraint_prior() if prior is None else prior) for prior in constraint_priors
@@ -269,6 +304,7 @@ def exact_posteriors(
             beta_range,
             n_beta_panels,
             panel_order,
+            scale,
         )
 
     def log_likelihood(constraints, penalty):
@@ -343,22 +379,36 @@ def _log_rationality_range(prior, beta_range):
     return np.log(low), np.log(high)
 
 
-def _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype) -> tuple[np.ndarray, np.ndarray]:
+class _ScaleRule(NamedTuple):
+    """A hierarchical rationality's scale: its prior and the settings of its rule on ``log(beta_scale)``."""
+
+    prior: dist.Distribution
+    scale_range: tuple | None
+    n_panels: int
+
+
+def _rationality_rule(
+    beta_prior, beta_range, n_beta_panels, panel_order, dtype, log_range=None
+) -> tuple[np.ndarray, np.ndarray]:
     """The nodes ``beta`` (B,) of the rule on ``log(beta)`` and their log weights times the prior's density there.
 
-    The density of ``log(beta)`` is ``prior(beta) * beta``.
+    The density of ``log(beta)`` is ``prior(beta) * beta``. ``log_range`` replaces the range
+    of ``log(beta)`` that ``beta_range`` and the prior give. With ``beta_prior`` None the
+    measure has no prior: ``log beta + log w``.
     """
-    log_betas, log_beta_weights = _quadrature(
-        *_log_rationality_range(beta_prior, beta_range), n_beta_panels, panel_order
-    )
+    if log_range is None:
+        log_range = _log_rationality_range(beta_prior, beta_range)
+    log_betas, log_beta_weights = _quadrature(*log_range, n_beta_panels, panel_order)
     betas = np.exp(log_betas)
-    log_prior_beta = np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_betas
-    return betas, log_prior_beta + np.log(log_beta_weights)
+    log_measure = log_betas + np.log(log_beta_weights)
+    if beta_prior is None:
+        return betas, log_measure
+    return betas, np.asarray(beta_prior.log_prob(jnp.asarray(betas, dtype)), np.float64) + log_measure
 
 
 def _posteriors_over_rationality(
     mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors, beta_prior,
-    beta_range, n_beta_panels, panel_order,
+    beta_range, n_beta_panels, panel_order, scale=None,
 ) -> list[ExactPosterior]:  # fmt: skip
     """:func:`exact_posteriors` with ``beta`` latent: a ``2^S x G x B`` table, ``B`` nodes on ``log(beta)``.
 
@@ -371,7 +421,7 @@ def _posteriors_over_rationality(
     if demonstrations.demonstrator_names is not None:
         return _posteriors_over_demonstrator_rationalities(
             mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors,
-            beta_prior, beta_range, n_beta_panels, panel_order,
+            beta_prior, beta_range, n_beta_panels, panel_order, scale,
         )  # fmt: skip
     dtype = mdp.rewards.dtype
     betas, log_beta_measure = _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype)
@@ -423,16 +473,26 @@ def _posteriors_over_rationality(
 
 def _posteriors_over_demonstrator_rationalities(
     mdp, demonstrations, configurations, grid, grid_weights, log_prior_penalty, constraint_priors, beta_prior,
-    beta_range, n_beta_panels, panel_order,
+    beta_range, n_beta_panels, panel_order, scale=None,
 ) -> list[ExactPosterior]:  # fmt: skip
     """:func:`_posteriors_over_rationality` with one ``beta`` per demonstrator (a tensor rule over the D betas).
 
     ``p(D | C, r_p) = prod_d integral p(D_d | C, r_p, beta_d) p(beta_d) dbeta_d``: the
     tensor product rule over ``(beta_1, ..., beta_D)`` of ``B`` nodes each equals this
-    product of ``D`` one-dimensional rules, and so do its moments of each ``beta_d``.
+    product of ``D`` one-dimensional rules, and so do its moments of each ``beta_d``. With a
+    ``scale`` (:class:`_ScaleRule`) see :func:`_posteriors_given_rationality_scale`.
     """
     dtype = mdp.rewards.dtype
-    betas, log_beta_measure = _rationality_rule(beta_prior, beta_range, n_beta_panels, panel_order, dtype)
+    log_range = None
+    if scale is not None:
+        log_scale_range = _log_rationality_range(scale.prior, scale.scale_range)
+        if beta_range is None:
+            # Given the scale s, beta_d / s follows beta_prior: beta_d ranges over its range times s's.
+            log_range = tuple(np.add(_log_rationality_range(beta_prior, None), log_scale_range))
+    # With a scale the prior of beta_d depends on it: the rule's measure then comes without a prior.
+    betas, log_beta_measure = _rationality_rule(
+        None if scale is not None else beta_prior, beta_range, n_beta_panels, panel_order, dtype, log_range
+    )
     counts = pair_counts(demonstrations, mdp.n_states, mdp.n_actions, dtype, by_demonstrator=True).counts
 
     def log_likelihoods(constraints, penalty, beta_nodes):
@@ -457,6 +517,15 @@ def _posteriors_over_demonstrator_rationalities(
     )  # (2^S, G, B, D)
     if np.any(np.isnan(log_likelihood)):
         raise ValueError("value iteration did not converge for some configuration")
+    if scale is not None:
+        scales, log_scale_measure = _rationality_rule(
+            scale.prior, None, scale.n_panels, panel_order, dtype, log_scale_range
+        )
+        return _posteriors_given_rationality_scale(
+            log_likelihood, betas, log_beta_measure,
+            beta_prior, scales, log_scale_measure, configurations, grid, grid_weights, log_prior_penalty,
+            constraint_priors, dtype,
+        )  # fmt: skip
     weighted = log_likelihood + log_beta_measure[None, None, :, None]
     per_demonstrator_marginal = np.asarray(logsumexp(weighted, axis=2))  # (2^S, G, D)
     marginal = per_demonstrator_marginal.sum(axis=2)
@@ -479,4 +548,74 @@ def _posteriors_over_demonstrator_rationalities(
         mean = beta_mass.T @ betas
         sd = np.sqrt(np.maximum(beta_mass.T @ betas**2 - mean**2, 0.0))
         posteriors.append(posterior._replace(rationality_mean=mean, rationality_sd=sd))
+    return posteriors
+
+
+def _posteriors_given_rationality_scale(
+    log_likelihood, betas, log_beta_nodes, beta_prior, scales, log_scale_measure, configurations, grid, grid_weights,
+    log_prior_penalty, constraint_priors, dtype,
+) -> list[ExactPosterior]:  # fmt: skip
+    """The posteriors of :func:`_posteriors_over_demonstrator_rationalities` under a hierarchical rationality.
+
+    ``p(D | C, r_p) = integral p(s) prod_d [integral p(D_d | C, r_p, beta_d) p(beta_d | s)
+    dbeta_d] ds``, ``p(beta_d | s) = beta_prior(beta_d / s) / s``: for each of the ``K``
+    scale nodes the ``D`` one-dimensional rules of the betas, in a loop over the nodes (the
+    full ``2^S x G x K x B x D`` table would not fit in memory for a 3 x 3 grid).
+
+    Parameters
+    ----------
+    log_likelihood : ndarray, shape (2^S, G, B, D)
+        Each demonstrator's log likelihood at each configuration, penalty node and beta node.
+    betas : ndarray, shape (B,)
+    log_beta_nodes : ndarray, shape (B,)
+        ``log beta + log w`` of the rule on ``log(beta)`` (the measure without a prior).
+    scales, log_scale_measure : ndarray, shape (K,)
+        The scale's nodes and ``log p(s) + log s + log w`` there.
+    """
+    # log p(beta_j | s_k) + log beta_j + log w_j, -inf where beta_j / s_k leaves the prior's support.
+    ratio = jnp.asarray(betas[None, :] / scales[:, None], dtype)
+    conditional = (
+        np.where(
+            np.asarray(beta_prior.support(ratio)),
+            np.asarray(beta_prior.log_prob(ratio), np.float64) - np.log(scales)[:, None],
+            -np.inf,
+        )
+        + log_beta_nodes[None, :]
+    )  # (K, B)
+    # Each demonstrator's likelihood with their beta integrated out, given each scale node: (2^S, G, K, D).
+    per_demonstrator = np.stack(
+        [logsumexp(log_likelihood + row[None, None, :, None], axis=2) for row in conditional], axis=2
+    )
+    given_scale = per_demonstrator.sum(axis=3)  # (2^S, G, K)
+    marginal = np.asarray(logsumexp(given_scale + log_scale_measure[None, None, :], axis=2))
+    posteriors = []
+    for prior in constraint_priors:
+        log_prior_configurations, probability_given_configuration = _log_prior_configurations(prior, configurations)
+        posterior = _posterior_from_table(
+            configurations, marginal, log_prior_penalty, grid, grid_weights, log_prior_configurations,
+            probability_given_configuration,
+        )  # fmt: skip
+        log_prefix = (
+            log_prior_configurations[:, None] + log_prior_penalty[None, :] + np.log(grid_weights)[None, :]
+        ) - posterior.log_evidence
+        scale_mass = np.exp(log_prefix[:, :, None] + given_scale + log_scale_measure[None, None, :]).sum(axis=(0, 1))
+        scale_mean = float(scale_mass @ scales)
+        scale_sd = float(np.sqrt(max(scale_mass @ scales**2 - scale_mean**2, 0.0)))
+        # The joint of (C, r_p, s, beta_d), the other demonstrators' betas integrated out.
+        beta_mass = np.zeros(log_likelihood.shape[2:])  # (B, D)
+        for k, row in enumerate(conditional):
+            others = (
+                log_prefix[:, :, None] + log_scale_measure[k] + given_scale[:, :, k, None] - per_demonstrator[:, :, k]
+            )
+            beta_mass += np.exp(others[:, :, None, :] + log_likelihood + row[None, None, :, None]).sum(axis=(0, 1))
+        mean = beta_mass.T @ betas
+        sd = np.sqrt(np.maximum(beta_mass.T @ betas**2 - mean**2, 0.0))
+        posteriors.append(
+            posterior._replace(
+                rationality_mean=mean,
+                rationality_sd=sd,
+                rationality_scale_mean=scale_mean,
+                rationality_scale_sd=scale_sd,
+            )  # fmt: skip
+        )
     return posteriors

@@ -15,6 +15,10 @@ Latent sites
     Only with a ``beta_prior``: the demonstrator's rationality, learnt instead of fixed;
     with per-demonstrator data (a demonstrator column, or pair counts of shape (D, S, A))
     one per demonstrator, independent draws of the prior inside ``plate("demonstrator")``.
+``beta_scale`` : float, shape ()
+    Only with a ``beta_scale_prior`` (a hierarchical rationality, per-demonstrator data):
+    the demonstrators' shared scale; given it, each ``beta_d / beta_scale`` is an
+    independent draw of ``beta_prior``.
 
 The Boltzmann log-likelihood enters as ``numpyro.factor("log_likelihood", ...)``.
 When value iteration fails to converge the factor is NaN, so that every sampler
@@ -36,6 +40,7 @@ from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
+    scaled_rationality_prior,
     validate_constraint_prior,
     validate_penalty_prior,
     validate_rationality_prior,
@@ -50,6 +55,7 @@ __all__ = [
     "CONSTRAINT_PROBABILITY_SITE",
     "DEMONSTRATOR_DIM",
     "RATIONALITY_SITE",
+    "RATIONALITY_SCALE_SITE",
     "VALUE_FUNCTION_SITE",
 ]
 
@@ -57,6 +63,8 @@ CONSTRAINTS_SITE = "constraints"
 PENALTY_SITE = "penalty"
 CONSTRAINT_PROBABILITY_SITE = "constraint_probability"
 RATIONALITY_SITE = "beta"
+# The shared scale of the demonstrators' betas under a hierarchical rationality prior.
+RATIONALITY_SCALE_SITE = "beta_scale"
 # The plate of per-demonstrator rationalities: ArviZ names the dim of ``beta`` after it.
 DEMONSTRATOR_DIM = "demonstrator"
 LOG_LIKELIHOOD_SITE = "log_likelihood"
@@ -110,6 +118,7 @@ def bicrl_model(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     beta_prior: dist.Distribution | None = None,
     features=None,
+    beta_scale_prior: dist.Distribution | None = None,
 ):
     """BICRL: a posterior over constraint states and penalty given demonstrations.
 
@@ -149,15 +158,24 @@ def bicrl_model(
         plate ``feature``) and a state is constrained when any of its constrained features
         is present. A Bernoulli ``constraint_prior`` then has p scalar or of shape (K,).
         Default None: one bit per state, exactly the model without this argument.
+    beta_scale_prior : numpyro Distribution, optional
+        A hierarchical rationality: a scalar continuous prior with positive support of the
+        latent site ``beta_scale``, shared by the demonstrators, and given it each
+        demonstrator's ``beta / beta_scale`` is an independent draw of ``beta_prior``
+        (:func:`~bicrl.model.priors.scaled_rationality_prior`; with ``LogNormal(0, s)``,
+        ``log beta_d ~ Normal(log beta_scale, s)``). Needs ``beta_prior`` and
+        per-demonstrator ``demonstrations``. Default None: independent betas, exactly the
+        model without this argument.
 
     Raises
     ------
     ValueError
-        If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``.
+        If a prior is of the wrong kind or the penalty prior allows ``r_p > 0``, or a
+        ``beta_scale_prior`` comes without ``beta_prior`` or per-demonstrator data.
     """
     constraints, penalty = _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
-    if beta_prior is not None:
-        beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations))
+    if beta_prior is not None or beta_scale_prior is not None:
+        beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations), beta_scale_prior)
     if features is not None:
         constraints = state_constraints(features, constraints)
     log_likelihood, solution = constraint_log_likelihood(
@@ -176,6 +194,7 @@ def bicrl_prior(
     constraint_prior: dist.Distribution | None = None,
     beta_prior: dist.Distribution | None = None,
     features=None,
+    beta_scale_prior: dist.Distribution | None = None,
     **solver_options,
 ):
     """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
@@ -185,16 +204,27 @@ def bicrl_prior(
     draws from the prior of a run without solving an MDP per draw.
     """
     _latent_sites(mdp.n_states, penalty_prior, constraint_prior, features)
-    if beta_prior is not None:
-        _rationality_site(beta_prior, None if demonstrations is None else n_demonstrators_of(demonstrations))
+    if beta_prior is not None or beta_scale_prior is not None:
+        n_demonstrators = None if demonstrations is None else n_demonstrators_of(demonstrations)
+        _rationality_site(beta_prior, n_demonstrators, beta_scale_prior)
 
 
-def _rationality_site(beta_prior, n_demonstrators=None):
+def _rationality_site(beta_prior, n_demonstrators=None, beta_scale_prior=None):
     """Sample the latent rationality ``beta`` (after the other sites, so that their draws stay as they were).
 
-    Shape () for one demonstrator; (D,) inside ``plate("demonstrator", D)`` for ``D``.
+    Shape () for one demonstrator; (D,) inside ``plate("demonstrator", D)`` for ``D``. With a
+    ``beta_scale_prior``, ``beta_scale`` first and then ``beta`` given it (D betas only).
     """
+    if beta_prior is None:
+        raise ValueError("beta_scale_prior needs a beta_prior (the distribution of beta / beta_scale)")
     prior = validate_rationality_prior(beta_prior)
+    if beta_scale_prior is not None:
+        if n_demonstrators is None:
+            raise ValueError(
+                "beta_scale_prior needs one beta per demonstrator (demonstrations with a demonstrator column)"
+            )
+        scale = numpyro.sample(RATIONALITY_SCALE_SITE, validate_rationality_prior(beta_scale_prior, "beta_scale_prior"))
+        prior = scaled_rationality_prior(prior, scale)
     if n_demonstrators is None:
         return numpyro.sample(RATIONALITY_SITE, prior)
     with numpyro.plate(DEMONSTRATOR_DIM, n_demonstrators):

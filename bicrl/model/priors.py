@@ -26,6 +26,7 @@ __all__ = [
     "validate_penalty_prior",
     "validate_constraint_prior",
     "validate_rationality_prior",
+    "scaled_rationality_prior",
 ]
 
 
@@ -200,6 +201,32 @@ def validate_rationality_prior(prior, name: str = "beta_prior") -> dist.Distribu
     if log_density is not None and not np.isfinite(log_density):
         raise ValueError(f"{name} has log density {log_density} at its own draw {draw}: its parameters are too extreme")
     return prior
+
+
+def scaled_rationality_prior(prior: dist.Distribution, scale) -> dist.Distribution:
+    """The distribution of ``scale * u`` for ``u ~ prior``: a demonstrator's ``beta`` given the shared scale.
+
+    With a hierarchical rationality (:func:`~bicrl.model.bicrl_model` with a
+    ``beta_scale_prior``) each demonstrator's ``beta / beta_scale`` is a draw of ``prior``:
+    the density is ``prior(beta / scale) / scale`` and the support is the prior's, scaled
+    (``Uniform(0.1, 5)`` becomes ``Uniform(0.1 scale, 5 scale)``; a positive support stays
+    positive), so that the samplers' support checks see it.
+
+    Parameters
+    ----------
+    prior : numpyro Distribution
+        A validated rationality prior (:func:`validate_rationality_prior`), scalar.
+    scale : Array, shape ()
+        The shared scale, > 0 (it may be traced).
+
+    Returns
+    -------
+    numpyro Distribution
+        Scalar, continuous, with positive support.
+    """
+    # The transform's domain must be the prior's support: by default it is the real line, and
+    # the transformed distribution would then claim support on all of it.
+    return dist.TransformedDistribution(prior, dist.transforms.AffineTransform(0.0, scale, domain=prior.support))
 
 
 def validate_constraint_prior(prior, name: str = "constraint_prior") -> dist.Distribution:

@@ -60,6 +60,9 @@ class Problem(NamedTuple):
     feature_names : tuple of K str, or None
         The features' names (the coordinate of ``constraints``' ``feature`` dim); with
         ``features`` only, by default ``"0" .. "K-1"``.
+    beta_scale_prior : numpyro Distribution or None
+        Prior of the demonstrators' shared rationality scale ``beta_scale`` (a hierarchical
+        rationality, :func:`~bicrl.model.bicrl_model`); None (the default) for independent betas.
     """
 
     mdp: TabularMDP
@@ -70,6 +73,7 @@ class Problem(NamedTuple):
     beta_prior: dist.Distribution | None = None
     features: np.ndarray | None = None
     feature_names: tuple | None = None
+    beta_scale_prior: dist.Distribution | None = None
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -81,6 +85,8 @@ class Problem(NamedTuple):
         if self.features is not None:
             # int32: the model counts the constrained features present, exact in integers.
             model_kwargs["features"] = jnp.asarray(self.features, jnp.int32)
+        if self.beta_scale_prior is not None:
+            model_kwargs["beta_scale_prior"] = self.beta_scale_prior
         return model_kwargs
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:
@@ -117,6 +123,7 @@ def make_problem(
     beta_prior: dist.Distribution | None = None,
     features=None,
     feature_names=None,
+    beta_scale_prior: dist.Distribution | None = None,
 ) -> Problem:
     """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
 
@@ -142,6 +149,12 @@ def make_problem(
         Default None (one bit per state, the problem exactly as without it).
     feature_names : sequence of K unique str, optional
         With ``features`` only; default ``"0" .. "K-1"``.
+    beta_scale_prior : numpyro Distribution, optional
+        Scalar, continuous, positive support: a hierarchical rationality, the demonstrators'
+        shared scale ``beta_scale`` with each ``beta_d / beta_scale ~ beta_prior``. Needs a
+        ``beta_prior`` and demonstrations with a demonstrator column naming two or more
+        demonstrators (with one, the scale and that demonstrator's own deviation from it
+        cannot be told apart: give ``beta_prior`` alone). Default None.
 
     Returns
     -------
@@ -158,16 +171,19 @@ def make_problem(
         :func:`~bicrl.model.priors.validate_rationality_prior`); ``features`` that are not an
         (S, K) matrix of 0/1, ``feature_names`` that are not K unique strings (or come without
         ``features``), a Bernoulli ``constraint_prior`` with features whose p is neither scalar
-        nor of shape (K,).
+        nor of shape (K,); a ``beta_scale_prior`` without a ``beta_prior`` or without two or
+        more demonstrators.
     """
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     demonstrations = validate_demonstrations(demonstrations, mdp)
     arguments = _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior)
+    if beta_scale_prior is not None:
+        beta_scale_prior = _validated_scale_prior(beta_scale_prior, beta_prior, demonstrations)
     if features is None:
         if feature_names is not None:
             raise ValueError("feature_names given without features")
-        return Problem(mdp, demonstrations, *arguments)
+        return Problem(mdp, demonstrations, *arguments, beta_scale_prior=beta_scale_prior)
     features = validate_features(features, mdp.n_states)
     n_features = features.shape[1]
     if feature_names is None:
@@ -179,7 +195,14 @@ def make_problem(
             f"constraint_prior: with features, a Bernoulli probability must be scalar or one per feature "
             f"({n_features},), got shape {np.shape(prior.probs)}"
         )
-    return Problem(mdp, demonstrations, *arguments, features=features, feature_names=feature_names)
+    return Problem(
+        mdp,
+        demonstrations,
+        *arguments,
+        features=features,
+        feature_names=feature_names,
+        beta_scale_prior=beta_scale_prior,
+    )
 
 
 def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None, beta_prior=None) -> dict:
@@ -204,6 +227,17 @@ def _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior
         None if constraint_prior is None else validate_constraint_prior(constraint_prior),
         None if beta_prior is None else validate_rationality_prior(beta_prior),
     )
+
+
+def _validated_scale_prior(beta_scale_prior, beta_prior, demonstrations):
+    """``beta_scale_prior`` checked against the rest of the problem (see :func:`make_problem`)."""
+    if beta_prior is None:
+        raise ValueError("beta_scale_prior needs a beta_prior (the distribution of each beta / beta_scale)")
+    names = demonstrations.demonstrator_names
+    if names is None or len(names) < 2:
+        found = "no demonstrator column" if names is None else f"only demonstrator {names[0]!r}"
+        raise ValueError(f"beta_scale_prior needs two or more demonstrators (a demonstrator column), got {found}")
+    return validate_rationality_prior(beta_scale_prior, "beta_scale_prior")
 
 
 def _model_kwargs(beta: float, penalty_prior, constraint_prior, beta_prior=None) -> dict:

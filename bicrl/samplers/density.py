@@ -23,6 +23,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
     VALUE_FUNCTION_SITE,
 )
@@ -151,7 +152,8 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_ra
     Parameters
     ----------
     latent_rationality : bool
-        Whether the kernel can move a latent ``beta`` (a model with a ``beta_prior``).
+        Whether the kernel can move a latent ``beta`` (a model with a ``beta_prior``), and
+        with it a shared ``beta_scale`` (a ``beta_scale_prior``).
 
     Raises
     ------
@@ -177,7 +179,7 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_ra
                 f"{kernel_name} cannot sample a latent {RATIONALITY_SITE!r} (a beta prior): use the gibbs or "
                 "gridwalk sampler, or a fixed beta"
             )
-        latent = latent - {RATIONALITY_SITE}
+        latent = latent - {RATIONALITY_SITE, RATIONALITY_SCALE_SITE}
     unknown = latent - {CONSTRAINTS_SITE, PENALTY_SITE, CONSTRAINT_PROBABILITY_SITE}
     if unknown or not {CONSTRAINTS_SITE, PENALTY_SITE} <= latent:
         raise ValueError(

@@ -7,7 +7,9 @@ One step of :class:`GibbsSweep` is a sweep:
    demonstrator's beta per move in turn, with one beta per demonstrator) come first
    (:mod:`~bicrl.samplers.rationality_moves`), before the penalty grid of step 4 is built
    (its log likelihoods depend on ``beta``). Restarts (item 6) are then off: their bound
-   compares chains at one rationality.
+   compares chains at one rationality. With a hierarchical rationality (a
+   ``beta_scale_prior``) as many moves on ``log(beta_scale)`` follow the betas' (given them,
+   the scale's conditional holds only priors).
 1. With a hierarchical ``Beta(a, b)`` constraint prior, ``constraint_probability`` is
    redrawn from its conjugate conditional (as in Grid Walk).
 2. **Bits.** Every bit is visited once, in a fresh random order, and offered its flip
@@ -100,6 +102,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
     bicrl_model,
 )
@@ -108,7 +111,12 @@ from bicrl.samplers import penalty_grid, restarts
 from bicrl.samplers.chain_batched import ChainBatchedKernel
 from bicrl.samplers.density import conjugate_probability, propose_penalty
 from bicrl.samplers.metropolis import MapEstimate, metropolis_accept, running_mean, select, update_map
-from bicrl.samplers.rationality_moves import RATIONALITY_MOVES, propose_log_rationality, rationality_prior_of
+from bicrl.samplers.rationality_moves import (
+    RATIONALITY_MOVES,
+    propose_log_rationality,
+    rationality_prior_of,
+    rationality_scale_prior_of,
+)
 
 __all__ = ["GibbsSweep", "GibbsState"]
 
@@ -139,7 +147,8 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
 
  - **i** - sweeps done (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
-   ``constraint_probability`` () with a Beta prior, ``beta`` () with a beta prior.
+   ``constraint_probability`` () with a Beta prior, ``beta`` () or (D,) with a beta prior,
+   ``beta_scale`` () with a hierarchical one.
  - **potential_energy** - minus the model's log joint at ``z``.
  - **log_prior**, **log_likelihood** - its two parts.
  - **value_function** - (S,) value function of ``z`` (the warm start).
@@ -258,12 +267,14 @@ class GibbsSweep(ChainBatchedKernel):
         self._penalty_prior = None
         self._use_grid = None
         self._latent_rationality = False
+        self._hierarchical_rationality = False
         self._n_demonstrators = None
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._use_grid = None  # decided for the penalty prior found by the base class
         rationality_prior = rationality_prior_of(self._model, model_args, model_kwargs)
         self._latent_rationality = rationality_prior is not None
+        self._hierarchical_rationality = rationality_scale_prior_of(self._model, model_args, model_kwargs) is not None
         # D betas (one per demonstrator) get RATIONALITY_MOVES moves each; a scalar beta, as before.
         self._n_demonstrators = None
         if rationality_prior is not None and rationality_prior.batch_shape:
@@ -330,11 +341,14 @@ class GibbsSweep(ChainBatchedKernel):
         use_grid = self._uses_grid()
         n_grid = self.grid_size if use_grid else 0
         n_rationality = RATIONALITY_MOVES * (self._n_demonstrators or 1) if self._latent_rationality else 0
+        # The shared scale's moves follow the betas' (none without a hierarchical rationality).
+        n_scale = RATIONALITY_MOVES if self._hierarchical_rationality else 0
         n_probability = int(self._beta_prior is not None)
         n_pairs = n_states if self.pair_moves is None else self.pair_moves
         n_joint = self.joint_moves if use_grid else 0
         # Where each kind of move starts in the scan.
-        start_bits = n_rationality + n_probability
+        start_probability = n_rationality + n_scale
+        start_bits = start_probability + n_probability
         start_pairs = start_bits + n_states
         start_grid = start_pairs + n_pairs
         start_penalty = start_grid + n_grid
@@ -377,7 +391,8 @@ class GibbsSweep(ChainBatchedKernel):
             t, key = inputs
             key_draw, key_within, key_accept = jax.vmap(lambda k: jax.random.split(k, 3), out_axes=1)(key)
             is_rationality = t < n_rationality
-            is_probability = (t >= n_rationality) & (t < start_bits)
+            is_scale = (t >= n_rationality) & (t < start_probability)
+            is_probability = (t >= start_probability) & (t < start_bits)
             is_bit = (t >= start_bits) & (t < start_pairs)
             is_pair = (t >= start_pairs) & (t < start_grid)
             is_grid = (t >= start_grid) & (t < start_penalty)
@@ -422,6 +437,12 @@ class GibbsSweep(ChainBatchedKernel):
                     proposal[RATIONALITY_SITE] = proposed_beta
                 else:
                     proposal[RATIONALITY_SITE] = jnp.where(is_rationality, proposed_beta, z[RATIONALITY_SITE])
+            if n_scale:
+                # key_draw serves every kind of proposal: a move uses one of them.
+                proposed_scale, scale_correction = jax.vmap(propose_log_rationality)(
+                    key_draw, z[RATIONALITY_SCALE_SITE]
+                )
+                proposal[RATIONALITY_SCALE_SITE] = jnp.where(is_scale, proposed_scale, z[RATIONALITY_SCALE_SITE])
             # The move's kind is the same for every chain (t is not batched), so lax.cond runs
             # only the proposal it needs: the Beta draw's rejection loop and the penalty's
             # icdf in every bit visit cost a third of a sweep.
@@ -478,6 +499,8 @@ class GibbsSweep(ChainBatchedKernel):
             if n_rationality:
                 # The walk on log(beta): its Jacobian (a beta outside the prior's support has log prior -inf).
                 log_ratio = jnp.where(is_rationality, log_ratio + rationality_correction, log_ratio)
+            if n_scale:
+                log_ratio = jnp.where(is_scale, log_ratio + scale_correction, log_ratio)
             log_ratio = jnp.where(moves_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)
             log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
             # The conjugate draw is a Gibbs step: always taken (its likelihood is unchanged).

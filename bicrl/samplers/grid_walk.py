@@ -10,7 +10,8 @@ from its conjugate conditional ``Beta(a + sum C, b + S - sum C)`` (a Gibbs step;
 likelihood does not depend on it). With a latent rationality (a ``beta_prior``), every
 step then makes one random-walk move on ``log(beta)``
 (:mod:`~bicrl.samplers.rationality_moves`), warm-started at the same rewards: one per
-demonstrator, each with its own accept test, for one ``beta`` per demonstrator.
+demonstrator, each with its own accept test, for one ``beta`` per demonstrator, and with a
+hierarchical rationality (a ``beta_scale_prior``) one more on ``log(beta_scale)`` after them.
 
 Value iteration is warm-started from the current state's value function, which the
 state carries: the proposal's log joint is computed by the model itself (through
@@ -31,6 +32,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
     PENALTY_SITE,
+    RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
     VALUE_FUNCTION_SITE,
     bicrl_model,
@@ -50,7 +52,11 @@ from bicrl.samplers.metropolis import (
     update_map,
     update_move_stats,
 )
-from bicrl.samplers.rationality_moves import propose_log_rationality, rationality_prior_of
+from bicrl.samplers.rationality_moves import (
+    propose_log_rationality,
+    rationality_prior_of,
+    rationality_scale_prior_of,
+)
 
 __all__ = ["GridWalk", "GridWalkState"]
 
@@ -74,11 +80,12 @@ GridWalkState.__doc__ = """State of :class:`GridWalk`.
 
  - **i** - iteration (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
-   ``constraint_probability`` () with a Beta prior, ``beta`` () with a beta prior.
+   ``constraint_probability`` () with a Beta prior, ``beta`` () or (D,) with a beta prior,
+   ``beta_scale`` () with a hierarchical one.
  - **potential_energy** - minus the model's log joint at ``z``.
  - **value_function** - (S,) value function of ``z``'s constrained MDP (the warm start).
  - **accept_prob** - Metropolis acceptance probability of the last bit-flip or penalty
-   proposal (the beta move's is not recorded).
+   proposal (the beta and scale moves' are not recorded).
  - **stats** - :class:`~bicrl.samplers.metropolis.MoveStats`: running mean of
    ``accept_prob`` (also readable as ``mean_accept_prob``), counts of proposed and
    accepted bit flips and penalty moves.
@@ -123,20 +130,23 @@ class GridWalk(MetropolisKernel):
     def __init__(self, model=bicrl_model, flip_ratio: float = 20.0, step_size: float = 1.0, init: str = "all_off"):
         self._configure(model, flip_ratio, step_size, init)
         self._latent_rationality = False
+        self._hierarchical_rationality = False
 
     def _log_joint(self, z, warm_start, model_args, model_kwargs):
         """Log joint of ``z`` and the value function solved from ``warm_start``."""
         log_joint, trace = log_density(self._model, model_args, {**model_kwargs, "warm_start": warm_start}, z)
         in_support = jnp.all(trace[PENALTY_SITE]["fn"].support(z[PENALTY_SITE]))
-        if RATIONALITY_SITE in z:
-            # NumPyro's Uniform.log_prob does not check its support either.
-            in_support = in_support & jnp.all(trace[RATIONALITY_SITE]["fn"].support(z[RATIONALITY_SITE]))
+        for name in (RATIONALITY_SITE, RATIONALITY_SCALE_SITE):
+            if name in z:
+                # NumPyro's Uniform.log_prob does not check its support either.
+                in_support = in_support & jnp.all(trace[name]["fn"].support(z[name]))
         log_joint = jnp.where(in_support, log_joint, -jnp.inf)
         return log_joint, trace[VALUE_FUNCTION_SITE]["value"]
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._beta_prior = find_beta_prior(self._model, model_args, model_kwargs, "GridWalk", latent_rationality=True)
         self._latent_rationality = rationality_prior_of(self._model, model_args, model_kwargs) is not None
+        self._hierarchical_rationality = rationality_scale_prior_of(self._model, model_args, model_kwargs) is not None
 
         def init_one(rng_key, init_params):
             key_init, key_state = jax.random.split(rng_key)
@@ -190,9 +200,17 @@ class GridWalk(MetropolisKernel):
         if self._latent_rationality:
             # Keys of its own, split off the next step's: without a beta prior every key is as it was.
             key_next, key_rationality = jax.random.split(key_next)
+            if self._hierarchical_rationality:
+                # Split off the betas' key: without a scale their keys stay as they were.
+                key_rationality, key_scale = jax.random.split(key_rationality)
             z, potential_energy, values = self._rationality_move(
                 key_rationality, z, potential_energy, values, model_args, model_kwargs
             )
+            if self._hierarchical_rationality:
+                # Given the betas, the scale's conditional holds only priors (rationality_moves).
+                z, potential_energy, values = self._one_rationality_move(
+                    key_scale, z, potential_energy, values, model_args, model_kwargs, site=RATIONALITY_SCALE_SITE
+                )
 
         is_flip = draw_is_flip(key_move, self.flip_ratio)
         site = jax.random.randint(key_site, (), 0, n_states)
@@ -230,18 +248,22 @@ class GridWalk(MetropolisKernel):
             return z, potential_energy, values
         return self._one_rationality_move(rng_key, z, potential_energy, values, model_args, model_kwargs)
 
-    def _one_rationality_move(self, rng_key, z, potential_energy, values, model_args, model_kwargs, demonstrator=None):
+    def _one_rationality_move(
+        self, rng_key, z, potential_energy, values, model_args, model_kwargs, demonstrator=None, site=RATIONALITY_SITE
+    ):
         """The move of :meth:`_rationality_move` on ``beta`` (), or on its entry ``demonstrator``
         alone: the betas are conditionally independent given the bits and the penalty, so that
-        one at a time, each with its own accept test, is a valid Metropolis-within-Gibbs scan."""
+        one at a time, each with its own accept test, is a valid Metropolis-within-Gibbs scan.
+        With ``site="beta_scale"`` the same walk on the shared scale (its conditional given the
+        betas is one more factor of that scan)."""
         key_noise, key_accept = jax.random.split(rng_key)
-        current = z[RATIONALITY_SITE]
+        current = z[site]
         if demonstrator is None:
             proposed, log_correction = propose_log_rationality(key_noise, current)
         else:
             proposed, log_correction = propose_log_rationality(key_noise, current[demonstrator])
             proposed = current.at[demonstrator].set(proposed)
-        proposal = {**z, RATIONALITY_SITE: proposed}
+        proposal = {**z, site: proposed}
         # The rewards are unchanged: the solve from the current value function converges at once.
         proposal_log_joint, proposal_values = self._log_joint(proposal, values, model_args, model_kwargs)
         test = metropolis_accept(key_accept, proposal_log_joint + potential_energy + log_correction, values.dtype)

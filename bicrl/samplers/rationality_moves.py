@@ -14,6 +14,12 @@ log-Jacobian ``log beta' - log beta`` (:func:`propose_log_rationality`).
 Grid Walk makes one such move every step; :class:`~bicrl.samplers.gibbs.GibbsSweep`
 makes :data:`RATIONALITY_MOVES` at the start of every sweep (before the penalty grid,
 whose log likelihoods depend on ``beta``).
+
+With a hierarchical rationality (a ``beta_scale_prior``: the latent site ``beta_scale``,
+each ``beta_d / beta_scale ~ beta_prior``) the shared scale gets the same walk on
+``log(beta_scale)``, after the betas' moves, as many times: given the betas its
+conditional holds only priors (``p(scale) prod_d p(beta_d | scale)``), the likelihood does
+not change and its solve, warm-started at the same rewards, stops at once.
 """
 
 from __future__ import annotations
@@ -22,13 +28,14 @@ import jax
 import jax.numpy as jnp
 from numpyro import handlers
 
-from bicrl.model.bicrl_model import RATIONALITY_SITE
+from bicrl.model.bicrl_model import RATIONALITY_SCALE_SITE, RATIONALITY_SITE
 
 __all__ = [
     "RATIONALITY_MOVES",
     "RATIONALITY_STEP_SIZE",
     "propose_log_rationality",
     "rationality_prior_of",
+    "rationality_scale_prior_of",
 ]
 
 # Standard deviation of the walk on log(beta): of the order of the posterior sd of log(beta)
@@ -67,13 +74,24 @@ def rationality_prior_of(model, model_args, model_kwargs):
     """The prior of the model's latent ``beta`` site, or None when the rationality is fixed.
 
     Read from an abstract trace of the model (:func:`jax.eval_shape`): an eager run would
-    compile value iteration op by op.
+    compile value iteration op by op. Under a hierarchical prior it is the conditional
+    prior given the trace's (abstract) ``beta_scale``: only its shapes are meaningful.
     """
+    return _site_prior(RATIONALITY_SITE, model, model_args, model_kwargs)
+
+
+def rationality_scale_prior_of(model, model_args, model_kwargs):
+    """The prior of the model's latent ``beta_scale`` site, or None without a hierarchical rationality."""
+    return _site_prior(RATIONALITY_SCALE_SITE, model, model_args, model_kwargs)
+
+
+def _site_prior(name, model, model_args, model_kwargs):
+    """The distribution of the latent sample site ``name`` in an abstract trace, or None without one."""
     priors = []
 
     def record_prior(rng_key):
         trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
-        site = trace.get(RATIONALITY_SITE)
+        site = trace.get(name)
         priors.append(None if site is None or site["type"] != "sample" else site["fn"])
         return 0
 

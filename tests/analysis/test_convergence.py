@@ -175,3 +175,20 @@ def test_a_rare_bit_that_never_moved_still_counts_as_unsampled():
     constraints[..., 3] = 0
     verdict = convergence(_tree(penalty, constraints))
     assert not verdict.converged and verdict.never_moved == 1 and verdict.max_rhat == np.inf
+
+
+def test_a_shared_rationality_scale_whose_chains_disagree_is_unconverged():
+    penalty, constraints = _independent_draws()
+    rng = np.random.default_rng(3)
+    beta = np.exp(rng.normal(0.0, 0.3, (N_CHAINS, N_DRAWS, 2)))
+    # Chain 0's scale sits apart from the others: only the scale's R-hat can see it.
+    scale = np.exp(rng.normal(0.0, 0.3, (N_CHAINS, N_DRAWS)) + np.array([2.0, 0.0, 0.0, 0.0])[:, None])
+    tree = samples_to_datatree(
+        {"penalty": penalty, "constraints": constraints, "beta": beta, "beta_scale": scale},
+        {"lp": np.zeros(penalty.shape)},
+        grid_shape=(2, 3),
+        demonstrator_names=["alice", "bob"],
+    )
+    verdict = convergence(tree)
+    assert not verdict.converged
+    assert verdict.worst == "beta_scale"
