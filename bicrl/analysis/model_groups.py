@@ -44,6 +44,7 @@ from bicrl.model.bicrl_model import (
     CONSTRAINTS_SITE,
     DEMONSTRATOR_DIM,
     PENALTY_SITE,
+    RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
     bicrl_prior,
 )
@@ -118,7 +119,8 @@ def prior_group(
     seed : int
     demonstrations : Demonstrations, optional
         With a demonstrator column and a ``beta_prior``: one ``beta`` per demonstrator (dim
-        ``demonstrator``, the names as coordinate).
+        ``demonstrator``, the names as coordinate), and with a ``beta_scale_prior`` their
+        shared ``beta_scale``.
     """
     from numpyro.infer import Predictive
 
@@ -131,7 +133,7 @@ def prior_group(
     if per_demonstrator:
         coords = {**coords, DEMONSTRATOR_DIM: np.asarray(list(names))}
     data = {}
-    for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SITE):
+    for name in (CONSTRAINT_PROBABILITY_SITE, CONSTRAINTS_SITE, PENALTY_SITE, RATIONALITY_SCALE_SITE, RATIONALITY_SITE):
         if name in draws:
             value = np.asarray(draws[name])[None]
             if name == RATIONALITY_SITE and per_demonstrator:

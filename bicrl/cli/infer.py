@@ -33,6 +33,7 @@ from bicrl.cli.options import (
     kernel_settings,
     parse_priors,
     parse_rationality_prior,
+    parse_rationality_scale_prior,
     per_kernel,
     probability,
     seed,
@@ -115,6 +116,14 @@ def add_parser(commands) -> None:
         help="learn the rationality instead: a numpyro distribution with positive support, e.g. 'LogNormal(0, 1)' "
         f"(the posterior's variable beta; sampler {' or '.join(KERNELS_WITH_LATENT_BETA)}); with a demonstrator "
         "column in DEMOS.csv, one beta per demonstrator (sampler gibbs or gridwalk)",
+    )
+    infer.add_argument(
+        "--beta-scale-prior",
+        default=None,
+        metavar="DIST",
+        help="with --beta-prior and a demonstrator column of two or more names: a hierarchical rationality, the "
+        "demonstrators' shared scale beta_scale with this prior (positive support, e.g. 'LogNormal(0, 1)'), each "
+        "demonstrator's beta / beta_scale then drawn from --beta-prior (the posterior's variable beta_scale)",
     )
     add_prior_options(infer)
     infer.add_argument(
@@ -245,9 +254,11 @@ def _check_checkpoint_interval(args) -> None:
         )
 
 
-def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_prior=None, n_demonstrators=None):
+def _expected_run(
+    args, n_states: int, penalty_prior, constraint_prior, beta_prior=None, n_demonstrators=None, scale_prior=None
+):
     """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`); ``beta`` of shape
-    ``(n_demonstrators,)`` with one per demonstrator."""
+    ``(n_demonstrators,)`` with one per demonstrator, and ``beta_scale`` with a shared scale."""
     import numpyro.distributions as dist
 
     from bicrl.checkpoint_checks import ExpectedRun, SiteSupport
@@ -260,12 +271,18 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_pri
     }
     if isinstance(constraint_prior, dist.Beta):
         sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
-    if beta_prior is not None:
+    if beta_prior is not None and scale_prior is None:
         sites["beta"] = SiteSupport(
             False,
             () if n_demonstrators is None else (n_demonstrators,),
             lambda values: beta_prior.support(values),
             f"the support of {args.beta_prior}",
+        )
+    if scale_prior is not None:
+        # Given the scale, beta's support is --beta-prior's scaled by it: positive is what holds for every scale.
+        sites["beta"] = SiteSupport(False, (n_demonstrators,), lambda values: values > 0, "positive")
+        sites["beta_scale"] = SiteSupport(
+            False, (), lambda values: scale_prior.support(values), f"the support of {args.beta_scale_prior}"
         )
     # HMC kernels keep the continuous sites unconstrained in their state: only the bits can be checked there.
     state_sites = {"constraints": sites["constraints"]} if KERNELS[args.sampler].hmc else None
@@ -339,7 +356,14 @@ def run_identity(args) -> dict:
         "bicrl": __version__,
         "sampler": args.sampler,
         "sampler_settings": _sampler_settings(args),
-        **run_record(_run_settings(args), fixed_beta(args), args.penalty_prior, args.constraint_prior, args.beta_prior),
+        **run_record(
+            _run_settings(args),
+            fixed_beta(args),
+            args.penalty_prior,
+            args.constraint_prior,
+            args.beta_prior,
+            args.beta_scale_prior,
+        ),
         "seed": args.seed,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
     }
@@ -412,16 +436,45 @@ def _rationality_prior(args):
     return prior
 
 
-def _check_demonstrators(args, demonstrations, beta_prior) -> None:
+def _rationality_scale_prior(args):
+    """The prior of the demonstrators' shared scale (``--beta-scale-prior``) or None.
+
+    Raises
+    ------
+    UsageError
+        ``"--beta-scale-prior: ..."``: a distribution without positive support, no
+        ``--beta-prior``, or ``--positions`` (recorded positions have no demonstrator column).
+    """
+    if args.beta_scale_prior is None:
+        return None
+    prior = parse_rationality_scale_prior(args.beta_scale_prior)
+    if args.beta_prior is None:
+        raise UsageError(
+            "--beta-scale-prior: needs --beta-prior, the distribution of each demonstrator's beta / beta_scale "
+            "(e.g. 'LogNormal(0, 0.5)')"
+        )
+    if args.positions is not None:
+        raise UsageError("--beta-scale-prior: needs --demos with a demonstrator column, not --positions")
+    return prior
+
+
+def _check_demonstrators(args, demonstrations, beta_prior, scale_prior=None) -> None:
     """Refuse, before compilation, a demonstrator column that the run cannot honour; note a shared beta.
 
     Raises
     ------
     UsageError
         ``"<DEMOS.csv>: demonstrator: ..."``: one beta per demonstrator (``--beta-prior`` and a
-        demonstrator column) with a sampler that does not move one per demonstrator.
+        demonstrator column) with a sampler that does not move one per demonstrator; a shared
+        scale (``--beta-scale-prior``) without a column naming two or more demonstrators.
     """
     names = demonstrations.demonstrator_names
+    if scale_prior is not None and (names is None or len(names) < 2):
+        found = "there is no demonstrator column" if names is None else f"it names only {names[0]!r}"
+        raise UsageError(
+            f"{args.demos}: demonstrator: --beta-scale-prior shares a scale among two or more demonstrators, but "
+            f"{found} (without one, give --beta-prior alone)"
+        )
     if names is None:
         return
     if beta_prior is None:
@@ -477,6 +530,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     beta_prior = _rationality_prior(args)
+    scale_prior = _rationality_scale_prior(args)
     discretisation = prior_note = None
     if args.positions is not None:
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
@@ -487,7 +541,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
             print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
         demonstrations = read_demonstrations(args.demos, environment)
-        _check_demonstrators(args, demonstrations, beta_prior)
+        _check_demonstrators(args, demonstrations, beta_prior, scale_prior)
     _check_feature_constraints(args, environment)
     # Every kept draw holds S constraint bits (K with feature constraints) and a few float32 scalars;
     # the posterior file is built from copies.
@@ -515,6 +569,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
         beta_prior=beta_prior,
+        beta_scale_prior=scale_prior,
         **_feature_arguments(environment),
     )
     run_settings = _run_settings(args)
@@ -529,7 +584,13 @@ def _infer_holding_the_lock(args, out: Path) -> int:
             resume=args.resume,
             progress_bar=sys.stderr.isatty(),
             expected=_expected_run(
-                args, n_bits, penalty_prior, constraint_prior, beta_prior, n_demonstrators_of(problem.model_args()[1])
+                args,
+                n_bits,
+                penalty_prior,
+                constraint_prior,
+                beta_prior,
+                n_demonstrators_of(problem.model_args()[1]),
+                scale_prior,
             ),
         )
     mcmc = outcome.mcmc
@@ -539,7 +600,14 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         return exit_status_of(outcome.interrupt)
     settings = {
         **_sampler_settings(args),
-        **run_record(run_settings, fixed_beta(args), args.penalty_prior, args.constraint_prior, args.beta_prior),
+        **run_record(
+            run_settings,
+            fixed_beta(args),
+            args.penalty_prior,
+            args.constraint_prior,
+            args.beta_prior,
+            args.beta_scale_prior,
+        ),
     }
     source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
     extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}

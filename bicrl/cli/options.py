@@ -224,6 +224,19 @@ def parse_rationality_prior(text: str):
     return _parse_prior(text, "--beta-prior", validate_rationality_prior)
 
 
+def parse_rationality_scale_prior(text: str):
+    """The prior of the demonstrators' shared rationality scale, from ``--beta-scale-prior``'s text.
+
+    Raises
+    ------
+    UsageError
+        ``"--beta-scale-prior: ..."``: not a distribution, or one without positive support.
+    """
+    from bicrl.model.priors import validate_rationality_prior
+
+    return _parse_prior(text, "--beta-scale-prior", validate_rationality_prior)
+
+
 # --------------------------------------------------------------------------- kernel options
 
 # Kernel options of `infer` by registry setting; the samplers each applies to, and their

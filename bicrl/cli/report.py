@@ -253,7 +253,12 @@ def _feature_report(tree, mean, truth) -> str:
 
 
 def run_record(
-    run_settings, beta: float | None, penalty_prior: str, constraint_prior: str, beta_prior: str | None = None
+    run_settings,
+    beta: float | None,
+    penalty_prior: str,
+    constraint_prior: str,
+    beta_prior: str | None = None,
+    beta_scale_prior: str | None = None,
 ) -> dict:
     """A run's settings as POSTERIOR.nc's attributes and a checkpoint's identity record them.
 
@@ -268,12 +273,16 @@ def run_record(
     beta_prior : str or None
         ``--beta-prior`` as given: recorded instead of ``beta`` (without it the record is
         what it was before the option existed).
+    beta_scale_prior : str or None
+        ``--beta-scale-prior`` as given: recorded beside ``beta_prior`` (left out without it).
 
     Returns
     -------
     dict
     """
     rationality = {"beta": beta} if beta_prior is None else {"beta_prior": beta_prior}
+    if beta_scale_prior is not None:
+        rationality["beta_scale_prior"] = beta_scale_prior
     return {
         "steps": run_settings.num_samples,
         "warmup": run_settings.num_warmup,

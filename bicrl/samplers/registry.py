@@ -109,7 +109,8 @@ class KernelSpec(NamedTuple):
         ``bicrl infer --beta-prior``). The others refuse one.
     per_demonstrator_rationality : bool
         Whether it moves one latent ``beta`` per demonstrator (a ``beta_prior`` with
-        per-demonstrator data; tested against enumeration): ``bicrl infer`` refuses the others then.
+        per-demonstrator data; tested against enumeration), and with a ``beta_scale_prior``
+        their shared ``beta_scale`` (tested too): ``bicrl infer`` refuses the others then.
     feature_constraints : bool
         Whether it samples feature constraints (a problem with ``features``: one bit per
         feature; tested against enumeration). :func:`run_sampler` refuses the others.

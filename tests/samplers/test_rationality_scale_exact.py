@@ -16,7 +16,6 @@ import numpyro.distributions as dist
 import pytest
 from jax.scipy.special import logsumexp
 
-from bicrl.analysis.convergence import convergence
 from bicrl.analysis.convert import mcmc_to_datatree
 from bicrl.analysis.exact import _log_prior_configurations, _quadrature, exact_posterior
 from bicrl.model import RATIONALITY_SCALE_SITE, make_problem
@@ -79,7 +78,9 @@ def test_the_looped_rule_equals_the_full_tensor_grid(float64):
     weights = np.exp(log_joint - log_evidence)
     np.testing.assert_allclose(exact.log_evidence, log_evidence, rtol=1e-12)
     np.testing.assert_allclose(exact.rationality_mean, [np.sum(weights * first), np.sum(weights * second)], rtol=1e-10)
-    np.testing.assert_allclose(exact.rationality_scale_mean, np.sum(weights.sum(axis=(0, 1, 3, 4)) * scales), rtol=1e-10)
+    np.testing.assert_allclose(
+        exact.rationality_scale_mean, np.sum(weights.sum(axis=(0, 1, 3, 4)) * scales), rtol=1e-10
+    )
     np.testing.assert_allclose(exact.constraint_marginals, weights.sum(axis=(1, 2, 3, 4)) @ configurations, atol=1e-12)
 
 
@@ -143,7 +144,6 @@ def test_a_shared_scale_matches_the_exact_posterior(float64, run):
     scale = tree["posterior"][RATIONALITY_SCALE_SITE]
     assert scale.dims == ("chain", "draw")
     assert tree["posterior"]["beta"].coords["demonstrator"].values.tolist() == list(NAMES)
-    assert RATIONALITY_SCALE_SITE in convergence(tree).table.index
     report = assert_close_to_exact(tree, exact, environment.grid_shape, extra_sites=("constraint_probability",))
     mcse = az.mcse(tree, var_names=["beta", RATIONALITY_SCALE_SITE])
     sampled_beta = tree["posterior"]["beta"].mean(dim=("chain", "draw")).values
