@@ -447,7 +447,6 @@ def _rationality_scale_prior(args):
     """
     if args.beta_scale_prior is None:
         return None
-    prior = parse_rationality_scale_prior(args.beta_scale_prior)
     if args.beta_prior is None:
         raise UsageError(
             "--beta-scale-prior: needs --beta-prior, the distribution of each demonstrator's beta / beta_scale "
@@ -455,7 +454,7 @@ def _rationality_scale_prior(args):
         )
     if args.positions is not None:
         raise UsageError("--beta-scale-prior: needs --demos with a demonstrator column, not --positions")
-    return prior
+    return parse_rationality_scale_prior(args.beta_scale_prior)
 
 
 def _check_demonstrators(args, demonstrations, beta_prior, scale_prior=None) -> None:
