@@ -61,6 +61,9 @@ class Problem(NamedTuple):
     feature_names : tuple of K str, or None
         The features' names (the coordinate of ``constraints``' ``feature`` dim); with
         ``features`` only, by default ``"0" .. "K-1"``.
+    beta_scale_prior : numpyro Distribution or None
+        Prior of the demonstrators' shared rationality scale ``beta_scale`` (a hierarchical
+        rationality, :func:`~bicrl.model.bicrl_model`); None (the default) for independent betas.
     """
 
     mdp: TabularMDP
@@ -72,6 +75,7 @@ class Problem(NamedTuple):
     features: np.ndarray | None = None
     feature_names: tuple | None = None
     constraint_on: str = "state"
+    beta_scale_prior: dist.Distribution | None = None
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -86,6 +90,8 @@ class Problem(NamedTuple):
         if self.constraint_on != "state":
             # Left out for state bits, so that their model's arguments stay as they were.
             model_kwargs["constraint_on"] = self.constraint_on
+        if self.beta_scale_prior is not None:
+            model_kwargs["beta_scale_prior"] = self.beta_scale_prior
         return model_kwargs
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:
@@ -123,6 +129,7 @@ def make_problem(
     features=None,
     feature_names=None,
     constraint_on: str = "state",
+    beta_scale_prior: dist.Distribution | None = None,
 ) -> Problem:
     """Validate a BICRL problem on the host, once; the :class:`Problem` that every run then trusts.
 
@@ -152,6 +159,12 @@ def make_problem(
         ``"state_action"``: one constraint bit per (state, action), ``S * A`` of them,
         state-major (bit ``s * A + a``); a constrained action's reward is the penalty.
         Not with ``features``. Default ``"state"``.
+    beta_scale_prior : numpyro Distribution, optional
+        Scalar, continuous, positive support: a hierarchical rationality, the demonstrators'
+        shared scale ``beta_scale`` with each ``beta_d / beta_scale ~ beta_prior``. Needs a
+        ``beta_prior`` and demonstrations with a demonstrator column naming two or more
+        demonstrators (with one, the scale and that demonstrator's own deviation from it
+        cannot be told apart: give ``beta_prior`` alone). Default None.
 
     Returns
     -------
@@ -170,7 +183,8 @@ def make_problem(
         ``features``), a Bernoulli ``constraint_prior`` with features whose p is neither scalar
         nor of shape (K,); ``constraint_on`` unknown or ``"state_action"`` with ``features``,
         a Bernoulli ``constraint_prior`` with state-action bits whose p is neither scalar nor
-        of shape (S * A,).
+        of shape (S * A,); a ``beta_scale_prior`` without a ``beta_prior`` or without two or
+        more demonstrators.
     """
     if not isinstance(mdp, TabularMDP):
         raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
@@ -185,10 +199,12 @@ def make_problem(
                 f"constraint_prior: with state-action constraints, a Bernoulli probability must be scalar or one "
                 f"per (state, action) ({n_bits},), got shape {np.shape(prior.probs)}"
             )
+    if beta_scale_prior is not None:
+        beta_scale_prior = _validated_scale_prior(beta_scale_prior, beta_prior, demonstrations)
     if features is None:
         if feature_names is not None:
             raise ValueError("feature_names given without features")
-        return Problem(mdp, demonstrations, *arguments, constraint_on=constraint_on)
+        return Problem(mdp, demonstrations, *arguments, constraint_on=constraint_on, beta_scale_prior=beta_scale_prior)
     features = validate_features(features, mdp.n_states)
     n_features = features.shape[1]
     if feature_names is None:
@@ -200,7 +216,14 @@ def make_problem(
             f"constraint_prior: with features, a Bernoulli probability must be scalar or one per feature "
             f"({n_features},), got shape {np.shape(prior.probs)}"
         )
-    return Problem(mdp, demonstrations, *arguments, features=features, feature_names=feature_names)
+    return Problem(
+        mdp,
+        demonstrations,
+        *arguments,
+        features=features,
+        feature_names=feature_names,
+        beta_scale_prior=beta_scale_prior,
+    )
 
 
 def model_keyword_arguments(beta: float = 1.0, penalty_prior=None, constraint_prior=None, beta_prior=None) -> dict:
@@ -225,6 +248,17 @@ def _validated_model_arguments(beta, penalty_prior, constraint_prior, beta_prior
         None if constraint_prior is None else validate_constraint_prior(constraint_prior),
         None if beta_prior is None else validate_rationality_prior(beta_prior),
     )
+
+
+def _validated_scale_prior(beta_scale_prior, beta_prior, demonstrations):
+    """``beta_scale_prior`` checked against the rest of the problem (see :func:`make_problem`)."""
+    if beta_prior is None:
+        raise ValueError("beta_scale_prior needs a beta_prior (the distribution of each beta / beta_scale)")
+    names = demonstrations.demonstrator_names
+    if names is None or len(names) < 2:
+        found = "no demonstrator column" if names is None else f"only demonstrator {names[0]!r}"
+        raise ValueError(f"beta_scale_prior needs two or more demonstrators (a demonstrator column), got {found}")
+    return validate_rationality_prior(beta_scale_prior, "beta_scale_prior")
 
 
 def _model_kwargs(beta: float, penalty_prior, constraint_prior, beta_prior=None) -> dict:
