@@ -97,7 +97,7 @@ def verdict(tree) -> str:
 
 def human(options, folder: Path) -> dict:
     tree, text, seconds = infer({"type": "pointmass"}, HUMAN_GLOB, folder / "human.nc", options.seed, options.option)
-    mean = np.asarray(posterior_mean_constraints(tree))
+    mean = np.asarray(posterior_mean_constraints(tree)).reshape(-1)
     xy = state_positions(tree)
     centre = np.linalg.norm(xy - OBSTACLE_CENTER, axis=-1) <= CENTRE_REGION_RADIUS + _WITHIN
     walked = np.asarray(tree["observed_data"]["visits"].values).reshape(-1) > 0
@@ -161,7 +161,7 @@ def synthetic(options, folder: Path) -> dict:
         tree, text, seconds = infer(
             {"type": "pointmass"}, str(data / "*.csv"), folder / f"rate{rate}.nc", options.seed, options.option
         )
-        mean = np.asarray(posterior_mean_constraints(tree))
+        mean = np.asarray(posterior_mean_constraints(tree)).reshape(-1)
         inside = np.linalg.norm(state_positions(tree) - OBSTACLE_CENTER, axis=-1) <= options.radius + _WITHIN
         k = int(inside.sum())
         top = np.argsort(-mean, kind="stable")[:k]

@@ -18,7 +18,8 @@ ENV.json (:mod:`bicrl.io.environments`)
         (``{"type": "pointmass"}`` alone gives its defaults): ``n_grid``, ``n_headings``
         (int), ``speeds`` (list of numbers), ``start``, ``goal_center``,
         ``constraint_center`` (``[x, y]``), ``goal_radius``, ``constraint_radius``,
-        ``goal_reward``, ``living_reward``, ``gamma`` (numbers) and ``true_penalty``
+        ``goal_reward``, ``living_reward``, ``gamma`` (numbers), ``bounds``
+        (``[[x_min, y_min], [x_max, y_max]]``, default the unit square) and ``true_penalty``
         (a number <= 0, or ``null``). No ground truth unless given: without both
         ``constraint_center`` and ``constraint_radius`` there are no true constraints,
         and without ``true_penalty`` no true penalty.

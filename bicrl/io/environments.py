@@ -218,6 +218,8 @@ def _build_pointmass(spec: dict, source: str, folder: Path) -> Environment:
         arguments["gamma"] = spec_gamma(spec)
     if "true_penalty" in spec:
         arguments["true_penalty"] = None if spec["true_penalty"] is None else spec_true_penalty(spec)
+    if "bounds" in spec:
+        arguments["bounds"] = _spec_bounds(spec)
     from bicrl.model.pointmass import pointmass
 
     try:
@@ -229,6 +231,17 @@ def _build_pointmass(spec: dict, source: str, folder: Path) -> Environment:
         if key is None:
             raise
         raise SpecError(key, message.removeprefix(key).lstrip(" :")) from error
+
+
+def _spec_bounds(spec: dict) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``bounds`` of a point mass: ``[[x_min, y_min], [x_max, y_max]]``, each min below its max."""
+    value = spec["bounds"]
+    if not isinstance(value, list) or len(value) != 2:
+        raise SpecError("bounds", f"must be [[x_min, y_min], [x_max, y_max]], got {value!r:.80}")
+    lower, upper = (spec_numbers({"bounds": corner}, "bounds", length=2) for corner in value)
+    if not (lower[0] < upper[0] and lower[1] < upper[1]):
+        raise SpecError("bounds", f"must have x_min < x_max and y_min < y_max, got {value!r:.80}")
+    return lower, upper
 
 
 ENVIRONMENT_FORMATS: dict[str, EnvironmentFormat] = {

@@ -1,7 +1,8 @@
-"""Position files: one continuous trajectory per CSV file, rows ``x,y`` in ``[0, 1]^2``.
+"""Position files: one continuous trajectory per CSV file, rows ``x,y``.
 
-One CSV per trajectory, UTF-8, rows ``x,y`` in time order, an optional first row ``x,y``
-as header, blank lines ignored. :func:`bicrl.model.positions.positions_to_demonstrations`
+One CSV per trajectory, UTF-8, rows ``x,y`` (finite numbers, inside the environment's
+``bounds`` where it fixes them) in time order, an optional first row ``x,y`` as header,
+blank lines ignored. :func:`bicrl.model.positions.positions_to_demonstrations`
 turns the trajectories into state-action pairs.
 """
 
@@ -59,13 +60,16 @@ def position_file_paths(pattern_or_paths) -> list[Path]:
     return list(dict.fromkeys(paths))
 
 
-def read_position_files(pattern_or_paths) -> list[np.ndarray]:
+def read_position_files(pattern_or_paths, bounds=None) -> list[np.ndarray]:
     """Read one trajectory per CSV file (format in the module docstring).
 
     Parameters
     ----------
     pattern_or_paths : str, path, or sequence of them
         Files or glob patterns, expanded by :func:`position_file_paths`.
+    bounds : ((x_min, y_min), (x_max, y_max)), optional
+        The rectangle every position must lie in (ENV.json's ``bounds``); None accepts any
+        finite position (``bicrl infer --positions`` then chooses the bounds from the data).
 
     Returns
     -------
@@ -77,9 +81,13 @@ def read_position_files(pattern_or_paths) -> list[np.ndarray]:
     ValueError
         Naming the file and the line: bytes that are not UTF-8, a row without exactly two
         columns, a non-numeric cell or a header other than ``x,y``, NaN or inf, a position
-        outside ``[0, 1]^2``, or a file without positions.
+        outside ``bounds``, or a file without positions.
     """
-    return [_read_position_file(path) for path in position_file_paths(pattern_or_paths)]
+    if bounds is not None:
+        bounds = np.asarray(bounds, dtype=np.float64)
+        if bounds.shape != (2, 2) or not np.all(bounds[0] < bounds[1]):
+            raise ValueError(f"bounds must be [[x_min, y_min], [x_max, y_max]] with min < max, got {bounds.tolist()}")
+    return [_read_position_file(path, bounds) for path in position_file_paths(pattern_or_paths)]
 
 
 def _cell_float(text: str) -> float:
@@ -89,7 +97,14 @@ def _cell_float(text: str) -> float:
     return float(text)
 
 
-def _read_position_file(path: Path) -> np.ndarray:
+def _outside(bounds: np.ndarray) -> str:
+    (x_min, y_min), (x_max, y_max) = bounds.tolist()
+    if (x_min, y_min, x_max, y_max) == (0.0, 0.0, 1.0, 1.0):
+        return "the unit square [0, 1]^2"
+    return f"the bounds [[{x_min:g}, {y_min:g}], [{x_max:g}, {y_max:g}]]"
+
+
+def _read_position_file(path: Path, bounds: np.ndarray | None) -> np.ndarray:
     text = read_utf8_text(path)
     lines = text.split("\n")
     rows = []
@@ -110,8 +125,8 @@ def _read_position_file(path: Path) -> np.ndarray:
             raise ValueError(f"{path}: line {number}: expected {expected}, got {line!r:.80}") from None
         if not (np.isfinite(x) and np.isfinite(y)):
             raise ValueError(f"{path}: line {number}: position ({x}, {y}) is not finite")
-        if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
-            raise ValueError(f"{path}: line {number}: position ({x}, {y}) lies outside the unit square [0, 1]^2")
+        if bounds is not None and not (bounds[0, 0] <= x <= bounds[1, 0] and bounds[0, 1] <= y <= bounds[1, 1]):
+            raise ValueError(f"{path}: line {number}: position ({x}, {y}) lies outside {_outside(bounds)}")
         rows.append((x, y))
     positions = [row for row in rows if row is not None]
     if not positions:

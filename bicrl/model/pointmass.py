@@ -2,12 +2,14 @@
 
 Conventions (every point-mass function uses them):
 
-- **States** are the ``N x N`` grid points of the unit square, row-major,
-  ``s = row * N + col``. Row 0 is the *top* edge ``y = 1`` (as in
+- **States** are the ``N x N`` grid points of the rectangle ``bounds`` =
+  ``[[x_min, y_min], [x_max, y_max]]`` (by default the unit square), row-major,
+  ``s = row * N + col``. Row 0 is the *top* edge ``y = y_max`` (as in
   :mod:`bicrl.model.gridworld`, so ``values.reshape(N, N)`` drawn with ``imshow``'s
-  default origin shows the square the usual way up)::
+  default origin shows the square the usual way up); with spacings
+  ``dx = (x_max - x_min) / (N - 1)`` and ``dy = (y_max - y_min) / (N - 1)``::
 
-      x = col / (N - 1),    y = (N - 1 - row) / (N - 1).
+      x = x_min + col dx,    y = y_max - row dy.
 
 - A **position** maps to its nearest grid point (:func:`nearest_grid_states`); a
   coordinate exactly half-way between two grid lines rounds up (towards larger x or y).
@@ -16,8 +18,8 @@ Conventions (every point-mass function uses them):
   action id ``a = h * len(speeds) + v``. The action's nominal displacement is
   ``speed * (cos(heading), sin(heading))``.
 - **Dynamics** are deterministic (``K = 1``): the successor is the grid point nearest to
-  the moved position, clipped to the square. As every state sits on a grid point, this
-  is a fixed integer grid offset per action, ``round(displacement * (N - 1))`` per axis
+  the moved position, clipped to the rectangle. As every state sits on a grid point, this
+  is a fixed integer grid offset per action, ``round(dx_a / dx)`` and ``round(dy_a / dy)``
   (exact halves rounding away from zero), clipped to the grid. A displacement shorter
   than half a grid spacing along an axis rounds to 0 there, so some actions are
   self-loops: with the defaults (``N = 30``, spacing ``1/29 ~ 0.034``) speed 0.02 moves
@@ -47,6 +49,7 @@ from bicrl.model.environment import Environment
 from bicrl.model.mdp import MAX_STATES, TabularMDP, mdp_from_successors, validate_value_scale
 
 __all__ = [
+    "UNIT_SQUARE",
     "PointMassEnvironment",
     "grid_positions",
     "nearest_grid_states",
@@ -54,6 +57,9 @@ __all__ = [
 ]
 
 _DISTANCE_TOLERANCE = 1e-9
+
+UNIT_SQUARE = ((0.0, 0.0), (1.0, 1.0))
+"""The default ``bounds``, ``((x_min, y_min), (x_max, y_max))``: the paper's unit square."""
 
 
 class PointMassEnvironment(NamedTuple):
@@ -80,6 +86,8 @@ class PointMassEnvironment(NamedTuple):
         Heading of each action in radians, in ``[0, 2 pi)``.
     action_speed : ndarray, shape (A,), float
         Speed (displacement length per step) of each action.
+    bounds : ndarray, shape (2, 2), float
+        ``[[x_min, y_min], [x_max, y_max]]``, the rectangle the grid covers.
     """
 
     mdp: TabularMDP
@@ -90,6 +98,7 @@ class PointMassEnvironment(NamedTuple):
     positions: np.ndarray
     action_heading: np.ndarray
     action_speed: np.ndarray
+    bounds: np.ndarray = np.array(UNIT_SQUARE)
 
     # A point mass has no state-feature matrix: these read as Environment's defaults do.
     features = None
@@ -113,18 +122,20 @@ class PointMassEnvironment(NamedTuple):
         return self.grid_shape[0]
 
 
-def grid_positions(n_grid: int) -> np.ndarray:
-    """``(x, y)`` of the ``n_grid x n_grid`` row-major grid points, shape (S, 2).
+def grid_positions(n_grid: int, bounds=UNIT_SQUARE) -> np.ndarray:
+    """``(x, y)`` of the ``n_grid x n_grid`` row-major grid points of ``bounds``, shape (S, 2).
 
-    Row 0 is ``y = 1``; see the module docstring.
+    Row 0 is ``y = y_max``; see the module docstring.
     """
     n_grid = _validate_n_grid(n_grid)
+    (x_min, y_min), (x_max, y_max) = _bounds(bounds)
     row, col = np.divmod(np.arange(n_grid * n_grid), n_grid)
-    return np.stack([col / (n_grid - 1), (n_grid - 1 - row) / (n_grid - 1)], axis=-1)
+    fraction_x, fraction_y = col / (n_grid - 1), (n_grid - 1 - row) / (n_grid - 1)
+    return np.stack([x_min + fraction_x * (x_max - x_min), y_min + fraction_y * (y_max - y_min)], axis=-1)
 
 
-def nearest_grid_states(xy, n_grid: int) -> np.ndarray:
-    """The state id of the grid point nearest to each position (clipped to the square).
+def nearest_grid_states(xy, n_grid: int, bounds=UNIT_SQUARE) -> np.ndarray:
+    """The state id of the grid point nearest to each position (clipped to ``bounds``).
 
     Parameters
     ----------
@@ -132,6 +143,8 @@ def nearest_grid_states(xy, n_grid: int) -> np.ndarray:
         Positions ``(x, y)``; must be finite.
     n_grid : int
         Grid size ``N >= 2``.
+    bounds : ((x_min, y_min), (x_max, y_max))
+        The rectangle the grid covers (default the unit square).
 
     Returns
     -------
@@ -147,7 +160,8 @@ def nearest_grid_states(xy, n_grid: int) -> np.ndarray:
     array = _finite_array(xy, "xy")
     if array.ndim < 1 or array.shape[-1] != 2:
         raise ValueError(f"xy must have shape (..., 2), got {array.shape}")
-    scaled = np.clip(array, 0.0, 1.0) * (n_grid - 1)
+    lower, upper = _bounds(bounds)
+    scaled = (np.clip(array, lower, upper) - lower) / (upper - lower) * (n_grid - 1)
     # A tiny tolerance makes an exact half round up despite representation error.
     index = np.clip(np.floor(scaled + 0.5 + _DISTANCE_TOLERANCE), 0, n_grid - 1).astype(np.int64)
     col, row_from_bottom = index[..., 0], index[..., 1]
@@ -167,6 +181,7 @@ def pointmass(
     constraint_radius: float | None = None,
     true_penalty: float | None = None,
     gamma: float = 0.95,
+    bounds=((0.0, 0.0), (1.0, 1.0)),
 ) -> PointMassEnvironment:
     """Build the discretised point-mass navigation environment (paper Section 3.2).
 
@@ -175,11 +190,11 @@ def pointmass(
     n_grid : int
         Grid points per side, ``N >= 2`` (``S = N * N`` states, spacing ``1 / (N - 1)``).
     speeds : sequence of float, shape (n_speeds,)
-        Distinct positive step lengths, in units of the square's side.
+        Distinct positive step lengths, in the units of the positions.
     n_headings : int
         Number of equally spaced headings, ``>= 1`` (8 gives multiples of ``pi / 4``).
     start : (x, y)
-        Start position in ``[0, 1]^2``; the start state is its nearest grid point.
+        Start position inside ``bounds``; the start state is its nearest grid point.
     goal_center : (x, y)
         Centre of the goal disc (finite; may lie outside the square).
     goal_radius : float
@@ -195,6 +210,10 @@ def pointmass(
         The true penalty ``r_p <= 0`` (for simulation), or None (the default: unknown).
     gamma : float
         Discount in (0, 1).
+    bounds : ((x_min, y_min), (x_max, y_max))
+        The rectangle the grid covers, ``x_min < x_max``, ``y_min < y_max`` (default the unit
+        square; ``bicrl infer --positions`` chooses it from the data,
+        :mod:`bicrl.model.discretisation`).
 
     Returns
     -------
@@ -217,9 +236,11 @@ def pointmass(
         raise ValueError(f"speeds must be distinct, got {speed_values.tolist()}")
     if isinstance(n_headings, bool) or not isinstance(n_headings, (int, np.integer)) or n_headings < 1:
         raise ValueError(f"n_headings must be a positive integer, got {n_headings!r}")
+    lower, upper = _bounds(bounds)
     start_xy = _point(start, "start")
-    if np.any((start_xy < 0) | (start_xy > 1)):
-        raise ValueError(f"start must lie in the unit square [0, 1]^2, got {start_xy.tolist()}")
+    if np.any((start_xy < lower) | (start_xy > upper)):
+        where = "the unit square [0, 1]^2" if _is_unit_square(lower, upper) else f"bounds {_describe(lower, upper)}"
+        raise ValueError(f"start must lie in {where}, got {start_xy.tolist()}")
     goal_xy = _point(goal_center, "goal_center")
     goal_radius = _finite_float(goal_radius, "goal_radius")
     if goal_radius <= 0:
@@ -247,22 +268,23 @@ def pointmass(
         if true_penalty > 0:
             raise ValueError(f"true_penalty must be <= 0, got {true_penalty}")
 
-    positions = grid_positions(n_grid)
+    positions = grid_positions(n_grid, (lower, upper))
+    spacing = (upper - lower) / (n_grid - 1)
     n_states = n_grid * n_grid
     terminal = _within(positions, goal_xy, goal_radius)
     if not terminal.any():
         raise ValueError(
             f"goal_radius {goal_radius} around goal_center {goal_xy.tolist()} contains no point of the "
-            f"{n_grid} x {n_grid} grid (spacing {1 / (n_grid - 1):.4g})"
+            f"{n_grid} x {n_grid} grid (spacing {_describe_spacing(spacing)})"
         )
-    start_state = int(nearest_grid_states(start_xy, n_grid))
+    start_state = int(nearest_grid_states(start_xy, n_grid, (lower, upper)))
     if terminal[start_state]:
         raise ValueError(f"start {start_xy.tolist()} lies in the goal set (grid state {start_state})")
 
     heading_index, speed_index = np.divmod(np.arange(n_headings * speed_values.size), speed_values.size)
     action_heading = 2.0 * math.pi * heading_index / n_headings
     action_speed = speed_values[speed_index]
-    next_state = _successors(n_grid, action_heading, action_speed)
+    next_state = _successors(n_grid, spacing, action_heading, action_speed)
     # Goals are absorbing: every action stays put (the planner ignores their rows anyway).
     next_state[terminal] = np.arange(n_states)[terminal, None]
     rewards = np.where(terminal, goal_reward, living_reward)
@@ -276,14 +298,14 @@ def pointmass(
         positions=positions,
         action_heading=action_heading,
         action_speed=action_speed,
+        bounds=np.stack([lower, upper]),
     )
 
 
-def _successors(n_grid: int, action_heading: np.ndarray, action_speed: np.ndarray) -> np.ndarray:
-    """``next_state[s, a]``, shape (S, A): each action's rounded grid offset, clipped."""
-    scaled = action_speed * (n_grid - 1)
-    d_col = _round_half_away(scaled * np.cos(action_heading))
-    d_row = -_round_half_away(scaled * np.sin(action_heading))  # +y is row - 1
+def _successors(n_grid: int, spacing: np.ndarray, action_heading: np.ndarray, action_speed: np.ndarray) -> np.ndarray:
+    """``next_state[s, a]``, shape (S, A): each action's rounded grid offset, clipped (``spacing`` = (dx, dy))."""
+    d_col = _round_half_away(action_speed * np.cos(action_heading) / spacing[0])
+    d_row = -_round_half_away(action_speed * np.sin(action_heading) / spacing[1])  # +y is row - 1
     row, col = np.divmod(np.arange(n_grid * n_grid), n_grid)
     new_row = np.clip(row[:, None] + d_row[None, :], 0, n_grid - 1)
     new_col = np.clip(col[:, None] + d_col[None, :], 0, n_grid - 1)
@@ -297,6 +319,28 @@ def _round_half_away(value: np.ndarray) -> np.ndarray:
 
 def _within(positions: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
     return np.linalg.norm(positions - center, axis=-1) <= radius + _DISTANCE_TOLERANCE
+
+
+def _bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)``, shape (2,) each, of validated ``bounds``."""
+    array = _finite_array(bounds, "bounds")
+    if array.shape != (2, 2):
+        raise ValueError(f"bounds must be [[x_min, y_min], [x_max, y_max]], got {bounds!r:.80}")
+    if not np.all(array[0] < array[1]):
+        raise ValueError(f"bounds must have x_min < x_max and y_min < y_max, got {array.tolist()}")
+    return array[0], array[1]
+
+
+def _is_unit_square(lower: np.ndarray, upper: np.ndarray) -> bool:
+    return bool(np.all(lower == 0.0) and np.all(upper == 1.0))
+
+
+def _describe(lower: np.ndarray, upper: np.ndarray) -> str:
+    return f"x {lower[0]:.4g} to {upper[0]:.4g}, y {lower[1]:.4g} to {upper[1]:.4g}"
+
+
+def _describe_spacing(spacing: np.ndarray) -> str:
+    return f"{spacing[0]:.4g}" if np.isclose(spacing[0], spacing[1]) else f"{spacing[0]:.4g} x {spacing[1]:.4g}"
 
 
 def _validate_n_grid(n_grid) -> int:

@@ -55,7 +55,7 @@ def positions_to_demonstrations(
     Parameters
     ----------
     trajectories : sequence of array_like, each shape (T_i, 2)
-        Positions ``(x, y)`` in ``[0, 1]^2``, in time order, ``T_i >= 1``.
+        Positions ``(x, y)`` inside ``environment.bounds``, in time order, ``T_i >= 1``.
     environment : PointMassEnvironment
         From :func:`~bicrl.model.pointmass.pointmass`.
     repeated_states : {"drop", "stay"}
@@ -71,7 +71,7 @@ def positions_to_demonstrations(
     ------
     ValueError
         On a bad trajectory (named by its index: wrong shape, empty, non-finite, outside the
-        square), a bad ``environment`` or ``repeated_states``, or if no pair results.
+        environment's bounds), a bad ``environment`` or ``repeated_states``, or if no pair results.
     """
     if not isinstance(environment, PointMassEnvironment):
         raise ValueError(
@@ -91,9 +91,9 @@ def positions_to_demonstrations(
     displacement = environment.action_displacement
     states, actions, trajectory_ids = [], [], []
     for index, trajectory in enumerate(trajectories):
-        xy = _validate_trajectory(trajectory, index)
+        xy = _validate_trajectory(trajectory, index, environment.bounds)
         state_t, action_t = _trajectory_pairs(
-            xy, environment.n_grid, next_state, terminal, positions, displacement, repeated_states
+            xy, environment.n_grid, environment.bounds, next_state, terminal, positions, displacement, repeated_states
         )
         states.append(state_t)
         actions.append(action_t)
@@ -113,7 +113,7 @@ def positions_to_demonstrations(
     )
 
 
-def _validate_trajectory(trajectory, index: int) -> np.ndarray:
+def _validate_trajectory(trajectory, index: int, bounds: np.ndarray) -> np.ndarray:
     name = f"trajectories[{index}]"
     try:
         xy = np.asarray(trajectory, dtype=np.float64)
@@ -123,16 +123,22 @@ def _validate_trajectory(trajectory, index: int) -> np.ndarray:
         raise ValueError(f"{name} must have shape (T, 2), got {xy.shape}")
     if xy.shape[0] == 0:
         raise ValueError(f"{name} is empty: a trajectory needs at least one position")
-    bad = ~np.all(np.isfinite(xy) & (xy >= 0) & (xy <= 1), axis=1)
+    lower, upper = np.asarray(bounds, dtype=np.float64)
+    bad = ~np.all(np.isfinite(xy) & (xy >= lower) & (xy <= upper), axis=1)
     if np.any(bad):
         row = int(np.argmax(bad))
-        raise ValueError(f"{name} position {row} {xy[row].tolist()} is not finite or outside [0, 1]^2")
+        where = (
+            "[0, 1]^2"
+            if np.all(lower == 0) and np.all(upper == 1)
+            else f"the bounds {[lower.tolist(), upper.tolist()]}"
+        )
+        raise ValueError(f"{name} position {row} {xy[row].tolist()} is not finite or outside {where}")
     return xy
 
 
-def _trajectory_pairs(xy, n_grid, next_state, terminal, positions, displacement, repeated_states):
+def _trajectory_pairs(xy, n_grid, bounds, next_state, terminal, positions, displacement, repeated_states):
     """``(state, action)`` arrays of one trajectory, shape (n_pairs,) each."""
-    grid_state = nearest_grid_states(xy, n_grid)
+    grid_state = nearest_grid_states(xy, n_grid, bounds)
     terminal_steps = np.flatnonzero(terminal[grid_state])
     end = terminal_steps[0] if terminal_steps.size else grid_state.size - 1
     state = grid_state[:end]  # s_t for the steps t -> t + 1 that count

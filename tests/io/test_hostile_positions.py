@@ -50,7 +50,7 @@ def test_position_files_end_in_a_line_numbered_error_or_positions_in_the_square(
         path = folder / "trajectory.csv"
         path.write_bytes(content)
         try:
-            (positions,) = read_position_files(str(path))
+            (positions,) = read_position_files(str(path), bounds=[[0, 0], [1, 1]])
         except ValueError as error:
             assert re.match(rf"{re.escape(str(path))}: line \d+: ", str(error)), str(error)
         else:

@@ -117,6 +117,7 @@ def test_every_key_reaches_the_builder(tmp_path):
         "constraint_radius": 0.2,
         "true_penalty": -7.5,
         "gamma": 0.9,
+        "bounds": [[-0.5, 0.0], [1.5, 1.0]],
     }
     assert set(spec) - {"type"} == set(inspect.signature(pointmass).parameters)
     path = write_environment_spec(tmp_path / "env.json", spec)
@@ -133,8 +134,10 @@ def test_every_key_reaches_the_builder(tmp_path):
         constraint_radius=0.2,
         true_penalty=-7.5,
         gamma=0.9,
+        bounds=((-0.5, 0.0), (1.5, 1.0)),
     )
     assert_same_environment(read_environment(path), expected)
+    np.testing.assert_array_equal(read_environment(path).bounds, [[-0.5, 0.0], [1.5, 1.0]])
 
 
 def test_null_or_absent_true_penalty_means_none():
@@ -163,6 +166,10 @@ BAD_POINTMASS = [
     ({"start": [0.5, 0.0, 1.0]}, "start", "[x, y] pair"),
     ({"start": "centre"}, "start", "[x, y] pair"),
     ({"start": [1.5, 0.0]}, "start", "unit square"),
+    ({"bounds": [[0, 0], [2, 2]], "start": [2.5, 0.0]}, "start", "bounds x 0 to 2, y 0 to 2"),
+    ({"bounds": [[0, 0]]}, "bounds", "[[x_min, y_min], [x_max, y_max]]"),
+    ({"bounds": [[0, 0], [1, "1"]]}, "bounds", "[x, y] pair"),
+    ({"bounds": [[0, 1], [1, 0]]}, "bounds", "y_min < y_max"),
     ({"start": [0.5, 1.0]}, "start", "goal set"),
     ({"goal_center": [NAN, 1.0]}, "goal_center", "finite"),
     ({"goal_radius": 0.0}, "goal_radius", "positive"),

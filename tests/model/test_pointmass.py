@@ -201,3 +201,28 @@ def test_empty_constraint_disc_and_no_penalty_are_allowed():
     env = pointmass(n_grid=5, constraint_radius=0.0, constraint_center=(0.1, 0.1), true_penalty=None)
     assert not env.true_constraints.any()
     assert env.true_penalty is None
+
+
+def test_bounds_place_the_grid_and_scale_each_axis_of_the_moves():
+    # A 5 x 5 grid on x in [-2, 2] (spacing 1), y in [10, 12] (spacing 0.5): speed 1 moves 1 column or 2 rows.
+    environment = pointmass(
+        n_grid=5,
+        speeds=(1.0,),
+        n_headings=4,
+        bounds=((-2.0, 10.0), (2.0, 12.0)),
+        start=(0.0, 10.0),
+        goal_center=(0.0, 12.0),
+        goal_radius=0.1,
+    )
+    np.testing.assert_allclose(environment.positions[0], (-2.0, 12.0))  # row 0 is the top edge
+    np.testing.assert_allclose(environment.positions[-1], (2.0, 10.0))
+    np.testing.assert_array_equal(environment.bounds, [[-2.0, 10.0], [2.0, 12.0]])
+    centre = 2 * 5 + 2
+    assert nearest_grid_states(np.array([0.1, 11.1]), 5, environment.bounds) == centre
+    next_state = np.asarray(environment.mdp.next_state)[centre, :, 0]
+    # Headings +x, +y, -x, -y.
+    np.testing.assert_array_equal(next_state, [centre + 1, centre - 2 * 5, centre - 1, centre + 2 * 5])
+    with pytest.raises(ValueError, match=r"^start must lie in bounds x -2 to 2, y 10 to 12"):
+        pointmass(n_grid=5, bounds=((-2.0, 10.0), (2.0, 12.0)), start=(0.5, 0.0), goal_center=(0.0, 12.0))
+    with pytest.raises(ValueError, match=r"^bounds must have x_min < x_max"):
+        pointmass(bounds=((1.0, 0.0), (0.0, 1.0)))

@@ -226,8 +226,20 @@ def test_reads_headers_crlf_bom_and_blank_lines(tmp_path):
 def test_bad_position_files_name_file_and_line(tmp_path, content, line, match):
     path = write(tmp_path / "bad.csv", content)
     with pytest.raises(ValueError, match=match) as error:
-        read_position_files(path)
+        read_position_files(path, bounds=[[0, 0], [1, 1]])
     assert f"{path}: line {line}:" in str(error.value)
+
+
+def test_positions_outside_given_bounds_name_them_and_none_bounds_accept_any_finite_position(tmp_path):
+    path = write(tmp_path / "metres.csv", "x,y\n-3.5,2\n4,12.5\n")
+    (xy,) = read_position_files(path)
+    np.testing.assert_array_equal(xy, [(-3.5, 2.0), (4.0, 12.5)])
+    with pytest.raises(
+        ValueError, match=r"line 3: position \(4.0, 12.5\) lies outside the bounds \[\[-5, 0\], \[5, 10\]\]"
+    ):
+        read_position_files(path, bounds=[[-5, 0], [5, 10]])
+    with pytest.raises(ValueError, match="^bounds must be"):
+        read_position_files(path, bounds=[[1, 0], [0, 1]])
 
 
 def test_missing_files_and_patterns_raise(tmp_path):
