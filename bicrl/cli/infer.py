@@ -18,6 +18,7 @@ from bicrl.cli.files import check_memory, check_output_file, environment_inputs
 from bicrl.cli.options import (
     DEFAULT_CHAINS,
     DEFAULT_CONSTRAINT_PRIOR,
+    DEFAULT_PENALTY_PRIOR,
     DEFAULT_SAMPLER,
     INIT_STRATEGIES,
     INIT_WORDS,
@@ -44,6 +45,22 @@ from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 
 # The rationality without --beta or --beta-prior.
 DEFAULT_BETA = 1.0
+# The point-mass defaults of --positions (recorded trajectories), where --beta / --constraint-prior are not
+# given. Why (measured on the shipped human data, README "Your own trajectories"): people and robots steer
+# deliberately, step after step, towards a goal they can see, far more consistently than beta 1 says (beta 1
+# leaves the chains in dense layouts, the obstacle barely above the walked cells); beta 10 is the authors' own
+# choice for these data. A recorded obstacle is a small share of the states the data span, and that share is
+# fixed (Bernoulli), not learnt: under Beta(1, 19), of the same mean 0.05, a learnt share of 0.65 lets a chain
+# settle in a dense "bonus" layout (every walked state on, penalty -0.5, above the living reward), which the
+# warm-up restarts did not free (1 chain of 4, seed 0); under Bernoulli(0.05) each bit on costs 2.9 nats.
+POSITIONS_BETA = 10.0
+POSITIONS_CONSTRAINT_PRIOR = "Bernoulli(0.05)"
+# gibbs's penalty moves with --positions. Why: at beta 10 the penalty's conditional is narrower than a cell of
+# the default grid (16 cells over a span of 30, 1.9 wide), and can have spikes narrower still: the independence
+# draws within a cell are then mostly refused and a chain's penalty sticks, and every bit whose conditional moves
+# with the penalty inherits its R-hat. A finer grid, and random-walk steps of about the conditional's width
+# beside it, let the penalty move (measured in benchmarks/README.md, "Recorded positions").
+POSITIONS_GIBBS_SETTINGS = {"grid_size": 64, "walk_moves": 4, "walk_step_size": 0.25}
 KERNELS_WITH_LATENT_BETA = tuple(name for name, spec in KERNELS.items() if spec.latent_rationality)
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
@@ -69,9 +86,12 @@ def add_parser(commands) -> None:
         "one trajectory a file, rows x,y in [0, 1]^2, optional header x,y. Each position maps to its nearest grid "
         "state; each step to the action whose successor lies nearest the next position, among the actions that "
         "leave the cell (a step longer than the fastest action gives that one best action; a step within one "
-        "cell gives no pair); a trajectory ends at its first goal state. The grid (n_grid) and the speeds that "
-        "ENV.json does not set are chosen from the recorded step lengths (spacing ~ the median step, speeds its "
-        "multiples up to the 95th percentile; the choice is printed and kept in the posterior's attributes)",
+        "cell gives no pair); a trajectory ends at its first goal state. The bounds, the grid (n_grid) and the "
+        "speeds that ENV.json does not set are chosen from the data (bounds: the positions' extent plus one median "
+        "step, made square; spacing ~ the median step; speeds its multiples up to the 95th-percentile step; the "
+        "choice is printed and kept in the posterior's attributes). Without --beta and --constraint-prior, "
+        f"recorded positions get the point-mass defaults beta {POSITIONS_BETA:g}, {POSITIONS_CONSTRAINT_PRIOR} and a "
+        "penalty below the living reward (noted on stderr and in the posterior)",
     )
     infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
     infer.add_argument(
@@ -106,7 +126,7 @@ def add_parser(commands) -> None:
         "--beta",
         type=finite_float(positive=False),
         default=None,
-        help=f"demonstrator rationality, fixed (default {DEFAULT_BETA:g})",
+        help=f"demonstrator rationality, fixed (default {DEFAULT_BETA:g}; {POSITIONS_BETA:g} with --positions)",
     )
     rationality.add_argument(
         "--beta-prior",
@@ -117,6 +137,15 @@ def add_parser(commands) -> None:
         "column in DEMOS.csv, one beta per demonstrator (sampler gibbs or gridwalk)",
     )
     add_prior_options(infer)
+    # None marks "not given", so that --positions can pick its point-mass defaults (resolve_defaults).
+    positions_defaults = {
+        "penalty_prior": f"{DEFAULT_PENALTY_PRIOR}; with --positions Uniform(r - 30, r), r the living_reward <= 0",
+        "constraint_prior": f"{DEFAULT_CONSTRAINT_PRIOR}; {POSITIONS_CONSTRAINT_PRIOR} with --positions",
+    }
+    for action in infer._actions:
+        if action.dest in positions_defaults:
+            action.default = None
+            action.help = f"{action.help} (default {positions_defaults[action.dest]})"
     infer.add_argument(
         "--flip-ratio",
         type=finite_float(positive=True),
@@ -204,11 +233,19 @@ def files(args):
     return outputs, inputs
 
 
+def _kernel_settings(args) -> dict:
+    """The kernel options given, over :data:`POSITIONS_GIBBS_SETTINGS` for ``gibbs`` on ``--positions``."""
+    settings = kernel_settings(args.sampler, args)
+    if args.positions is not None and args.sampler == "gibbs":
+        settings = {**POSITIONS_GIBBS_SETTINGS, **settings}
+    return settings
+
+
 def _sampler_settings(args) -> dict:
     """The sampler's settings as POSTERIOR.nc records them (the registry's, with the options given)."""
     from bicrl.samplers.registry import recorded_settings
 
-    return recorded_settings(args.sampler, kernel_settings(args.sampler, args))
+    return recorded_settings(args.sampler, _kernel_settings(args))
 
 
 def _run_settings(args):
@@ -226,7 +263,7 @@ def _sample(args, problem, run_settings, hooks):
     """
     from bicrl.samplers.registry import run_sampler
 
-    settings = kernel_settings(args.sampler, args)
+    settings = _kernel_settings(args)
     return run_sampler(args.sampler, problem, run_settings, hooks=hooks, diagnostics=True, **settings)
 
 
@@ -279,23 +316,65 @@ def _expected_run(args, n_states: int, penalty_prior, constraint_prior, beta_pri
 
 
 # The point-mass keys that --positions chooses from the data where ENV.json leaves them out.
-_DISCRETISATION_KEYS = ("n_grid", "speeds")
-# Why: measured on the shipped human data (issue 20; README, "Your own trajectories"), beta 1 with the
-# default prior leaves the chains in dense layouts (the obstacle barely above the walked cells), while
-# the authors' beta 10 with Bernoulli(0.05) separates them. Said, and recorded, until a default fits both.
-POSITIONS_PRIOR_NOTE = (
-    "recorded positions with the default --beta 1 and --constraint-prior {prior}: measured on the shipped human "
-    "data, these leave the chains in dense layouts (README, 'Your own trajectories'); "
-    "consider --beta 10 --constraint-prior 'Bernoulli(0.05)'"
-)
+_DISCRETISATION_KEYS = ("n_grid", "speeds", "bounds")
+
+
+def positions_penalty_prior(living_reward: float) -> str:
+    """The point-mass penalty prior: ``Uniform(r - 30, r)``, ``r`` the living reward (at most 0).
+
+    A penalty above the living reward would make a "constrained" state better than a free
+    one: a bonus on the walked path, which the data of deliberate walkers reward (measured:
+    every chain in such a layout at penalty -0.1 on the human data, README "Your own
+    trajectories"), and which is not a constraint.
+    """
+    upper = min(float(living_reward), 0.0)
+    return f"Uniform({upper - 30.0:g}, {upper:g})"
+
+
+def resolve_defaults(args, living_reward: float = -1.0) -> str | None:
+    """Fill in the priors left out (and read the fixed beta) for this run; the point-mass note or None.
+
+    With ``--positions``, what the user left out becomes :data:`POSITIONS_BETA`,
+    :data:`POSITIONS_CONSTRAINT_PRIOR` and :func:`positions_penalty_prior` of the
+    environment's ``living_reward``; the returned one-line note says which (printed on
+    stderr and kept in the posterior's attribute ``prior_note``).
+    """
+    positions = args.positions is not None
+    defaulted = []
+    if args.beta is None and args.beta_prior is None:
+        defaulted.append(f"--beta {POSITIONS_BETA:g}")
+    if args.constraint_prior is None:
+        args.constraint_prior = POSITIONS_CONSTRAINT_PRIOR if positions else DEFAULT_CONSTRAINT_PRIOR
+        defaulted.append(f"--constraint-prior {args.constraint_prior}")
+    if args.penalty_prior is None:
+        args.penalty_prior = positions_penalty_prior(living_reward) if positions else DEFAULT_PENALTY_PRIOR
+        defaulted.append(f"--penalty-prior {args.penalty_prior}")
+    if not positions or not defaulted:
+        return None
+    settings = ", ".join(f"{key} {value:g}" for key, value in POSITIONS_GIBBS_SETTINGS.items())
+    grid = f"; gibbs {settings}" if args.sampler == "gibbs" else ""
+    return (
+        f"recorded positions: point-mass defaults {' '.join(defaulted)}{grid} (deliberate steering, a small "
+        f"obstacle, a penalty below the living reward: README 'Your own trajectories'; the general defaults are "
+        f"--beta {DEFAULT_BETA:g} --constraint-prior {DEFAULT_CONSTRAINT_PRIOR} --penalty-prior "
+        f"{DEFAULT_PENALTY_PRIOR}); give them to choose"
+    )
+
+
+def _living_reward(spec: dict) -> float:
+    """The point mass's living reward of ENV.json (``pointmass``'s default without the key)."""
+    from bicrl.samplers.source_signatures import keyword_defaults
+
+    return float(spec.get("living_reward", keyword_defaults("bicrl.model.pointmass:pointmass")["living_reward"]))
 
 
 def _read_positions(patterns: list[str], environment, spec: dict, env_path):
     """``(environment, demonstrations, discretisation line or None)`` from ``--positions`` files.
 
-    The pairs follow :mod:`bicrl.model.positions`; the grid and speeds that ENV.json does not
-    set are chosen from the data (:mod:`bicrl.model.discretisation`), and the environment is
-    rebuilt with them (the keys ENV.json sets win).
+    The pairs follow :mod:`bicrl.model.positions`; the bounds, grid and speeds that ENV.json
+    does not set are chosen from the data (:mod:`bicrl.model.discretisation`), and the
+    environment is rebuilt with them (the keys ENV.json sets win). Positions must lie inside
+    ENV.json's ``bounds`` where it sets them.
     """
     from bicrl.io import environment_from_spec, position_file_paths, read_position_files
     from bicrl.model.discretisation import discretisation_from_positions
@@ -308,12 +387,15 @@ def _read_positions(patterns: list[str], environment, spec: dict, env_path):
         paths = position_file_paths(patterns)
     except ValueError as error:
         raise UsageError(f"--positions: {error}") from error
-    trajectories = read_position_files(paths)  # errors name the file and the line
+    # Errors name the file and the line; without bounds in ENV.json, the data choose them.
+    trajectories = read_position_files(paths, bounds=environment.bounds if "bounds" in spec else None)
     given = tuple(key for key in _DISCRETISATION_KEYS if key in spec)
     line = None
     if len(given) < len(_DISCRETISATION_KEYS):
         try:
-            chosen = discretisation_from_positions(trajectories, n_grid=spec.get("n_grid"))
+            chosen = discretisation_from_positions(
+                trajectories, n_grid=spec.get("n_grid"), bounds=environment.bounds if "bounds" in spec else None
+            )
         except ValueError as error:
             raise UsageError(f"--positions: {error}") from error
         line = chosen.describe(given)
@@ -324,7 +406,7 @@ def _read_positions(patterns: list[str], environment, spec: dict, env_path):
                 folder=Path(env_path).parent,
             )
         except ValueError as error:  # e.g. a goal_radius of ENV.json that holds no point of the chosen grid
-            raise UsageError(f"{error} ({line}; set n_grid and speeds in {env_path})") from error
+            raise UsageError(f"{error} ({line}; set n_grid, speeds and bounds in {env_path})") from error
     try:
         return environment, positions_to_demonstrations(trajectories, environment), line
     except ValueError as error:
@@ -335,6 +417,10 @@ def run_identity(args) -> dict:
     """What makes two ``infer`` runs the same Markov chain (a resume must match it)."""
     from bicrl.checkpoint import file_digest
 
+    if args.constraint_prior is None or args.penalty_prior is None:  # parsed but not run (run() resolves them)
+        from bicrl.io import load_environment_spec
+
+        resolve_defaults(args, _living_reward(load_environment_spec(args.env)))
     return {
         "bicrl": __version__,
         "sampler": args.sampler,
@@ -383,14 +469,17 @@ def run(args) -> int:
 
 
 def fixed_beta(args) -> float | None:
-    """The fixed rationality: ``--beta``, :data:`DEFAULT_BETA` without it, None with ``--beta-prior``.
+    """The fixed rationality: ``--beta``; without it :data:`DEFAULT_BETA`, or :data:`POSITIONS_BETA` with
+    ``--positions``; None with ``--beta-prior``.
 
     ``--beta`` is None on the parsed line when not given, so that argparse can refuse it beside
     ``--beta-prior``; every use of the fixed beta reads it here.
     """
     if args.beta_prior is not None:
         return None
-    return DEFAULT_BETA if args.beta is None else args.beta
+    if args.beta is not None:
+        return args.beta
+    return POSITIONS_BETA if getattr(args, "positions", None) is not None else DEFAULT_BETA
 
 
 def _rationality_prior(args):
@@ -471,15 +560,15 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     # environment JAX): a bad ENV.json fails at once.
     spec = load_environment_spec(args.env)
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
+    prior_note = resolve_defaults(args, _living_reward(spec) if args.positions is not None else -1.0)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     beta_prior = _rationality_prior(args)
-    discretisation = prior_note = None
+    discretisation = None
     if args.positions is not None:
         environment, demonstrations, discretisation = _read_positions(args.positions, environment, spec, args.env)
         if discretisation is not None:
             print(discretisation)
-        if fixed_beta(args) == DEFAULT_BETA and args.constraint_prior == DEFAULT_CONSTRAINT_PRIOR:
-            prior_note = POSITIONS_PRIOR_NOTE.format(prior=DEFAULT_CONSTRAINT_PRIOR)
+        if prior_note is not None:
             print(f"bicrl: note: {prior_note}", file=sys.stderr)
     else:
         demonstrations = read_demonstrations(args.demos, environment)

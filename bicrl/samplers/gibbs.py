@@ -45,7 +45,11 @@ One step of :class:`GibbsSweep` is a sweep:
 
    It is near 1 wherever the likelihood is flat within a cell, and it crosses the whole
    support in one move, however far apart the conditional's modes are. The grid is fixed
-   given the bits, so ``penalty_moves`` draws from it cost one solve each.
+   given the bits, so ``penalty_moves`` draws from it cost one solve each. With
+   ``walk_moves`` (off by default) that many Gaussian random-walk moves of sd
+   ``walk_step_size`` follow, symmetric Metropolis moves: a conditional with a spike
+   narrower than a cell (a sharp likelihood, e.g. a high ``beta``) makes the independence
+   draws refuse to leave it (``l(r) - l_j(r)`` large), where a local step still moves.
 5. **Joint moves** (off by default). ``joint_moves`` times a bit ``k`` drawn uniformly is
    flipped *and* the penalty redrawn from the grid built at the flipped bits (``K`` more
    solves, warm-started from the current grid), in one Metropolis-Hastings move:
@@ -196,6 +200,9 @@ class GibbsSweep(ChainBatchedKernel):
         Cells of the penalty's conditional proposal (>= 2). Default 16.
     penalty_moves : int
         Independence Metropolis-Hastings penalty draws per sweep from one grid (>= 1). Default 4.
+    walk_moves : int
+        Random-walk Metropolis penalty moves per sweep after them (sd ``walk_step_size``;
+        >= 0, one solve each). Default 0 (off).
     pair_moves : int or None
         Visits per sweep that flip a bit and a sibling together (>= 0; 0 turns them off).
         Default ``None``: one per bit.
@@ -232,6 +239,7 @@ class GibbsSweep(ChainBatchedKernel):
         model=bicrl_model,
         grid_size: int = 16,
         penalty_moves: int = 4,
+        walk_moves: int = 0,
         pair_moves: int | None = None,
         joint_moves: int = 0,
         init: str = "prior",
@@ -243,6 +251,7 @@ class GibbsSweep(ChainBatchedKernel):
         self._configure(model, step_size=walk_step_size, init=init)
         self.grid_size = penalty_grid.validate_grid_size(grid_size)
         self.penalty_moves = _count(penalty_moves, "penalty_moves", 1)
+        self.walk_moves = _count(walk_moves, "walk_moves", 0)
         self.pair_moves = _count(pair_moves, "pair_moves", 0, allow_none=True)
         self.joint_moves = _count(joint_moves, "joint_moves", 0)
         anneal = float(anneal)
@@ -338,7 +347,9 @@ class GibbsSweep(ChainBatchedKernel):
         start_pairs = start_bits + n_states
         start_grid = start_pairs + n_pairs
         start_penalty = start_grid + n_grid
-        start_joint = start_penalty + self.penalty_moves
+        n_walk = self.walk_moves if use_grid else 0
+        start_walk = start_penalty + self.penalty_moves
+        start_joint = start_walk + n_walk
         n_moves = start_joint + n_joint * (n_grid + 1)
         keys = jax.vmap(lambda key: jax.random.split(key, 3), out_axes=1)(states.rng_key)
         key_order, key_moves, key_next = keys
@@ -381,7 +392,8 @@ class GibbsSweep(ChainBatchedKernel):
             is_bit = (t >= start_bits) & (t < start_pairs)
             is_pair = (t >= start_pairs) & (t < start_grid)
             is_grid = (t >= start_grid) & (t < start_penalty)
-            is_penalty = (t >= start_penalty) & (t < start_joint)
+            is_penalty = (t >= start_penalty) & (t < start_joint)  # independence draws and walk moves
+            is_walk = (t >= start_walk) & (t < start_joint)
             joint_offset = jnp.maximum(t - start_joint, 0)
             is_joint_grid = (t >= start_joint) & (joint_offset % (n_grid + 1) < n_grid)
             is_joint = (t >= start_joint) & (joint_offset % (n_grid + 1) == n_grid)
@@ -448,7 +460,15 @@ class GibbsSweep(ChainBatchedKernel):
                     log_correction = log_grid_density(cell_of(z[PENALTY_SITE]), grid_ll)
                     log_correction = log_correction - log_grid_density(cell, proposal_ll)
                     warm_start = jnp.where(is_joint, joint_values[chains, cell], grid_values[chains, cell])
-                    return drawn, jnp.asarray(log_correction + penalty_prior_ratio, dtype), warm_start
+                    log_correction = jnp.asarray(log_correction + penalty_prior_ratio, dtype)
+                    if n_walk:  # symmetric: no correction (a step out of the support has log prior -inf)
+                        walked, _ = jax.vmap(lambda k, p: propose_penalty(k, p, self.step_size, 0.0, None))(
+                            key_draw, z[PENALTY_SITE]
+                        )
+                        drawn = jnp.where(is_walk, walked, drawn)
+                        log_correction = jnp.where(is_walk, 0.0, log_correction).astype(dtype)
+                        warm_start = jnp.where(is_walk, values, warm_start)
+                    return drawn, log_correction, warm_start
 
                 def no_proposal():
                     return z[PENALTY_SITE], jnp.zeros(n_chains, dtype), values
@@ -532,7 +552,8 @@ class GibbsSweep(ChainBatchedKernel):
         z, log_prior, log_likelihood, values, (grid_ll, grid_values), _, stats = carry
         i = states.i + 1
         potential = -(log_prior + log_likelihood)
-        accept_prob = (stats.bit_accept + stats.penalty_accept) / (n_states + n_pairs + self.penalty_moves)
+        n_penalty = self.penalty_moves + n_walk
+        accept_prob = (stats.bit_accept + stats.penalty_accept) / (n_states + n_pairs + n_penalty)
         return GibbsState(
             i=i,
             z=z,
@@ -547,7 +568,7 @@ class GibbsSweep(ChainBatchedKernel):
             flip_rate=stats.flips / n_states,
             pair_flip_rate=stats.pair_flips / max(n_pairs, 1),
             joint_flip_rate=stats.joint_flips / max(n_joint, 1),
-            penalty_accept_prob=stats.penalty_accept / self.penalty_moves,
+            penalty_accept_prob=stats.penalty_accept / n_penalty,
             grid_log_likelihood=grid_ll,
             restarts=states.restarts,
             log_mass_bound=states.log_mass_bound,

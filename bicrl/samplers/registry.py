@@ -162,7 +162,8 @@ def _gibbs_solves(n_states, settings, mean_num_steps, beta_prior):
     # Bits, pairs, the grid, the penalty draws, and K + 1 per joint move; one more with Beta.
     pairs = n_states if settings["pair_moves"] is None else settings["pair_moves"]
     grid = settings["grid_size"]
-    return n_states + pairs + grid + settings["penalty_moves"] + settings["joint_moves"] * (grid + 1) + beta_prior
+    penalty = settings["penalty_moves"] + settings["walk_moves"]
+    return n_states + pairs + grid + penalty + settings["joint_moves"] * (grid + 1) + beta_prior
 
 
 def _one_point_solves(n_states, settings, mean_num_steps, beta_prior):
@@ -366,7 +367,7 @@ def log_likelihood_evaluations(
 
     ``gridwalk`` 1; ``informed`` and ``multiflip`` ``n + 1`` (one batch: the centre and its
     ``n`` neighbours); ``tempered`` one per replica; ``gibbs`` ``n`` bit visits,
-    ``pair_moves`` pair visits, ``grid_size`` grid points, ``penalty_moves`` penalty draws
+    ``pair_moves`` pair visits, ``grid_size`` grid points, ``penalty_moves`` + ``walk_moves`` penalty moves
     and ``grid_size + 1`` per joint move; ``dhmcgibbs`` ``n`` (the Gibbs sweep) plus the
     NUTS leapfrog steps and two refreshes; ``mixedhmc`` ``n`` discrete updates (default)
     plus its leapfrog steps (a lower bound: a refracted bit update costs one more). With a

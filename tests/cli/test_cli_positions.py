@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from bicrl import cli
+from bicrl.cli.options import parse_priors
 from bicrl.io import read_environment, read_posterior
 from bicrl.io.positions import read_position_files
 from bicrl.model.positions import positions_to_demonstrations
@@ -19,7 +20,7 @@ from tests.cli.helpers import PAPER_RUN, assert_one_line_error, run
 HUMAN_DATA = Path(__file__).resolve().parents[2] / "paper_figures" / "data" / "human_navigation"
 HUMAN_GLOB = str(HUMAN_DATA / "*.csv")
 # The human experiment's discretisation (paper_figures/human_demos.py), kept small for a short run.
-POINTMASS_SPEC = {"type": "pointmass", "n_grid": 12, "speeds": [0.05, 0.1, 0.15, 0.2]}
+POINTMASS_SPEC = {"type": "pointmass", "n_grid": 12, "speeds": [0.05, 0.1, 0.15, 0.2], "bounds": [[0, 0], [1, 1]]}
 GRID_SPEC = {"type": "gridworld", "rows": 3, "cols": 3, "goal": [[0, 0]], "start": [[2, 2]]}
 STEPS = 40
 
@@ -244,10 +245,13 @@ def _infer_until_sampling(capsys, tmp_path, spec):
 @pytest.mark.parametrize(
     ("spec", "n_grid", "n_actions", "chosen"),
     [
-        ({"type": "pointmass"}, 12, 16, "12 x 12 grid (spacing 0.0909"),  # speeds 1/11, 2/11 from the data
-        ({"type": "pointmass", "n_grid": 15}, 15, 8 * 2, "15 x 15 grid from the environment; speeds 0.0714, 0.143"),
-        ({"type": "pointmass", "speeds": [0.1]}, 12, 8, "speeds from the environment"),
-        (POINTMASS_SPEC, 12, 32, None),  # both set: nothing is chosen, nothing printed
+        # The data's square (side 1.163) in 13 cells of 0.0895 ~ the median step 0.0871; speeds 1 and 2 cells.
+        ({"type": "pointmass"}, 14, 16, "14 x 14 grid (spacing 0.0895"),
+        ({"type": "pointmass", "n_grid": 15}, 15, 8 * 2, "15 x 15 grid from the environment; speeds 0.0831, 0.166"),
+        ({"type": "pointmass", "speeds": [0.1]}, 14, 8, "speeds from the environment"),
+        # The unit square in 11 cells (the authors' grid): 1/11, 2/11.
+        ({"type": "pointmass", "bounds": [[0, 0], [1, 1]]}, 12, 16, "bounds x 0 to 1, y 0 to 1 from the environment"),
+        (POINTMASS_SPEC, 12, 32, None),  # all set: nothing is chosen, nothing printed
     ],
 )
 def test_positions_choose_what_env_json_leaves_out(
@@ -272,7 +276,14 @@ def test_the_chosen_discretisation_is_recorded_in_the_posterior(capsys, tmp_path
     tree = read_posterior(out)
     (line,) = [line for line in text.splitlines() if line.startswith("Discretisation")]
     assert tree.attrs["discretisation"] == line
-    assert tree["posterior"]["constraints"].shape[2:] == (12, 12)
+    assert tree["posterior"]["constraints"].shape[2:] == (14, 14)
+    # The bounds are the data's extent plus a margin: every position lies inside, none on the edge.
+    x, y = (tree["posterior"]["constraints"].coords[name].values for name in ("x", "y"))
+    positions = np.concatenate(read_position_files(HUMAN_GLOB))
+    assert x.min() < positions[:, 0].min() - 0.08 and x.max() > positions[:, 0].max() + 0.08
+    assert y.min() < positions[:, 1].min() - 0.08 and y.max() > positions[:, 1].max() + 0.08
+    assert tree.attrs["constraint_prior"] == "Bernoulli(0.05)" and tree.attrs["beta"] == 10.0
+    assert tree.attrs["grid_size"] == 64 and "point-mass defaults" in tree.attrs["prior_note"]
     # Not a ground truth: the chosen grid has no obstacle in it.
     assert "true_constraints" not in tree["constant_data"].data_vars
 
@@ -283,15 +294,76 @@ def test_a_goal_the_chosen_grid_cannot_hold_fails_in_one_line_naming_the_choice(
     argv = ["infer", *PAPER_RUN, "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc"]
     status, _, err = run(capsys, *argv)
     assert_one_line_error(status, err, f"{env}: goal_radius: ")
-    assert "Discretisation from 261 recorded steps: 12 x 12 grid" in err and "set n_grid and speeds in" in err
+    assert "Discretisation from 261 recorded steps: bounds" in err and "14 x 14 grid" in err
+    assert "set n_grid, speeds and bounds in" in err
 
 
-def test_the_defaults_on_positions_come_with_a_note_on_the_prior(capsys, tmp_path, recorded_problems):
+@pytest.mark.parametrize(
+    ("options", "beta", "prior", "penalty_high", "noted"),
+    [
+        (
+            [],
+            10.0,
+            "Bernoulli(0.05)",
+            -1.0,
+            "--beta 10 --constraint-prior Bernoulli(0.05) --penalty-prior Uniform(-31, -1)",
+        ),
+        (["--beta", "3"], 3.0, "Bernoulli(0.05)", -1.0, "--constraint-prior Bernoulli(0.05) --penalty-prior"),
+        (["--constraint-prior", "Beta(1, 9)"], 10.0, "Beta(1, 9)", -1.0, "--beta 10 --penalty-prior Uniform(-31, -1);"),
+        (
+            ["--beta", "1", "--constraint-prior", "Beta(1, 9)", "--penalty-prior", "Uniform(-30, 0)"],
+            1.0,
+            "Beta(1, 9)",
+            0.0,
+            None,
+        ),
+    ],
+)
+def test_positions_get_point_mass_defaults_with_a_note(
+    capsys, tmp_path, recorded_settings, options, beta, prior, penalty_high, noted
+):
     env = write_json(tmp_path / "pointmass.json", {"type": "pointmass"})
-    for options, noted in (([], True), (["--beta", "10"], False), (["--constraint-prior", "Bernoulli(0.05)"], False)):
-        argv = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc", *options]
-        with pytest.raises(StopBeforeSamplingError):
-            cli.main([str(arg) for arg in argv])
-        err = capsys.readouterr().err
-        assert ("bicrl: note: recorded positions with the default --beta 1" in err) == noted, err
-        assert ("--beta 10 --constraint-prior 'Bernoulli(0.05)'" in err) == noted
+    argv = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc", *options]
+    with pytest.raises(StopBeforeSamplingError):
+        cli.main([str(arg) for arg in argv])
+    err = capsys.readouterr().err
+    ((problem, settings),) = recorded_settings
+    assert float(problem.beta) == beta
+    expected = parse_priors("Uniform(-30, 0)", prior)[1]
+    assert type(problem.constraint_prior) is type(expected)
+    # A penalty above the living reward (-1) would be a bonus, not a constraint: excluded by default.
+    assert float(problem.penalty_prior.high) == penalty_high
+    # gibbs's penalty grid is finer on positions, whatever the priors (the conditional at beta 10 is narrow).
+    assert settings["grid_size"] == 64
+    notes = [line for line in err.splitlines() if line.startswith("bicrl: note: recorded positions")]
+    if noted is None:
+        assert notes == []
+    else:
+        (note,) = notes
+        assert f"point-mass defaults {noted}" in note
+
+
+def test_demonstrations_keep_the_general_defaults(capsys, tmp_path, recorded_settings):
+    spec = {"type": "gridworld", "rows": 3, "cols": 3, "goal": [[0, 0]], "start": [[2, 2]]}
+    env = write_json(tmp_path / "grid.json", spec)
+    demos = tmp_path / "demos.csv"
+    demos.write_text("state,action\n8,0\n")
+    with pytest.raises(StopBeforeSamplingError):
+        cli.main([str(arg) for arg in ["infer", "--env", env, "--demos", demos, "--out", tmp_path / "p.nc"]])
+    ((problem, settings),) = recorded_settings
+    assert float(problem.beta) == 1.0 and "grid_size" not in settings
+    assert float(problem.penalty_prior.high) == 0.0 and float(problem.constraint_prior.concentration0) == 9.0
+    assert "point-mass defaults" not in capsys.readouterr().err
+
+
+@pytest.fixture
+def recorded_settings(monkeypatch):
+    """Replace the sampler by one that records its problem and kernel settings and stops the command."""
+    calls = []
+
+    def record(name, problem, run_settings, **settings):
+        calls.append((problem, settings))
+        raise StopBeforeSamplingError
+
+    monkeypatch.setattr(registry, "run_sampler", record)
+    return calls

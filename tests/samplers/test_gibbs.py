@@ -25,6 +25,7 @@ from tests.problems import demonstrations_of_the_truth
         ({"pair_moves": 1.5}, "pair_moves must be None or an integer >= 0"),
         ({"pair_moves": True}, "pair_moves must be None or an integer >= 0"),
         ({"joint_moves": -1}, "joint_moves must be an integer >= 0"),
+        ({"walk_moves": -1}, "walk_moves must be an integer >= 0"),
         ({"anneal": 1.5}, "anneal must lie in [0, 1]"),
         ({"anneal": float("nan")}, "anneal must lie in [0, 1]"),
         ({"restart_mass": 1.0}, "restart_mass must lie in [0, 1)"),
@@ -221,6 +222,8 @@ def test_rao_blackwellised_marginals_match_the_exact_posterior(float64, penalty_
         ({"pair_moves": 0, "joint_moves": 12}, dist.Uniform(-20.0, 0.0)),
         # Not flat: in a joint move the penalty prior must cancel, the two grids' normalisers must not.
         ({"pair_moves": 0, "joint_moves": 12}, dist.TruncatedNormal(-6.0, 4.0, high=0.0)),
+        # Random-walk penalty moves beside the grid's draws (steps out of the support refused).
+        ({"pair_moves": 0, "joint_moves": 0, "walk_moves": 8, "walk_step_size": 3.0}, dist.Uniform(-20.0, 0.0)),
     ],
 )
 def test_pair_and_joint_moves_keep_the_exact_posterior(float64, moves, penalty_prior):
@@ -235,7 +238,13 @@ def test_pair_and_joint_moves_keep_the_exact_posterior(float64, moves, penalty_p
         **moves,
     )
     state = mcmc.last_state
-    rate = state.pair_flip_rate if moves["pair_moves"] else state.joint_flip_rate
+    rate = (
+        state.pair_flip_rate
+        if moves["pair_moves"]
+        else state.joint_flip_rate
+        if moves["joint_moves"]
+        else state.penalty_accept_prob
+    )
     assert float(np.mean(np.asarray(rate))) > 0.0
     import arviz as az
     import xarray as xr
