@@ -282,8 +282,10 @@ def test_the_chosen_discretisation_is_recorded_in_the_posterior(capsys, tmp_path
     positions = np.concatenate(read_position_files(HUMAN_GLOB))
     assert x.min() < positions[:, 0].min() - 0.08 and x.max() > positions[:, 0].max() + 0.08
     assert y.min() < positions[:, 1].min() - 0.08 and y.max() > positions[:, 1].max() + 0.08
-    assert tree.attrs["constraint_prior"] == "Bernoulli(0.05)" and tree.attrs["beta"] == 10.0
-    assert tree.attrs["grid_size"] == 64 and "point-mass defaults" in tree.attrs["prior_note"]
+    # PAPER_RUN gives the constraint prior: the point-mass defaults fill in the rest, and say so.
+    assert tree.attrs["constraint_prior"] == "Bernoulli(0.5)" and tree.attrs["beta"] == 10.0
+    assert tree.attrs["penalty_prior"] == "Uniform(-31, -1)"
+    assert "point-mass defaults --beta 10 --penalty-prior Uniform(-31, -1)" in tree.attrs["prior_note"]
     # Not a ground truth: the chosen grid has no obstacle in it.
     assert "true_constraints" not in tree["constant_data"].data_vars
 
