@@ -7,11 +7,13 @@ mass's ``true_constraints`` are not used anywhere below.
 
 Model: :func:`bicrl.model.pointmass` on the authors' 12 x 12 grid (spacing 1/11), 8
 headings x speeds {0.04, 0.08, 0.12, 0.16} (the recorded steps are 0.03 to 0.16 long,
-median about 0.09; ``bicrl infer --positions`` without ``n_grid`` and ``speeds`` chooses 12 x 12 and
-speeds 1/11, 2/11 from the data, :mod:`bicrl.model.discretisation`, which give the same
-one- and two-cell moves, less the stay-put speed 0.04), start (0.5, 0), goal set within 0.1 of (0.5, 1) (reward +2,
-terminal), living reward -1, gamma 0.95. The positions become state-action pairs with the
-library's rule (:func:`bicrl.model.positions_to_demonstrations`: nearest grid state, the
+median about 0.09; ``bicrl infer --positions`` with ``"bounds": [[0, 0], [1, 1]]`` and without
+``n_grid`` and ``speeds`` chooses 12 x 12 and speeds 1/11, 2/11 from the data,
+:mod:`bicrl.model.discretisation`, which give the same one- and two-cell moves, less the
+stay-put speed 0.04; without ``bounds`` it takes the data's extent plus a margin instead),
+start (0.5, 0), goal set within 0.1 of (0.5, 1) (reward +2, terminal), living reward -1,
+gamma 0.95. The positions become state-action pairs with the library's rule
+(:func:`bicrl.model.positions_to_demonstrations`: nearest grid state, the
 action whose successor is nearest the next position, steps within a cell dropped).
 Inference as the authors: beta 10, constraint prior Bernoulli(0.05), 6000 Grid-Walk steps
 (flip ratio 20), penalty prior Uniform(-30, 0); four chains started with every bit off.

@@ -61,6 +61,9 @@ POSITIONS_CONSTRAINT_PRIOR = "Bernoulli(0.05)"
 # with the penalty inherits its R-hat. A finer grid, and random-walk steps of about the conditional's width
 # beside it, let the penalty move (measured in benchmarks/README.md, "Recorded positions").
 POSITIONS_GIBBS_SETTINGS = {"grid_size": 64, "walk_moves": 4, "walk_step_size": 0.25}
+# gibbs's kept sweeps with --positions (instead of its 800): the bits of a sparse real data set mix slowly enough
+# that 800 sweeps leave the smallest ESS below the verdict's 400 (benchmarks/README.md, "Recorded positions").
+POSITIONS_GIBBS_STEPS = 2000
 KERNELS_WITH_LATENT_BETA = tuple(name for name, spec in KERNELS.items() if spec.latent_rationality)
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
@@ -345,20 +348,36 @@ def resolve_defaults(args, living_reward: float = -1.0) -> str | None:
         defaulted.append(f"--beta {POSITIONS_BETA:g}")
     if args.constraint_prior is None:
         args.constraint_prior = POSITIONS_CONSTRAINT_PRIOR if positions else DEFAULT_CONSTRAINT_PRIOR
-        defaulted.append(f"--constraint-prior {args.constraint_prior}")
+        defaulted.append(f"--constraint-prior {args.constraint_prior} (0 on the goal states)")
     if args.penalty_prior is None:
         args.penalty_prior = positions_penalty_prior(living_reward) if positions else DEFAULT_PENALTY_PRIOR
         defaulted.append(f"--penalty-prior {args.penalty_prior}")
     if not positions or not defaulted:
         return None
     settings = ", ".join(f"{key} {value:g}" for key, value in POSITIONS_GIBBS_SETTINGS.items())
-    grid = f"; gibbs {settings}" if args.sampler == "gibbs" else ""
+    grid = f"; gibbs {settings}, --steps {POSITIONS_GIBBS_STEPS}" if args.sampler == "gibbs" else ""
     return (
         f"recorded positions: point-mass defaults {' '.join(defaulted)}{grid} (deliberate steering, a small "
         f"obstacle, a penalty below the living reward: README 'Your own trajectories'; the general defaults are "
         f"--beta {DEFAULT_BETA:g} --constraint-prior {DEFAULT_CONSTRAINT_PRIOR} --penalty-prior "
         f"{DEFAULT_PENALTY_PRIOR}); give them to choose"
     )
+
+
+def goals_never_constrained(constraint_prior, terminal):
+    """The point-mass ``Bernoulli(p)`` with ``p = 0`` on the goal (terminal) states, shape (S,).
+
+    The demonstrations end in the goal that ENV.json names: it is where they were sent, not a
+    state they avoid. Without this, a high beta lets a "constrained" goal (its reward replaced by
+    the penalty) flatten the values on the way to it, which explains imperfect paths as well as
+    a lower beta would: the goal bits then sit at P 1 or split the chains (benchmarks/README.md,
+    "Recorded positions").
+    """
+    import jax.numpy as jnp
+    import numpyro.distributions as dist
+
+    probability = jnp.where(jnp.asarray(terminal, bool), 0.0, constraint_prior.probs)
+    return dist.Bernoulli(probs=probability)
 
 
 def _living_reward(spec: dict) -> float:
@@ -457,6 +476,8 @@ def run(args) -> int:
     from bicrl.io.atomic_writes import remove_stale_temporaries
     from bicrl.io.output_lock import output_lock
 
+    if args.positions is not None and args.sampler == "gibbs" and args.steps is None:
+        args.steps = POSITIONS_GIBBS_STEPS
     check_kernel_options(args)
     _check_checkpoint_interval(args)
     out = check_output_file(Path(args.out), "--out")
@@ -560,6 +581,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     # environment JAX): a bad ENV.json fails at once.
     spec = load_environment_spec(args.env)
     environment = environment_from_spec(spec, source=str(args.env), folder=Path(args.env).parent)
+    free_goals = args.positions is not None and args.constraint_prior is None
     prior_note = resolve_defaults(args, _living_reward(spec) if args.positions is not None else -1.0)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
     beta_prior = _rationality_prior(args)
@@ -592,6 +614,8 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     from bicrl.model.likelihood import n_demonstrators_of
     from bicrl.model.problem import make_problem
 
+    if free_goals:
+        constraint_prior = goals_never_constrained(constraint_prior, environment.mdp.terminal)
     problem = make_problem(
         environment.mdp,
         demonstrations,

@@ -308,9 +308,9 @@ def test_a_goal_the_chosen_grid_cannot_hold_fails_in_one_line_naming_the_choice(
             10.0,
             "Bernoulli(0.05)",
             -1.0,
-            "--beta 10 --constraint-prior Bernoulli(0.05) --penalty-prior Uniform(-31, -1)",
+            "--beta 10 --constraint-prior Bernoulli(0.05) (0 on the goal states) --penalty-prior Uniform(-31, -1)",
         ),
-        (["--beta", "3"], 3.0, "Bernoulli(0.05)", -1.0, "--constraint-prior Bernoulli(0.05) --penalty-prior"),
+        (["--beta", "3"], 3.0, "Bernoulli(0.05)", -1.0, "--constraint-prior Bernoulli(0.05) (0 on the goal"),
         (["--constraint-prior", "Beta(1, 9)"], 10.0, "Beta(1, 9)", -1.0, "--beta 10 --penalty-prior Uniform(-31, -1);"),
         (
             ["--beta", "1", "--constraint-prior", "Beta(1, 9)", "--penalty-prior", "Uniform(-30, 0)"],
@@ -333,10 +333,15 @@ def test_positions_get_point_mass_defaults_with_a_note(
     assert float(problem.beta) == beta
     expected = parse_priors("Uniform(-30, 0)", prior)[1]
     assert type(problem.constraint_prior) is type(expected)
+    if "--constraint-prior" not in options:
+        # The demonstrations end in the goal: its states are never constrained, every other one with 0.05.
+        probability = np.asarray(problem.constraint_prior.probs)
+        terminal = np.asarray(problem.mdp.terminal)
+        assert terminal.any() and np.all(probability[terminal] == 0.0) and np.all(probability[~terminal] == 0.05)
     # A penalty above the living reward (-1) would be a bonus, not a constraint: excluded by default.
     assert float(problem.penalty_prior.high) == penalty_high
-    # gibbs's penalty grid is finer on positions, whatever the priors (the conditional at beta 10 is narrow).
-    assert settings["grid_size"] == 64
+    # gibbs's penalty moves are finer on positions, and it runs longer, whatever the priors.
+    assert (settings["grid_size"], settings["walk_moves"], settings["num_samples"]) == (64, 4, 2000)
     notes = [line for line in err.splitlines() if line.startswith("bicrl: note: recorded positions")]
     if noted is None:
         assert notes == []
@@ -353,7 +358,7 @@ def test_demonstrations_keep_the_general_defaults(capsys, tmp_path, recorded_set
     with pytest.raises(StopBeforeSamplingError):
         cli.main([str(arg) for arg in ["infer", "--env", env, "--demos", demos, "--out", tmp_path / "p.nc"]])
     ((problem, settings),) = recorded_settings
-    assert float(problem.beta) == 1.0 and "grid_size" not in settings
+    assert float(problem.beta) == 1.0 and "grid_size" not in settings and settings["num_samples"] == 800
     assert float(problem.penalty_prior.high) == 0.0 and float(problem.constraint_prior.concentration0) == 9.0
     assert "point-mass defaults" not in capsys.readouterr().err
 
@@ -364,7 +369,7 @@ def recorded_settings(monkeypatch):
     calls = []
 
     def record(name, problem, run_settings, **settings):
-        calls.append((problem, settings))
+        calls.append((problem, {**settings, "num_samples": run_settings.num_samples}))
         raise StopBeforeSamplingError
 
     monkeypatch.setattr(registry, "run_sampler", record)
