@@ -86,15 +86,17 @@ def add_parser(commands) -> None:
         nargs="+",
         metavar="'DIR/*.csv'",
         help="continuous trajectories instead of --demos (pointmass ENV.json only): CSV files or quoted globs, "
-        "one trajectory a file, rows x,y in [0, 1]^2, optional header x,y. Each position maps to its nearest grid "
-        "state; each step to the action whose successor lies nearest the next position, among the actions that "
+        "one trajectory a file, rows x,y (inside ENV.json's bounds where set), optional header x,y. Each "
+        "position maps to its nearest grid state; each step to the action whose successor lies nearest the next "
+        "position, among the actions that "
         "leave the cell (a step longer than the fastest action gives that one best action; a step within one "
         "cell gives no pair); a trajectory ends at its first goal state. The bounds, the grid (n_grid) and the "
         "speeds that ENV.json does not set are chosen from the data (bounds: the positions' extent plus one median "
         "step, made square; spacing ~ the median step; speeds its multiples up to the 95th-percentile step; the "
         "choice is printed and kept in the posterior's attributes). Without --beta and --constraint-prior, "
         f"recorded positions get the point-mass defaults beta {POSITIONS_BETA:g}, {POSITIONS_CONSTRAINT_PRIOR} and a "
-        "penalty below the living reward (noted on stderr and in the posterior)",
+        "penalty below the living reward, the goal states never constrained, longer gibbs runs (noted on stderr "
+        "and in the posterior)",
     )
     infer.add_argument("--out", required=True, metavar="POSTERIOR.nc", help="output file (ArviZ DataTree, netCDF)")
     infer.add_argument(
