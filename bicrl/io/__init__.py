@@ -37,7 +37,7 @@ DEMOS.csv (:mod:`bicrl.io.demonstrations`)
     demonstrator with ``--beta-prior``), in any order; then one state-action pair per row,
     in time order. Errors name the file and the line.
 Position files (:mod:`bicrl.io.positions`)
-    One continuous trajectory per CSV file, rows ``x,y`` in ``[0, 1]^2``.
+    One continuous trajectory per CSV file, rows ``x,y`` (inside ``bounds`` where given).
 POSTERIOR.nc (:mod:`bicrl.io.posterior`)
     The ArviZ DataTree of :func:`bicrl.analysis.convert.mcmc_to_datatree`, its root
     attributes recording how it was made (see :func:`posterior_attributes`).
