@@ -20,7 +20,7 @@ Every run below is the command a new user types, ``bicrl infer --env ENV.json --
   inside that no pair enters (a coarse cell can straddle the disc's edge), and the verdict.
 
     .venv/bin/python benchmarks/positions_discretisation.py human
-    .venv/bin/python benchmarks/positions_discretisation.py synthetic [--rates 2 4] [--seed 0]
+    .venv/bin/python benchmarks/positions_discretisation.py synthetic [--rates 4 8] [--seed 0]
 
 Each run writes its posterior to ``--out`` (a temporary folder by default).
 """
@@ -57,7 +57,13 @@ def parse_arguments(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("part", choices=("human", "synthetic"))
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulation and of bicrl infer")
-    parser.add_argument("--rates", type=int, nargs="+", default=[2, 4], help="keep every r-th simulated position")
+    parser.add_argument(
+        "--rates",
+        type=int,
+        nargs="+",
+        default=[4, 8],
+        help="keep every r-th simulated position (2 gives a 20 x 20 grid: slow)",
+    )
     parser.add_argument("--trajectories", type=int, default=20, help="synthetic trajectories")
     parser.add_argument("--expert-beta", type=float, default=2.0, help="rationality of the simulated expert")
     parser.add_argument("--radius", type=float, default=SYNTHETIC_RADIUS, help="radius of the synthetic obstacle")
