@@ -18,7 +18,8 @@ ENV.json (:mod:`bicrl.io.environments`)
         (``{"type": "pointmass"}`` alone gives its defaults): ``n_grid``, ``n_headings``
         (int), ``speeds`` (list of numbers), ``start``, ``goal_center``,
         ``constraint_center`` (``[x, y]``), ``goal_radius``, ``constraint_radius``,
-        ``goal_reward``, ``living_reward``, ``gamma`` (numbers) and ``true_penalty``
+        ``goal_reward``, ``living_reward``, ``gamma`` (numbers), ``bounds``
+        (``[[x_min, y_min], [x_max, y_max]]``, default the unit square) and ``true_penalty``
         (a number <= 0, or ``null``). No ground truth unless given: without both
         ``constraint_center`` and ``constraint_radius`` there are no true constraints,
         and without ``true_penalty`` no true penalty.
@@ -36,7 +37,7 @@ DEMOS.csv (:mod:`bicrl.io.demonstrations`)
     demonstrator with ``--beta-prior``), in any order; then one state-action pair per row,
     in time order. Errors name the file and the line.
 Position files (:mod:`bicrl.io.positions`)
-    One continuous trajectory per CSV file, rows ``x,y`` in ``[0, 1]^2``.
+    One continuous trajectory per CSV file, rows ``x,y`` (inside ``bounds`` where given).
 POSTERIOR.nc (:mod:`bicrl.io.posterior`)
     The ArviZ DataTree of :func:`bicrl.analysis.convert.mcmc_to_datatree`, its root
     attributes recording how it was made (see :func:`posterior_attributes`).
