@@ -73,6 +73,7 @@ from bicrl.samplers.mcmc_contract import (
 from bicrl.samplers.numpyro_internals import (
     collected_field_names,
     kept_step_range,
+    kernel_awaits_init,
     record_run_arguments,
     refresh_kept_step_range,
     release_draws,
@@ -281,6 +282,9 @@ class ChunkedMCMC(MCMC):
             steps_done, lower, upper = resume.steps_done, resume.first_kept_step, resume.total_steps
             draws = [jax.tree.map(np.asarray, dict(resume.draws))] if resume.draws else []
         elif after_warmup is not None:
+            if kernel_awaits_init(self.sampler):
+                # An unpickled (or new) kernel is set up first, as NumPyro's run does; its state is dropped.
+                self._initial_state(rng_key, init_params, args, kwargs)
             keys = self._chain_keys(rng_key)
             # An ensemble kernel's state holds one key for all its chains (as in NumPyro's run).
             keys = keys[0] if self.sampler.is_ensemble_kernel and self.num_chains > 1 else keys

@@ -17,7 +17,9 @@ from __future__ import annotations
 __all__ = [
     "CHECKED_NUMPYRO_VERSION",
     "PRIVATE_ATTRIBUTES",
+    "PRIVATE_KERNEL_ATTRIBUTES",
     "collected_field_names",
+    "kernel_awaits_init",
     "kept_step_range",
     "record_run_arguments",
     "refresh_kept_step_range",
@@ -43,6 +45,21 @@ PRIVATE_ATTRIBUTES = (
     "_states_flat",  # the same, chains merged: what get_samples() reads
 )
 """Every private attribute of ``MCMC`` read or written through this module."""
+
+PRIVATE_KERNEL_ATTRIBUTES = (
+    "_sample_fn",  # None until init: NumPyro's HMC, NUTS, SA and Gibbs-type kernels (dropped by pickling)
+)
+"""The private attribute of NumPyro's kernels read through this module (``MCMC.run`` reads it so)."""
+
+
+def kernel_awaits_init(sampler) -> bool:
+    """Whether a NumPyro kernel has not been set up by ``init`` (a new one, or one just unpickled).
+
+    NumPyro's ``MCMC.run`` initialises such a kernel (and drops the fresh state) before it
+    continues from a ``post_warmup_state``. A kernel without the attribute (an ensemble kernel,
+    BarkerMH, bicrl's own) sets up nothing that ``sample`` needs, and is not initialised again.
+    """
+    return hasattr(sampler, "_sample_fn") and sampler._sample_fn is None
 
 
 def kept_step_range(mcmc) -> tuple[int, int]:

@@ -251,6 +251,18 @@ def test_pickle_after_a_run_keeps_the_draws_and_runs_again(cls):
     _assert_same(restored.get_samples(), mcmc.get_samples())
 
 
+@pytest.mark.parametrize("cls", BOTH)
+def test_an_unpickled_nuts_run_continues_from_its_last_state(cls):
+    # NUTS drops its compiled step when pickled: the continuation must set the kernel up again.
+    mcmc = _mcmc(cls, NUTS(normal_model), num_warmup=5, num_samples=4)
+    mcmc.run(jax.random.key(0), Y)
+    restored = pickle.loads(pickle.dumps(mcmc))
+    for continued in (mcmc, restored):
+        continued.post_warmup_state = continued.last_state
+        continued.run(jax.random.key(1), Y)
+    _assert_same(restored.get_samples(), mcmc.get_samples())
+
+
 # ---------------------------------------------------------------- documented differences
 
 

@@ -72,3 +72,15 @@ def test_no_other_module_touches_them():
             if isinstance(node, ast.Attribute) and node.attr in private:
                 offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} .{node.attr}")
     assert not offenders, offenders
+
+
+def test_a_numpyro_kernel_awaits_init_when_new_or_unpickled():
+    import pickle
+
+    kernel = NUTS(_model)
+    assert numpyro_internals.kernel_awaits_init(kernel)
+    kernel.init(jax.random.key(0), 2, None, (), {})
+    assert not numpyro_internals.kernel_awaits_init(kernel)
+    assert numpyro_internals.kernel_awaits_init(pickle.loads(pickle.dumps(kernel)))
+    # A kernel without the attribute is never initialised again.
+    assert not numpyro_internals.kernel_awaits_init(object())
