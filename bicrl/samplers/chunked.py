@@ -74,6 +74,7 @@ from bicrl.samplers.numpyro_internals import (
     collected_field_names,
     kept_step_range,
     kernel_awaits_init,
+    prepare_for_init,
     record_run_arguments,
     refresh_kept_step_range,
     release_draws,
@@ -194,6 +195,8 @@ class ChunkedMCMC(MCMC):
 
     def _initial_state(self, rng_key, init_params, args, kwargs):
         keys = self._chain_keys(rng_key)
+
+        prepare_for_init(self.sampler)
 
         def init(key, params):
             return self.sampler.init(key, self.num_warmup, params, model_args=args, model_kwargs=kwargs)

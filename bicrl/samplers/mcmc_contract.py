@@ -38,13 +38,14 @@ def default_chain_method(sampler) -> str:
     """``"vectorized"``, or ``"sequential"`` for the NumPyro kernels that refuse a batch of keys.
 
     NumPyro's Gibbs-type kernels (``Gibbs`` and its subclasses ``HMCGibbs`` and
-    ``DiscreteHMCGibbs``, and ``MixedHMC``) raise on ``"vectorized"``; NumPyro's own default,
-    ``"parallel"``, runs them sequentially on one device.
+    ``DiscreteHMCGibbs``, and ``MixedHMC``) raise on ``"vectorized"``, and ``SA``'s ``init``
+    does not vectorise; NumPyro's own default, ``"parallel"``, runs them sequentially on one
+    device.
     """
-    from numpyro.infer import MixedHMC
+    from numpyro.infer import SA, MixedHMC
     from numpyro.infer.gibbs import Gibbs
 
-    return "sequential" if isinstance(sampler, (Gibbs, MixedHMC)) else "vectorized"
+    return "sequential" if isinstance(sampler, (Gibbs, MixedHMC, SA)) else "vectorized"
 
 
 def check_settings(chunk_size, progress_rate, chain_method) -> None:

@@ -20,6 +20,7 @@ __all__ = [
     "PRIVATE_KERNEL_ATTRIBUTES",
     "collected_field_names",
     "kernel_awaits_init",
+    "prepare_for_init",
     "kept_step_range",
     "record_run_arguments",
     "refresh_kept_step_range",
@@ -49,7 +50,7 @@ PRIVATE_ATTRIBUTES = (
 PRIVATE_KERNEL_ATTRIBUTES = (
     "_sample_fn",  # None until init: NumPyro's HMC, NUTS, SA and Gibbs-type kernels (dropped by pickling)
 )
-"""The private attribute of NumPyro's kernels read through this module (``MCMC.run`` reads it so)."""
+"""The private attribute of NumPyro's kernels read (``MCMC.run`` reads it so) and reset through this module."""
 
 
 def kernel_awaits_init(sampler) -> bool:
@@ -60,6 +61,24 @@ def kernel_awaits_init(sampler) -> bool:
     BarkerMH, bicrl's own) sets up nothing that ``sample`` needs, and is not initialised again.
     """
     return hasattr(sampler, "_sample_fn") and sampler._sample_fn is None
+
+
+def prepare_for_init(sampler) -> None:
+    """Undo the ``vmap`` an earlier ``init`` on a batch of keys put around an HMC kernel's step.
+
+    NumPyro's ``HMC.init`` (NUTS too) with a batch of keys (vectorised chains) wraps
+    ``_sample_fn`` in one more ``jax.vmap`` at every call, and a second such ``init`` leaves a
+    step mapped twice, which fails when it is traced. NumPyro's ``MCMC`` rarely traces it again
+    (its compiled loop is cached); :class:`~bicrl.samplers.chunked.ChunkedMCMC` compiles a new
+    chunk for a new length (``warmup()`` after ``run()``), so before every ``init`` the wrapper
+    is taken off (``jax.vmap`` keeps the mapped function as ``__wrapped__``): the step is then
+    the one ``init`` wraps once.
+    """
+    from numpyro.infer import HMC
+
+    inner = getattr(getattr(sampler, "_sample_fn", None), "__wrapped__", None)
+    if isinstance(sampler, HMC) and inner is not None:
+        sampler._sample_fn = inner
 
 
 def kept_step_range(mcmc) -> tuple[int, int]:

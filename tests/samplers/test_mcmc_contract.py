@@ -267,9 +267,24 @@ def test_an_unpickled_nuts_run_continues_from_its_last_state(cls):
 
 
 def test_default_chain_method_differs():
-    """A documented difference: NumPyro's default chain_method is "parallel", ours "vectorized"."""
-    kernel = SA(normal_model)
+    """A documented difference: NumPyro's default chain_method is "parallel", ours "vectorized"..."""
+    kernel = NUTS(normal_model)
     assert ChunkedMCMC(kernel, num_warmup=1, num_samples=1, progress_bar=False).chain_method == "vectorized"
+    # ... or "sequential" for a kernel whose init does not take a batch of keys.
+    assert ChunkedMCMC(SA(normal_model), num_warmup=1, num_samples=1, progress_bar=False).chain_method == "sequential"
+
+
+def _default_chain_method(cls, kernel, **settings):
+    """``cls`` with its own default chain_method (MCMC's "parallel" falls back, warning, on one device)."""
+    with pytest.warns(UserWarning, match="not enough devices") if cls is MCMC else contextlib.nullcontext():
+        return cls(kernel, progress_bar=False, **settings)
+
+
+@pytest.mark.parametrize("cls", BOTH)
+def test_sa_with_several_chains_by_default(cls):
+    mcmc = _default_chain_method(cls, SA(normal_model), num_warmup=5, num_samples=6, num_chains=2)
+    mcmc.run(jax.random.key(0), Y)
+    assert mcmc.get_samples(group_by_chain=True)["loc"].shape == (2, 6)
 
 
 @pytest.mark.parametrize("cls", BOTH)
@@ -328,6 +343,19 @@ def test_warmup_then_run_with_vectorized_chains(cls, grid_problem):
 
 
 @pytest.mark.parametrize("cls", BOTH)
+def test_vectorized_nuts_warmup_after_a_run_is_a_fresh_warmup(cls):
+    # NUTS's init wraps its step in one more vmap at every batched init: a second init must still work.
+    settings = dict(num_warmup=4, num_samples=3, num_chains=2, chain_method="vectorized")
+    reused = _mcmc(cls, NUTS(normal_model), **settings)
+    reused.run(jax.random.key(0), Y)
+    fresh = _mcmc(cls, NUTS(normal_model), **settings)
+    for mcmc in (reused, fresh):
+        mcmc.warmup(jax.random.key(1), Y)
+        mcmc.run(jax.random.key(2), Y)
+    _assert_same(reused.get_samples(group_by_chain=True), fresh.get_samples(group_by_chain=True))
+
+
+@pytest.mark.parametrize("cls", BOTH)
 def test_ensemble_kernel_warmup_then_run(cls):
     mcmc = _mcmc(cls, AIES(normal_model), num_warmup=5, num_samples=4, num_chains=4, chain_method="vectorized")
     mcmc.warmup(jax.random.key(0), Y)
@@ -356,9 +384,7 @@ def _coin_model(y):
 
 @pytest.mark.parametrize("cls", BOTH)
 def test_discrete_hmc_gibbs_with_several_chains_by_default(cls):
-    # MCMC's default "parallel" falls back to sequential chains on one device, with a warning.
-    with pytest.warns(UserWarning, match="not enough devices") if cls is MCMC else contextlib.nullcontext():
-        mcmc = cls(DiscreteHMCGibbs(NUTS(_coin_model)), num_warmup=2, num_samples=3, num_chains=2, progress_bar=False)
+    mcmc = _default_chain_method(cls, DiscreteHMCGibbs(NUTS(_coin_model)), num_warmup=2, num_samples=3, num_chains=2)
     mcmc.run(jax.random.key(0), Y)
     assert mcmc.get_samples(group_by_chain=True)["heads"].shape == (2, 3)
 
