@@ -96,8 +96,8 @@ def read_outcomes(path: Path) -> dict:
 # ---------------------------------------------------------------------------- the driver
 
 
-def run_tests(test_dir: Path, files, substitute: bool, keyword, timeout: float, extra_path, report: Path) -> dict:
-    """One pytest process over ``files``; ``{node id: outcome}``.
+def run_tests(test_dir: Path, files, substitute: bool, keyword, timeout: float, extra_path, report: Path) -> None:
+    """One pytest process over ``files``, its outcomes written to ``report`` (:func:`read_outcomes`).
 
     pytest's output goes to ``report`` with the suffix ``.log``. A run stopped by ``timeout``
     writes no report (its session does not finish): run fewer tests (``-k``) then.
@@ -119,7 +119,6 @@ def run_tests(test_dir: Path, files, substitute: bool, keyword, timeout: float, 
             print(f"timed out after {timeout:.0f} s; counting the tests that finished")
     lines = log.read_text().strip().splitlines()
     print(f"{lines[-1] if lines else '(no output)'}  (pytest's output: {log})")
-    return read_outcomes(report)
 
 
 def counts(outcomes: dict) -> dict:
@@ -142,7 +141,9 @@ def main(argv=None) -> int:
     parser.add_argument("-k", dest="keyword", default=None, help="pytest -k selection, for both runs")
     parser.add_argument("--timeout", type=float, default=1500.0, help="seconds per pytest process")
     parser.add_argument("--extra-path", nargs="*", default=[], help="folders put on PYTHONPATH (e.g. funsor's)")
-    parser.add_argument("--only", choices=("stock", "chunked"), help="run one of the two")
+    parser.add_argument(
+        "--only", choices=("stock", "chunked", "neither"), help="run one of the two (the other read from --out)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="folder for the outcome JSONs (default: a temp folder)")
     args = parser.parse_args(argv)
     test_dir = args.test_dir.resolve()
@@ -153,11 +154,10 @@ def main(argv=None) -> int:
     results = {}
     for name, substitute in (("stock", False), ("chunked", True)):
         report = out / f"{name}.json"
-        if args.only not in (None, name):
-            results[name] = read_outcomes(report)
-            continue
-        report.unlink(missing_ok=True)
-        results[name] = run_tests(test_dir, args.files, substitute, args.keyword, args.timeout, args.extra_path, report)
+        if args.only in (None, name):
+            report.unlink(missing_ok=True)
+            run_tests(test_dir, args.files, substitute, args.keyword, args.timeout, args.extra_path, report)
+        results[name] = read_outcomes(report)
         print(f"{name}: {counts(results[name])}", flush=True)
     failures = only_chunked_failures(results["stock"], results["chunked"])
     print(f"\npass stock, not with ChunkedMCMC: {len(failures)}")
