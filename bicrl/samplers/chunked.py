@@ -62,10 +62,10 @@ from bicrl.samplers.chain_dispatch import (
 )
 from bicrl.samplers.chunk_progress import DEFAULT_PROGRESS_UPDATES, ChunkProgress
 from bicrl.samplers.mcmc_contract import (
-    check_not_traced,
     check_settings,
     collected_fields,
     default_chain_method,
+    is_traced,
     same_leaves,
     thinned_steps,
     vmap_over_chains,
@@ -113,8 +113,10 @@ class ChunkedMCMC(MCMC):
     -----
     ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Differences
     (issue 21 lists the rest): the default ``chain_method``, ``jit_model_args`` and
-    ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` raises NotImplementedError
-    (each chunk's draws go to the host). Pickling drops the compiled chunks (as NumPyro its cache).
+    ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` (traced arguments) is
+    NumPyro's own loop, without chunks, ``chunk_callback`` or Ctrl-C (each chunk's draws go to
+    the host, which a traced run cannot do). Pickling drops the compiled chunks (as NumPyro its
+    cache).
 
     Attributes
     ----------
@@ -264,12 +266,15 @@ class ChunkedMCMC(MCMC):
     def run(self, rng_key, *args, extra_fields=(), init_params=None, **kwargs):
         """Run the sampler in chunks and collect the draws (see :meth:`numpyro.infer.MCMC.run`).
 
+        Inside a user's ``jax.jit`` this is NumPyro's ``MCMC.run`` (:meth:`_run_traced`).
+
         Raises
         ------
         KeyboardInterrupt
             After Ctrl-C, once the draws made so far are stored (``interrupted`` is set).
         """
-        check_not_traced(rng_key, args, kwargs, init_params)
+        if is_traced(rng_key, args, kwargs, init_params):
+            return self._run_traced(rng_key, *args, extra_fields=extra_fields, init_params=init_params, **kwargs)
         record_run_arguments(self, args, kwargs)
         self.interrupted = False
         lower, upper = kept_step_range(self)
@@ -362,6 +367,19 @@ class ChunkedMCMC(MCMC):
             self._store(join(state), draws, collect_fields)
             self._position = (steps_done, upper, lower)
             refresh_kept_step_range(self)
+
+    def _run_traced(self, rng_key, *args, **kwargs):
+        """A run inside a user's ``jax.jit``: NumPyro's own loop (no chunks, hooks or Ctrl-C there).
+
+        ``"parallel"`` runs as ``"sequential"``, as NumPyro's constructor falls back to on one
+        device (its ``pmap`` does not run under ``jit`` on CPU).
+        """
+        chain_method = self.chain_method
+        self.chain_method = "sequential" if chain_method == "parallel" else chain_method
+        try:
+            super().run(rng_key, *args, **kwargs)
+        finally:
+            self.chain_method = chain_method
 
     def progress(self) -> ChunkProgress:
         """Where the last ``run`` stopped (complete or interrupted), as a checkpoint would hold it."""

@@ -6,7 +6,7 @@
 - :func:`same_leaves`: whether a ``run``'s model arguments are the cached compilation's;
 - :func:`collected_fields`: the state fields a run collects (``extra_fields``);
 - :func:`vmap_over_chains`: a per-chain postprocessing over vectorised chains;
-- :func:`check_not_traced`: a named error for a run inside a user's ``jax.jit``.
+- :func:`is_traced`: whether a ``run`` is inside a user's ``jax.jit`` (NumPyro's loop runs it then).
 
 What ChunkedMCMC does not support, and the behaviours checked against the stock class,
 are in ``tests/samplers/test_mcmc_contract.py`` (issue 21).
@@ -22,10 +22,10 @@ from bicrl.samplers.restore import is_key
 
 __all__ = [
     "CHAIN_METHODS",
-    "check_not_traced",
     "check_settings",
     "collected_fields",
     "default_chain_method",
+    "is_traced",
     "same_leaves",
     "thinned_steps",
     "vmap_over_chains",
@@ -85,20 +85,13 @@ def thinned_steps(first: int, stop: int, lower: int, upper: int, thinning: int) 
     return steps[(upper - 1 - steps) % thinning == 0] - first
 
 
-def check_not_traced(*arguments) -> None:
-    """Refuse a ``run`` under a JAX transformation (a user's ``jax.jit``, ``vmap``, ``grad``).
+def is_traced(*arguments) -> bool:
+    """Whether a ``run`` is under a JAX transformation (a user's ``jax.jit``, ``vmap``, ``grad``): a tracer argument.
 
-    Raises
-    ------
-    NotImplementedError
-        An argument is a tracer: ChunkedMCMC fetches each chunk's draws to the host between
-        chunks, which a traced run cannot do.
+    ChunkedMCMC fetches each chunk's draws to the host between chunks, which a traced run
+    cannot do; such a run is NumPyro's own loop instead.
     """
-    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(arguments)):
-        raise NotImplementedError(
-            "ChunkedMCMC.run cannot run inside jax.jit (or another JAX transformation): it fetches "
-            "each chunk's draws to the host; use numpyro.infer.MCMC there"
-        )
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(arguments))
 
 
 def collected_fields(sample_field: str, default_fields, extra_fields) -> tuple[tuple[str, ...], tuple[str, ...]]:

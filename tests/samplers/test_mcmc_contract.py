@@ -295,23 +295,25 @@ def test_sa_with_several_sequential_chains(cls):
     assert mcmc.get_samples(group_by_chain=True)["loc"].shape == (2, 6)
 
 
-def _mean_loc(cls):
-    def mean_loc(y):
-        mcmc = _mcmc(cls, SA(normal_model), num_warmup=5, num_samples=6)
-        mcmc.run(jax.random.key(0), y)
-        return mcmc.get_samples()["loc"].mean()
+@pytest.mark.parametrize("cls", BOTH)
+@pytest.mark.parametrize("num_chains", [1, 2])
+def test_a_run_inside_a_users_jit_is_the_eager_run(cls, num_chains):
+    settings = dict(num_warmup=5, num_samples=6, num_chains=num_chains)
 
-    return jax.jit(mean_loc)
+    @jax.jit
+    def draws(rng_key, y):
+        mcmc = _mcmc(cls, SA(normal_model), **settings)
+        mcmc.run(rng_key, y)
+        return mcmc.get_samples(group_by_chain=True)
 
-
-def test_mcmc_runs_inside_a_users_jit():
-    assert np.isfinite(_mean_loc(MCMC)(Y))
-
-
-def test_chunked_mcmc_inside_a_users_jit_is_a_named_error():
-    """A documented difference: ChunkedMCMC fetches every chunk's draws to the host."""
-    with pytest.raises(NotImplementedError, match="jax.jit"):
-        _mean_loc(ChunkedMCMC)(Y)
+    eager = _mcmc(MCMC, SA(normal_model), **settings)
+    eager.run(jax.random.key(0), Y)
+    # The same chain: compiled as one program, the arithmetic may round differently.
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5),
+        _host(draws(jax.random.key(0), Y)),
+        _host(eager.get_samples(group_by_chain=True)),
+    )
 
 
 # ---------------------------------------------------------------- known gaps (issue 21)
