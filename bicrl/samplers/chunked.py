@@ -111,8 +111,9 @@ class ChunkedMCMC(MCMC):
 
     Notes
     -----
-    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Differences
-    (issue 21 lists the rest): the default ``chain_method``, ``jit_model_args`` and
+    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes;
+    ``benchmarks/numpyro_conformance.py`` runs NumPyro's own MCMC tests with this class in
+    place of ``MCMC`` (issue 21). Differences: the default ``chain_method``, ``jit_model_args`` and
     ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` (traced arguments) is
     NumPyro's own loop, without chunks, ``chunk_callback`` or Ctrl-C (each chunk's draws go to
     the host, which a traced run cannot do). Pickling drops the compiled chunks (as NumPyro its
