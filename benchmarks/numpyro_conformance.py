@@ -1,6 +1,6 @@
 """Run NumPyro's own MCMC tests stock and with ChunkedMCMC in place of ``numpyro.infer.MCMC`` (issue 21).
 
-    python benchmarks/numpyro_conformance.py PATH/TO/numpyro/test [-k EXPR] [--timeout 1500]
+    python benchmarks/numpyro_conformance.py PATH/TO/numpyro/test [--contract-only] [-k EXPR] [--timeout 1500]
 
 ``PATH/TO/numpyro/test`` is the ``test/`` folder of a NumPyro checkout (or of an export of
 one: ``git archive COMMIT test``), whose parent holds NumPyro's ``pyproject.toml`` (its
@@ -33,6 +33,15 @@ TEST_FILES = (
     "test_pickle.py",
 )
 """NumPyro's test files that issue 21's filer ran, relative to NumPyro's ``test/``."""
+
+LONG_STATISTICAL_TESTS = (
+    "unnormalized_normal_x64 correlated_mvn logistic_regression_x64 uniform_normal improper_normal beta_bernoulli_x64"
+    " dirichlet_categorical_x64 test_dense_mass change_point_x64 binomial_stable_x64 improper_prior"
+    " prior_with_sample_shape chain_inside_jit structured_mass linear_model gaussian_model gibbs_gmm_1d"
+    " discrete_gibbs_enum discrete_gibbs_bernoulli hmcecs_normal_normal estimate_likelihood functional"
+).split()
+"""Names (``-k`` substrings) of the tests that check a kernel's moments on thousands of draws, and
+``test_chain_inside_jit`` (a ~90 s compilation): ``--contract-only`` leaves them out (see benchmarks/README.md)."""
 
 SUBSTITUTE_VARIABLE = "BICRL_CONFORMANCE_SUBSTITUTE"
 REPORT_VARIABLE = "BICRL_CONFORMANCE_REPORT"
@@ -139,6 +148,9 @@ def main(argv=None) -> int:
     parser.add_argument("test_dir", type=Path, help="the test/ folder of a NumPyro checkout or export")
     parser.add_argument("--files", nargs="+", default=list(TEST_FILES), help="test files, relative to test_dir")
     parser.add_argument("-k", dest="keyword", default=None, help="pytest -k selection, for both runs")
+    parser.add_argument(
+        "--contract-only", action="store_true", help="leave out LONG_STATISTICAL_TESTS (what -k adds is kept)"
+    )
     parser.add_argument("--timeout", type=float, default=1500.0, help="seconds per pytest process")
     parser.add_argument("--extra-path", nargs="*", default=[], help="folders put on PYTHONPATH (e.g. funsor's)")
     parser.add_argument(
@@ -146,6 +158,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--out", type=Path, default=None, help="folder for the outcome JSONs (default: a temp folder)")
     args = parser.parse_args(argv)
+    if args.contract_only:
+        keep = f"not ({' or '.join(LONG_STATISTICAL_TESTS)})"
+        args.keyword = keep if args.keyword is None else f"({args.keyword}) and {keep}"
     test_dir = args.test_dir.resolve()
     if not (test_dir / args.files[0]).exists():
         parser.error(f"test_dir: {test_dir / args.files[0]} does not exist")
