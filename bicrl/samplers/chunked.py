@@ -62,10 +62,10 @@ from bicrl.samplers.chain_dispatch import (
 )
 from bicrl.samplers.chunk_progress import DEFAULT_PROGRESS_UPDATES, ChunkProgress
 from bicrl.samplers.mcmc_contract import (
-    check_not_traced,
     check_settings,
     collected_fields,
     default_chain_method,
+    is_traced,
     same_leaves,
     thinned_steps,
     vmap_over_chains,
@@ -73,6 +73,8 @@ from bicrl.samplers.mcmc_contract import (
 from bicrl.samplers.numpyro_internals import (
     collected_field_names,
     kept_step_range,
+    kernel_awaits_init,
+    prepare_for_init,
     record_run_arguments,
     refresh_kept_step_range,
     release_draws,
@@ -109,10 +111,13 @@ class ChunkedMCMC(MCMC):
 
     Notes
     -----
-    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes. Differences
-    (issue 21 lists the rest): the default ``chain_method``, ``jit_model_args`` and
-    ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` raises NotImplementedError
-    (each chunk's draws go to the host). Pickling drops the compiled chunks (as NumPyro its cache).
+    ``tests/samplers/test_mcmc_contract.py`` runs each behaviour on both classes;
+    ``benchmarks/numpyro_conformance.py`` runs NumPyro's own MCMC tests with this class in
+    place of ``MCMC`` (issue 21). Differences: the default ``chain_method``, ``jit_model_args`` and
+    ``progress_rate`` as above; ``run`` inside a user's ``jax.jit`` (traced arguments) is
+    NumPyro's own loop, without chunks, ``chunk_callback`` or Ctrl-C (each chunk's draws go to
+    the host, which a traced run cannot do). Pickling drops the compiled chunks (as NumPyro its
+    cache).
 
     Attributes
     ----------
@@ -194,6 +199,8 @@ class ChunkedMCMC(MCMC):
     def _initial_state(self, rng_key, init_params, args, kwargs):
         keys = self._chain_keys(rng_key)
 
+        prepare_for_init(self.sampler)
+
         def init(key, params):
             return self.sampler.init(key, self.num_warmup, params, model_args=args, model_kwargs=kwargs)
 
@@ -260,12 +267,15 @@ class ChunkedMCMC(MCMC):
     def run(self, rng_key, *args, extra_fields=(), init_params=None, **kwargs):
         """Run the sampler in chunks and collect the draws (see :meth:`numpyro.infer.MCMC.run`).
 
+        Inside a user's ``jax.jit`` this is NumPyro's ``MCMC.run`` (:meth:`_run_traced`).
+
         Raises
         ------
         KeyboardInterrupt
             After Ctrl-C, once the draws made so far are stored (``interrupted`` is set).
         """
-        check_not_traced(rng_key, args, kwargs, init_params)
+        if is_traced(rng_key, args, kwargs, init_params):
+            return self._run_traced(rng_key, *args, extra_fields=extra_fields, init_params=init_params, **kwargs)
         record_run_arguments(self, args, kwargs)
         self.interrupted = False
         lower, upper = kept_step_range(self)
@@ -281,6 +291,9 @@ class ChunkedMCMC(MCMC):
             steps_done, lower, upper = resume.steps_done, resume.first_kept_step, resume.total_steps
             draws = [jax.tree.map(np.asarray, dict(resume.draws))] if resume.draws else []
         elif after_warmup is not None:
+            if kernel_awaits_init(self.sampler):
+                # An unpickled (or new) kernel is set up first, as NumPyro's run does; its state is dropped.
+                self._initial_state(rng_key, init_params, args, kwargs)
             keys = self._chain_keys(rng_key)
             # An ensemble kernel's state holds one key for all its chains (as in NumPyro's run).
             keys = keys[0] if self.sampler.is_ensemble_kernel and self.num_chains > 1 else keys
@@ -355,6 +368,19 @@ class ChunkedMCMC(MCMC):
             self._store(join(state), draws, collect_fields)
             self._position = (steps_done, upper, lower)
             refresh_kept_step_range(self)
+
+    def _run_traced(self, rng_key, *args, **kwargs):
+        """A run inside a user's ``jax.jit``: NumPyro's own loop (no chunks, hooks or Ctrl-C there).
+
+        ``"parallel"`` runs as ``"sequential"``, as NumPyro's constructor falls back to on one
+        device (its ``pmap`` does not run under ``jit`` on CPU).
+        """
+        chain_method = self.chain_method
+        self.chain_method = "sequential" if chain_method == "parallel" else chain_method
+        try:
+            super().run(rng_key, *args, **kwargs)
+        finally:
+            self.chain_method = chain_method
 
     def progress(self) -> ChunkProgress:
         """Where the last ``run`` stopped (complete or interrupted), as a checkpoint would hold it."""
