@@ -10,7 +10,7 @@ from bicrl.active import active_learning, active_learning_batch, boltzmann_exper
 from bicrl.active.loop import WARM_START_WARMUP
 from bicrl.analysis.convergence import convergence
 from bicrl.model import gridworld, make_problem, simulate_boltzmann_demonstrations
-from bicrl.samplers.registry import run_sampler
+from bicrl.samplers.registry import KERNELS, run_sampler
 from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
@@ -180,7 +180,9 @@ def test_the_experiments_share_one_warm_up():
     environment = _environment()
     problems = [make_problem(environment.mdp, _demonstrations(environment, 1, seed=0))] * 2
     settings = [make_run_settings(num_samples=5, num_warmup=warmup) for warmup in (None, 10)]
-    with pytest.raises(ValueError, match=r"run_settings\[1\]: num_warmup 10 differs from run_settings\[0\]'s 200"):
+    default = KERNELS["gibbs"].default_warmup
+    message = rf"run_settings\[1\]: num_warmup 10 differs from run_settings\[0\]'s {default}"
+    with pytest.raises(ValueError, match=message):
         active_learning_batch(problems, [_expert(environment)] * 2, settings, n_queries=1, pairs_per_query=1)
 
 

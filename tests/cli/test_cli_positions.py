@@ -358,7 +358,8 @@ def test_demonstrations_keep_the_general_defaults(capsys, tmp_path, recorded_set
     with pytest.raises(StopBeforeSamplingError):
         cli.main([str(arg) for arg in ["infer", "--env", env, "--demos", demos, "--out", tmp_path / "p.nc"]])
     ((problem, settings),) = recorded_settings
-    assert float(problem.beta) == 1.0 and "grid_size" not in settings and settings["num_samples"] == 800
+    assert float(problem.beta) == 1.0 and "grid_size" not in settings
+    assert settings["num_samples"] == registry.KERNELS["gibbs"].default_samples
     assert float(problem.penalty_prior.high) == 0.0 and float(problem.constraint_prior.concentration0) == 9.0
     assert "point-mass defaults" not in capsys.readouterr().err
 

@@ -19,7 +19,11 @@ def test_each_demonstrators_beta_moves_and_some_moves_change_one_alone(sampler, 
         2, 2, goal=[(0, 0)], start=[(1, 1)], slip=0.1, gamma=0.9, true_constraints=[(0, 1)], true_penalty=-5.0
     )
     problem = make_problem(environment.mdp, two_demonstrators(environment, n_trajectories=3), **PRIORS)
-    mcmc = run_sampler(sampler, problem, make_run_settings(num_samples=steps, num_chains=1, seed=3), init="prior")
+    # A fixed warm-up (gibbs's default of the time the test was written), so that the draws do not follow the default:
+    # with 4 moves per beta a sweep, a sweep in which only one beta changes is a matter of the draws.
+    warmup = 200 if sampler == "gibbs" else 0
+    settings = make_run_settings(num_samples=steps, num_warmup=warmup, num_chains=1, seed=3)
+    mcmc = run_sampler(sampler, problem, settings, init="prior")
     beta = np.asarray(mcmc.get_samples()["beta"])
     assert beta.shape == (steps, 2) and np.all(beta > 0)
     changed = np.diff(beta, axis=0) != 0
