@@ -54,8 +54,7 @@ __all__ = [
     "KERNEL_NAMES",
     "KernelSpec",
     "build_kernel",
-    "check_feature_constraints",
-    "check_state_action_constraints",
+    "check_constraint_kind",
     "chain_method",
     "extra_fields",
     "kernel_run_settings",
@@ -406,8 +405,24 @@ def kernel_run_settings(name: str, run_settings: RunSettings) -> RunSettings:
     return run_settings.with_defaults(num_samples=spec.default_samples, num_warmup=spec.default_warmup)
 
 
-def check_feature_constraints(name: str, problem: Problem) -> None:
-    """Refuse feature constraints (a problem with ``features``) for a kernel not tested on them.
+# What each kind of constraint bit is called in an error, the registry flag of the kernels that take
+# it, and whether a problem has that kind.
+_CONSTRAINT_KINDS = (
+    (
+        "feature constraints (features)",
+        "feature_constraints",
+        lambda problem: getattr(problem, "features", None) is not None,
+    ),
+    (
+        "state-action constraints (constraint_on state_action)",
+        "state_action_constraints",
+        lambda problem: getattr(problem, "constraint_on", "state") == "state_action",
+    ),
+)
+
+
+def check_constraint_kind(name: str, problem: Problem) -> None:
+    """Refuse feature or state-action constraints for a kernel not tested on them.
 
     Raises
     ------
@@ -415,29 +430,12 @@ def check_feature_constraints(name: str, problem: Problem) -> None:
         ``"sampler <name>: ..."``, naming the kernels that take them.
     """
     spec = KERNELS.get(name)
-    # An unknown name is build_kernel's to refuse.
-    if getattr(problem, "features", None) is None or spec is None or spec.feature_constraints:
+    if spec is None:  # an unknown name is build_kernel's to refuse
         return
-    supported = " or ".join(kernel for kernel, spec in KERNELS.items() if spec.feature_constraints)
-    raise ValueError(f"sampler {name}: feature constraints (features) need sampler {supported}, not {name}")
-
-
-def check_state_action_constraints(name: str, problem: Problem) -> None:
-    """Refuse state-action constraints (``constraint_on="state_action"``) for a kernel not tested on them.
-
-    Raises
-    ------
-    ValueError
-        ``"sampler <name>: ..."``, naming the kernels that take them.
-    """
-    spec = KERNELS.get(name)
-    # An unknown name is build_kernel's to refuse.
-    if getattr(problem, "constraint_on", "state") != "state_action" or spec is None or spec.state_action_constraints:
-        return
-    supported = " or ".join(kernel for kernel, spec in KERNELS.items() if spec.state_action_constraints)
-    raise ValueError(
-        f"sampler {name}: state-action constraints (constraint_on state_action) need sampler {supported}, not {name}"
-    )
+    for what, flag, has_kind in _CONSTRAINT_KINDS:
+        if has_kind(problem) and not getattr(spec, flag):
+            supported = " or ".join(kernel for kernel, other in KERNELS.items() if getattr(other, flag))
+            raise ValueError(f"sampler {name}: {what} need sampler {supported}, not {name}")
 
 
 def run_sampler(
@@ -494,8 +492,7 @@ def run_sampler(
     """
     from bicrl.samplers.run import run_kernel
 
-    check_feature_constraints(name, problem)
-    check_state_action_constraints(name, problem)
+    check_constraint_kind(name, problem)
     kernel = build_kernel(name, model, **settings)
     return run_kernel(
         kernel,
