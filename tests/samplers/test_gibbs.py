@@ -234,7 +234,8 @@ def test_pair_and_joint_moves_keep_the_exact_posterior(float64, moves, penalty_p
     mcmc = run_sampler(
         "gibbs",
         make_problem(environment.mdp, demonstrations, **priors),
-        make_run_settings(num_samples=1000, num_chains=4, seed=3),
+        # The warm-up is fixed (not the kernel's default), so that the draws checked below do not follow the default.
+        make_run_settings(num_samples=1000, num_warmup=200, num_chains=4, seed=3),
         **moves,
     )
     state = mcmc.last_state
