@@ -62,6 +62,32 @@ def _grid(rows, cols):
     )  # fmt: skip
 
 
+def two_beta_log_likelihood_table(environment, demonstrations, betas, penalties):
+    """Brute-force log-likelihood of a 2 x 2 grid's two demonstrators on every node of the full tensor grid.
+
+    Returns
+    -------
+    configurations : ndarray, shape (16, 4)
+        Every constraint vector.
+    log_prior_configurations : ndarray, shape (16,)
+        Under the default constraint prior.
+    log_likelihood : ndarray, shape (16, G, B, B)
+        At every configuration, penalty node and pair of beta nodes (first, second demonstrator's).
+    """
+    configurations = (np.arange(16)[:, None] >> np.arange(4)[None]) & 1
+    log_prior_configurations, _ = _log_prior_configurations(default_constraint_prior(), configurations)
+    first, second = np.meshgrid(betas, betas, indexing="ij")
+
+    @jax.jit
+    def table(constraints, penalty):
+        q_values = constraint_log_likelihood(environment.mdp, demonstrations, constraints, penalty, 1.0)[1].q_values
+        pair = jax.vmap(lambda a, b: boltzmann_log_likelihood(q_values, demonstrations, jnp.stack([a, b])))
+        return jax.vmap(pair)(jnp.asarray(first), jnp.asarray(second))
+
+    log_likelihood = np.array([[np.asarray(table(jnp.asarray(c), r)) for r in penalties] for c in configurations])
+    return configurations, log_prior_configurations, log_likelihood
+
+
 def test_the_factorised_rule_equals_the_full_tensor_grid(float64):
     # 2 x 2 grid: 16 constraint vectors x 8 penalty nodes x 8 x 8 beta nodes, summed in full.
     environment = _grid(2, 2)
@@ -77,17 +103,10 @@ def test_the_factorised_rule_equals_the_full_tensor_grid(float64):
     betas = np.exp(log_betas)
     log_measure = np.asarray(beta_prior.log_prob(betas)) + log_betas + np.log(log_weights)
     penalties, penalty_weights = _quadrature(-10.0, -1.0, 1, 8)
-    configurations = (np.arange(16)[:, None] >> np.arange(4)[None]) & 1
-    log_prior_configurations, _ = _log_prior_configurations(default_constraint_prior(), configurations)
+    configurations, log_prior_configurations, log_joint = two_beta_log_likelihood_table(
+        environment, demonstrations, betas, penalties
+    )
     first, second = np.meshgrid(betas, betas, indexing="ij")
-
-    @jax.jit
-    def table(constraints, penalty):
-        q_values = constraint_log_likelihood(environment.mdp, demonstrations, constraints, penalty, 1.0)[1].q_values
-        pair = jax.vmap(lambda a, b: boltzmann_log_likelihood(q_values, demonstrations, jnp.stack([a, b])))
-        return jax.vmap(pair)(jnp.asarray(first), jnp.asarray(second))
-
-    log_joint = np.array([[np.asarray(table(jnp.asarray(c), r)) for r in penalties] for c in configurations])
     log_joint = (
         log_joint
         + log_prior_configurations[:, None, None, None]

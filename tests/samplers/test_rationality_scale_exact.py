@@ -9,22 +9,23 @@ enumeration, within 4 MCSE.
 """
 
 import arviz_stats as az
-import jax
-import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
 from jax.scipy.special import logsumexp
 
 from bicrl.analysis.convert import mcmc_to_datatree
-from bicrl.analysis.exact import _log_prior_configurations, _quadrature, exact_posterior
+from bicrl.analysis.exact import _quadrature, exact_posterior
 from bicrl.model import RATIONALITY_SCALE_SITE, make_problem
-from bicrl.model.bicrl_model import constraint_log_likelihood
-from bicrl.model.likelihood import boltzmann_log_likelihood
-from bicrl.model.priors import default_constraint_prior
 from bicrl.samplers.registry import run_sampler
 from bicrl.samplers.run_settings import make_run_settings
-from tests.samplers.test_demonstrators_exact import NAMES, RUNS, _grid, two_demonstrators
+from tests.samplers.test_demonstrators_exact import (
+    NAMES,
+    RUNS,
+    _grid,
+    two_beta_log_likelihood_table,
+    two_demonstrators,
+)
 from tests.samplers.test_kernels_exact import N_MCSE, assert_close_to_exact
 
 PRIORS = {
@@ -51,17 +52,10 @@ def test_the_looped_rule_equals_the_full_tensor_grid(float64):
     log_scales, log_scale_weights = _quadrature(*np.log(scale_range), 1, 8)
     betas, scales = np.exp(log_betas), np.exp(log_scales)
     penalties, penalty_weights = _quadrature(-10.0, -1.0, 1, 8)
-    configurations = (np.arange(16)[:, None] >> np.arange(4)[None]) & 1
-    log_prior_configurations, _ = _log_prior_configurations(default_constraint_prior(), configurations)
+    configurations, log_prior_configurations, log_likelihood = two_beta_log_likelihood_table(
+        environment, demonstrations, betas, penalties
+    )
     first, second = np.meshgrid(betas, betas, indexing="ij")
-
-    @jax.jit
-    def table(constraints, penalty):
-        q_values = constraint_log_likelihood(environment.mdp, demonstrations, constraints, penalty, 1.0)[1].q_values
-        pair = jax.vmap(lambda a, b: boltzmann_log_likelihood(q_values, demonstrations, jnp.stack([a, b])))
-        return jax.vmap(pair)(jnp.asarray(first), jnp.asarray(second))
-
-    log_likelihood = np.array([[np.asarray(table(jnp.asarray(c), r)) for r in penalties] for c in configurations])
     # p(beta | s) = LogNormal(0, 0.5) at beta / s, over s; in the measure of log(beta) and log(s).
     log_conditional = (
         np.asarray(beta_prior.log_prob(betas[None, :] / scales[:, None])) - log_scales[:, None] + log_betas[None, :]
