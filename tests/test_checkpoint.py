@@ -30,7 +30,8 @@ def _mcmc(**settings):
     return ChunkedMCMC(GridWalk(flip_ratio=3.0), num_warmup=4, num_samples=30, progress_bar=False, **settings)
 
 
-@pytest.mark.parametrize("num_chains", [1, 2])
+# One chain in the slow run (CI runs both): two chains take the batched path.
+@pytest.mark.parametrize("num_chains", [pytest.param(1, marks=pytest.mark.slow), 2])
 def test_resume_from_file_is_bitwise_the_uninterrupted_run(problem, tmp_path, num_chains):
     uninterrupted = _mcmc(num_chains=num_chains, chunk_size=8)
     uninterrupted.run(jax.random.key(7), *problem, extra_fields=("potential_energy", "accept_prob"))

@@ -138,13 +138,19 @@ def test_compare_refuses_a_missing_file(capsys, problem, tmp_path):
 @pytest.mark.parametrize(
     ("options", "recorded"),
     [
-        (["--sampler", "informed"], {"sampler": "informed", "flip_ratio": 4.0, "step_size": 1.0, "warmup": 0}),
-        (
+        # In the slow run (CI runs both): each case compiles its kernel's program afresh.
+        pytest.param(
+            ["--sampler", "informed"],
+            {"sampler": "informed", "flip_ratio": 4.0, "step_size": 1.0, "warmup": 0},
+            id="informed",
+            marks=pytest.mark.slow,
+        ),
+        pytest.param(
             ["--sampler", "tempered", "--temperatures", "1,0.5,0", "--flip-ratio", "2"],
             {"sampler": "tempered", "temperatures": "1,0.5,0", "flip_ratio": 2.0, "chains": 2},
+            id="tempered",
         ),
     ],
-    ids=["informed", "tempered"],
 )
 def test_infer_records_the_kernel_and_its_settings(capsys, problem, tmp_path, options, recorded):
     env_path, demos_path = problem

@@ -45,7 +45,8 @@ def _assert_same(first, second):
         np.testing.assert_array_equal(first[name], second[name], err_msg=name)
 
 
-@pytest.mark.parametrize("num_chains", [1, 3])
+# One chain in the slow run (CI runs both): three chains take the batched path.
+@pytest.mark.parametrize("num_chains", [pytest.param(1, marks=pytest.mark.slow), 3])
 def test_same_draws_as_numpyro_mcmc_for_any_chunk_size(problem, num_chains):
     reference = MCMC(
         GridWalk(flip_ratio=2.0),

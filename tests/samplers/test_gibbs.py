@@ -135,7 +135,15 @@ class _RecordingGibbs(GibbsSweep):
         return super().check_chains(states)
 
 
-@pytest.mark.parametrize(("chain_method", "chunk_size"), [("vectorized", None), ("parallel", 3), ("vectorized", 4)])
+# The parallel and fixed-chunk cases compile two programs more each: in the slow run (CI runs both).
+@pytest.mark.parametrize(
+    ("chain_method", "chunk_size"),
+    [
+        ("vectorized", None),
+        pytest.param("parallel", 3, marks=pytest.mark.slow),
+        pytest.param("vectorized", 4, marks=pytest.mark.slow),
+    ],
+)
 def test_chunked_mcmc_checks_the_chains_between_chunks_at_the_kernels_steps(chain_method, chunk_size):
     from bicrl.samplers.chunked import ChunkedMCMC
 

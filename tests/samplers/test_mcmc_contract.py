@@ -82,7 +82,8 @@ def grid_problem():
 # ---------------------------------------------------------------- same seeds, same draws
 
 
-@pytest.mark.parametrize("num_chains", [1, 2])
+# One chain in the slow run (CI runs both): two chains take the batched path, the one users run.
+@pytest.mark.parametrize("num_chains", [pytest.param(1, marks=pytest.mark.slow), 2])
 def test_same_seed_gives_the_same_grid_walk_draws_as_numpyro(grid_problem, num_chains):
     runs = []
     for cls in (MCMC, ChunkedMCMC):
@@ -407,7 +408,8 @@ def test_thinned_draws_are_numpyros_for_any_chunk_size(grid_problem, chunk_size)
 
 @pytest.mark.parametrize("cls", BOTH)
 # (A callable chain_method: NumPyro's own run warns of unusable donated buffers, an error here.)
-@pytest.mark.parametrize("chain_method", ["vectorized", "sequential"])
+# Sequential chains in the slow run (CI runs both): a program per chain, the longest case.
+@pytest.mark.parametrize("chain_method", ["vectorized", pytest.param("sequential", marks=pytest.mark.slow)])
 def test_jit_model_args_with_every_chain_method(cls, grid_problem, chain_method):
     mdp, demonstrations = grid_problem
     mcmc = _mcmc(
