@@ -374,7 +374,8 @@ def resolve_defaults(args, living_reward: float = -1.0) -> str | None:
     if not positions or not defaulted:
         return None
     settings = ", ".join(f"{key} {value:g}" for key, value in POSITIONS_GIBBS_SETTINGS.items())
-    grid = f"; gibbs {settings}, --steps {POSITIONS_GIBBS_STEPS}" if args.sampler == "gibbs" else ""
+    steps = f", --steps {POSITIONS_GIBBS_STEPS}" if getattr(args, "positions_steps_defaulted", False) else ""
+    grid = f"; gibbs {settings}{steps}" if args.sampler == "gibbs" else ""
     return (
         f"recorded positions: point-mass defaults {' '.join(defaulted)}{grid} (deliberate steering, a small "
         f"obstacle, a penalty below the living reward: README 'Your own trajectories'; the general defaults are "
@@ -504,6 +505,8 @@ def run(args) -> int:
 
     if args.positions is not None and args.sampler == "gibbs" and args.steps is None:
         args.steps = POSITIONS_GIBBS_STEPS
+        # So that the point-mass note names the kept sweeps only when they are its default.
+        args.positions_steps_defaulted = True
     check_kernel_options(args)
     _check_checkpoint_interval(args)
     out = check_output_file(Path(args.out), "--out")

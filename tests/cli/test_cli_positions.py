@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from bicrl import cli
+from bicrl.cli import infer as infer_command
 from bicrl.cli.options import parse_priors
 from bicrl.io import read_environment, read_posterior
 from bicrl.io.positions import read_position_files
@@ -375,3 +376,14 @@ def recorded_settings(monkeypatch):
 
     monkeypatch.setattr(registry, "run_sampler", record)
     return calls
+
+
+def test_the_point_mass_note_names_the_kept_sweeps_only_when_they_are_its_default(capsys, tmp_path, recorded_settings):
+    env = write_json(tmp_path / "pointmass.json", {"type": "pointmass"})
+    base = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc"]
+    for options, sweeps in (([], infer_command.POSITIONS_GIBBS_STEPS), (["--steps", "7"], 7)):
+        with pytest.raises(StopBeforeSamplingError):
+            cli.main([str(arg) for arg in [*base, *options]])
+        (note,) = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bicrl: note: recorded")]
+        assert recorded_settings.pop()[1]["num_samples"] == sweeps
+        assert ("--steps" in note) == (options == []), note
