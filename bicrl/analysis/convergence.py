@@ -14,12 +14,16 @@ The verdict covers the penalty, the shared constraint probability and the ration
   (its Monte Carlo error is 0): it counts as converged.
 - The penalty, the other scalar sites and every *uncertain* bit (posterior mean in
   ``[0.05, 0.95]``) need split R-hat <= ``max_rhat`` and bulk and tail ESS >= ``min_ess``.
-- A *rare* bit (posterior mean below 0.05) or a *near-certain* one (above 0.95) needs every
-  chain to agree: each chain's own mean must lie on the same side of the band as the pooled
-  mean. Its R-hat is not judged: the conditional of a bit at 1e-6 is a nuisance function of
-  the penalty, whose rank R-hat swings with one chain's excursion while the bit's mean moves
-  by 1e-6 (measured: ``benchmarks/README.md``, "The verdict's rare bits"). A chain that
-  visits a mode where the bit is common shows as a chain mean across the band.
+- A *rare* bit (posterior mean below 0.05) or a *near-certain* one (above 0.95) that every
+  chain puts on the same side of the band (each chain's own mean there) is judged by that
+  agreement alone. Its R-hat is not judged: the conditional of a bit at 1e-6 is a nuisance
+  function of the penalty, whose rank R-hat swings with one chain's excursion while the bit's
+  mean moves by 1e-6 (measured: ``benchmarks/README.md``, "The verdict's rare bits").
+- A rare or near-certain bit that some chain puts across the band *straddles* it, and is
+  judged as an uncertain bit is, by R-hat and ESS: a chain that visits a mode where the bit is
+  common gives it a large R-hat (the chains *disagree* on it), while a pooled mean of 0.04
+  with one chain at 0.054 is Monte Carlo error, not disagreement (measured:
+  ``benchmarks/README.md``, "Recorded positions, ninth session").
 """
 
 from __future__ import annotations
@@ -71,13 +75,13 @@ class Convergence(NamedTuple):
         Worst split R-hat over the judged quantities: the scalar sites, the uncertain bits,
         the rare bits the chains disagree on, and the bits that never moved (inf).
     min_ess_bulk, min_ess_tail : float
-        Smallest bulk and tail ESS over the penalty and the uncertain bits.
+        Smallest bulk and tail ESS over the penalty, the uncertain bits and the straddling ones.
     n_chains, n_draws : int
     never_moved : int
         Bits whose 0/1 draws never changed and that have no recorded conditional.
     disagreeing_bits : int
         Rare or near-certain bits (pooled mean outside :data:`UNCERTAIN_BAND`) on which some
-        chain's own mean lies on the other side of the band.
+        chain's own mean lies on the other side of the band, with R-hat above ``max_rhat``.
     worst : str
         The quantity with the worst R-hat (``penalty`` or ``constraints[row, col]``).
     cause : str
@@ -191,8 +195,10 @@ def bit_diagnostics(tree) -> BitDiagnostics:
     )
 
 
-def disagreeing_bits(bit: BitDiagnostics) -> np.ndarray:
+def straddling_bits(bit: BitDiagnostics) -> np.ndarray:
     """Which rare or near-certain bits some chain puts on the other side of :data:`UNCERTAIN_BAND`.
+
+    The verdict judges them by R-hat and ESS, as uncertain bits (module docstring).
 
     Returns
     -------
@@ -239,8 +245,11 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     never_moved = int(bit.never_moved.sum())
     bit_rhat, bit_bulk, bit_tail = bit.rhat, bit.ess_bulk, bit.ess_tail
     uncertain = (bit.mean >= UNCERTAIN_BAND[0]) & (bit.mean <= UNCERTAIN_BAND[1])
-    disagreeing = disagreeing_bits(bit)
-    judged_by_rhat = uncertain | disagreeing | bit.never_moved
+    straddling = straddling_bits(bit)
+    judged_as_uncertain = uncertain | straddling
+    # A straddling bit whose chains differ beyond Monte Carlo error (NaN counts as beyond).
+    disagreeing = straddling & ~(bit_rhat <= max_rhat)
+    judged_by_rhat = judged_as_uncertain | bit.never_moved
 
     names, rhats, bulks, tails = [], [], [], []
     for name, values in scalars.items():
@@ -264,7 +273,7 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
             names.append(_bit_name(index, bit_shape))
         # A rare bit all chains agree on is judged by that agreement, not by its R-hat.
         rhats.append(bit_rhat[index] if judged_by_rhat[index] else 1.0)
-        if uncertain[index]:
+        if judged_as_uncertain[index]:
             bulks.append(bit_bulk[index])
             tails.append(bit_tail[index])
     # A NaN diagnostic (a constant trace not caught above, too few draws) counts as the worst.
@@ -351,7 +360,7 @@ def _explain(
             f"at {worst})",
             "run longer with more warm-up (--steps, --warmup), or a sparser constraint prior (--constraint-prior)",
         )
-    if n_disagreeing and min(min_bulk, min_tail) >= min_ess:
+    if n_disagreeing:
         return (
             f"the chains disagree on whether {n_disagreeing} rare or near-certain bit(s) are so (some chain's mean "
             f"lies across [{UNCERTAIN_BAND[0]}, {UNCERTAIN_BAND[1]}] from the others'; worst R-hat "

@@ -48,23 +48,28 @@ from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 DEFAULT_BETA = 1.0
 # The point-mass defaults of --positions (recorded trajectories), where --beta / --constraint-prior are not
 # given. Why (measured on the shipped human data, README "Your own trajectories"): people and robots steer
-# deliberately, step after step, towards a goal they can see, far more consistently than beta 1 says (beta 1
-# leaves the chains in dense layouts, the obstacle barely above the walked cells); beta 10 is the authors' own
-# choice for these data. A recorded obstacle is a small share of the states the data span, and that share is
+# deliberately, step after step, towards a goal they can see, more consistently than beta 1 says (beta 1
+# leaves the chains in dense layouts, the obstacle barely above the walked cells). Not the authors' beta 10:
+# at beta 10 (and 5) the posterior has modes a few bits apart (penalty -2.8 with about 14 bits on, -1.9 with
+# about 20), each as heavy as the other, that no chain crosses (R-hat 2.6 on seed 0); at beta 3 the chains
+# move between them, with the same contrast between the obstacle and the walked cells. A recorded obstacle
+# is a small share of the states the data span, and that share is
 # fixed (Bernoulli), not learnt: under Beta(1, 19), of the same mean 0.05, a learnt share of 0.65 lets a chain
 # settle in a dense "bonus" layout (every walked state on, penalty -0.5, above the living reward), which the
 # warm-up restarts did not free (1 chain of 4, seed 0); under Bernoulli(0.05) each bit on costs 2.9 nats.
-POSITIONS_BETA = 10.0
+POSITIONS_BETA = 3.0
 POSITIONS_CONSTRAINT_PRIOR = "Bernoulli(0.05)"
-# gibbs's penalty moves with --positions. Why: at beta 10 the penalty's conditional is narrower than a cell of
+# gibbs's penalty moves with --positions. Why: at a high beta the penalty's conditional is narrower than a cell of
 # the default grid (16 cells over a span of 30, 1.9 wide), and can have spikes narrower still: the independence
 # draws within a cell are then mostly refused and a chain's penalty sticks, and every bit whose conditional moves
 # with the penalty inherits its R-hat. A finer grid, and random-walk steps of about the conditional's width
 # beside it, let the penalty move (measured in benchmarks/README.md, "Recorded positions").
 POSITIONS_GIBBS_SETTINGS = {"grid_size": 64, "walk_moves": 4, "walk_step_size": 0.25}
-# gibbs's kept sweeps with --positions (instead of its 800): the bits of a sparse real data set mix slowly enough
-# that 800 sweeps leave the smallest ESS below the verdict's 400 (benchmarks/README.md, "Recorded positions").
-POSITIONS_GIBBS_STEPS = 2000
+# gibbs's kept sweeps with --positions (instead of its 1000): the bits of a sparse real data set mix slowly
+# enough that on the human data a walked state beside the obstacle flips about once in 70 sweeps, and 2000 or
+# 6000 sweeps left the smallest ESS at 122 or 344, below the verdict's 400 (benchmarks/README.md, "Recorded
+# positions, ninth session").
+POSITIONS_GIBBS_STEPS = 8000
 KERNELS_WITH_LATENT_BETA = tuple(name for name, spec in KERNELS.items() if spec.latent_rationality)
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]

@@ -160,6 +160,26 @@ def test_a_rare_bit_one_chain_finds_common_is_unconverged():
     assert verdict.as_attributes()["convergence_disagreeing_bits"] == 1
 
 
+def test_a_rare_bit_one_chain_puts_across_the_band_by_monte_carlo_error_alone_is_judged_by_its_r_hat():
+    # Independent conditionals of mean 0.04 (sd 0.06), chain 3's of mean 0.051: its mean lies across the band's
+    # edge, by far less than the draws' spread. R-hat and ESS judge it, as for an uncertain bit, and pass.
+    penalty, constraints = _independent_draws()
+    conditional = _conditionals(8)
+    rng = np.random.default_rng(9)
+    means = np.array([0.04, 0.04, 0.04, 0.051])[:, None]
+    conditional[..., 2] = rng.beta(0.4 * means / 0.04, 9.6 * np.ones_like(means), (N_CHAINS, N_DRAWS))
+    from bicrl.analysis.convergence import bit_diagnostics, straddling_bits
+
+    diagnostics = bit_diagnostics(_tree(penalty, constraints, conditional))
+    assert diagnostics.mean[2] < 0.05 and diagnostics.chain_mean[3, 2] > 0.05 and straddling_bits(diagnostics)[2]
+    verdict = convergence(_tree(penalty, constraints, conditional))
+    assert verdict.converged, verdict
+    assert verdict.disagreeing_bits == 0
+    # With too few effective draws the same bit fails, on its ESS: it is judged as an uncertain bit.
+    sticky = np.repeat(conditional[:, : N_DRAWS // 50], 50, axis=1)
+    assert not convergence(_tree(penalty, constraints, sticky)).converged
+
+
 def test_a_near_certain_bit_one_chain_doubts_is_unconverged():
     penalty, constraints = _independent_draws()
     conditional = _conditionals(7)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bicrl import cli
-from bicrl.cli import infer as infer_command
+from bicrl.cli.infer import POSITIONS_BETA, POSITIONS_GIBBS_STEPS
 from bicrl.cli.options import parse_priors
 from bicrl.io import read_environment, read_posterior
 from bicrl.io.positions import read_position_files
@@ -284,9 +284,9 @@ def test_the_chosen_discretisation_is_recorded_in_the_posterior(capsys, tmp_path
     assert x.min() < positions[:, 0].min() - 0.08 and x.max() > positions[:, 0].max() + 0.08
     assert y.min() < positions[:, 1].min() - 0.08 and y.max() > positions[:, 1].max() + 0.08
     # PAPER_RUN gives the constraint prior: the point-mass defaults fill in the rest, and say so.
-    assert tree.attrs["constraint_prior"] == "Bernoulli(0.5)" and tree.attrs["beta"] == 10.0
+    assert tree.attrs["constraint_prior"] == "Bernoulli(0.5)" and tree.attrs["beta"] == POSITIONS_BETA
     assert tree.attrs["penalty_prior"] == "Uniform(-31, -1)"
-    assert "point-mass defaults --beta 10 --penalty-prior Uniform(-31, -1)" in tree.attrs["prior_note"]
+    assert f"point-mass defaults --beta {POSITIONS_BETA:g} --penalty-prior Uniform(-31, -1)" in tree.attrs["prior_note"]
     # Not a ground truth: the chosen grid has no obstacle in it.
     assert "true_constraints" not in tree["constant_data"].data_vars
 
@@ -306,13 +306,20 @@ def test_a_goal_the_chosen_grid_cannot_hold_fails_in_one_line_naming_the_choice(
     [
         (
             [],
-            10.0,
+            POSITIONS_BETA,
             "Bernoulli(0.05)",
             -1.0,
-            "--beta 10 --constraint-prior Bernoulli(0.05) (0 on the goal states) --penalty-prior Uniform(-31, -1)",
+            f"--beta {POSITIONS_BETA:g} --constraint-prior Bernoulli(0.05) (0 on the goal states) --penalty-prior "
+            "Uniform(-31, -1)",
         ),
-        (["--beta", "3"], 3.0, "Bernoulli(0.05)", -1.0, "--constraint-prior Bernoulli(0.05) (0 on the goal"),
-        (["--constraint-prior", "Beta(1, 9)"], 10.0, "Beta(1, 9)", -1.0, "--beta 10 --penalty-prior Uniform(-31, -1);"),
+        (["--beta", "5"], 5.0, "Bernoulli(0.05)", -1.0, "--constraint-prior Bernoulli(0.05) (0 on the goal"),
+        (
+            ["--constraint-prior", "Beta(1, 9)"],
+            POSITIONS_BETA,
+            "Beta(1, 9)",
+            -1.0,
+            f"--beta {POSITIONS_BETA:g} --penalty-prior Uniform(-31, -1);",
+        ),
         (
             ["--beta", "1", "--constraint-prior", "Beta(1, 9)", "--penalty-prior", "Uniform(-30, 0)"],
             1.0,
@@ -342,7 +349,8 @@ def test_positions_get_point_mass_defaults_with_a_note(
     # A penalty above the living reward (-1) would be a bonus, not a constraint: excluded by default.
     assert float(problem.penalty_prior.high) == penalty_high
     # gibbs's penalty moves are finer on positions, and it runs longer, whatever the priors.
-    assert (settings["grid_size"], settings["walk_moves"], settings["num_samples"]) == (64, 4, 2000)
+    assert (settings["grid_size"], settings["walk_moves"]) == (64, 4)
+    assert settings["num_samples"] == POSITIONS_GIBBS_STEPS
     notes = [line for line in err.splitlines() if line.startswith("bicrl: note: recorded positions")]
     if noted is None:
         assert notes == []
@@ -381,7 +389,7 @@ def recorded_settings(monkeypatch):
 def test_the_point_mass_note_names_the_kept_sweeps_only_when_they_are_its_default(capsys, tmp_path, recorded_settings):
     env = write_json(tmp_path / "pointmass.json", {"type": "pointmass"})
     base = ["infer", "--env", env, "--positions", HUMAN_GLOB, "--out", tmp_path / "p.nc"]
-    for options, sweeps in (([], infer_command.POSITIONS_GIBBS_STEPS), (["--steps", "7"], 7)):
+    for options, sweeps in (([], POSITIONS_GIBBS_STEPS), (["--steps", "7"], 7)):
         with pytest.raises(StopBeforeSamplingError):
             cli.main([str(arg) for arg in [*base, *options]])
         (note,) = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bicrl: note: recorded")]
