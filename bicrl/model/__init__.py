@@ -47,6 +47,7 @@ from bicrl.model.priors import (
 )
 from bicrl.model.problem import Problem, make_problem, model_keyword_arguments
 from bicrl.model.state_actions import ACTION_DIM, STATE_ACTION_DIM, constrained_action_rewards
+from bicrl.model.tasks import TaskUnion, make_multitask_problem, union_demonstrations, union_of_tasks
 
 __all__ = [
     "ACTION_DIM",
@@ -69,6 +70,7 @@ __all__ = [
     "PointMassEnvironment",
     "Problem",
     "TabularMDP",
+    "TaskUnion",
     "ValueIterationResult",
     "bellman_q_values",
     "bicrl_model",
@@ -82,6 +84,7 @@ __all__ = [
     "dense_transitions",
     "gridworld",
     "make_demonstrations",
+    "make_multitask_problem",
     "make_problem",
     "mdp_from_dense",
     "mdp_from_successors",
@@ -95,6 +98,8 @@ __all__ = [
     "parse_distribution",
     "simulate_boltzmann_demonstrations",
     "state_visitation_counts",
+    "union_demonstrations",
+    "union_of_tasks",
     "validate_constraint_prior",
     "validate_demonstrations",
     "validate_demonstrator_names",
