@@ -41,6 +41,7 @@ from bicrl.cli.options import (
     temperature_ladder,
 )
 from bicrl.cli.report import judge_convergence, posterior_tree, run_record
+from bicrl.cli.task_inputs import check_task_options, task_files, task_pair
 from bicrl.cli.termination import exit_status_of
 from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
 
@@ -79,9 +80,18 @@ def add_parser(commands) -> None:
     infer = commands.add_parser(
         "infer", help="sample the posterior over constraints and penalty", formatter_class=HelpFormatter
     )
-    infer.add_argument("--env", required=True, metavar="ENV.json", help="the environment")
+    infer.add_argument("--env", default=None, metavar="ENV.json", help="the environment (required, except with --task)")
     data = infer.add_mutually_exclusive_group(required=True)
     data.add_argument("--demos", metavar="DEMOS.csv", help="the demonstrations (state-action pairs)")
+    data.add_argument(
+        "--task",
+        action="append",
+        type=task_pair,
+        metavar="ENV.json:DEMOS.csv",
+        help="instead of --env and --demos, one of several tasks (repeat it): the tasks share the constraint bits "
+        "and the penalty, by state (the same grid or state count, e.g. other goals) or by feature (every ENV.json "
+        'constraint_on "feature", the same feature names); the posterior has the bits of one task\'s layout',
+    )
     data.add_argument(
         "--positions",
         nargs="+",
@@ -229,6 +239,7 @@ def files(args):
     from bicrl.io import NamedPath, position_file_paths
     from bicrl.io.output_lock import lock_path
 
+    check_task_options(args)  # here, the first use of args after parsing, before --env is read
     out = Path(args.out)
     # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
     outputs = [
@@ -236,6 +247,8 @@ def files(args):
         NamedPath("--out", checkpoint_path(out), f"the checkpoint of {out}"),
         NamedPath("--out", lock_path(out), f"the lock file of {out}"),
     ]
+    if args.task is not None:
+        return outputs, task_files(args)
     inputs = environment_inputs(args.env)
     if args.positions is None:
         inputs.append(NamedPath("--demos", Path(args.demos)))
@@ -458,7 +471,8 @@ def run_identity(args) -> dict:
     if args.constraint_prior is None or args.penalty_prior is None:  # parsed but not run (run() resolves them)
         from bicrl.io import load_environment_spec
 
-        resolve_defaults(args, _living_reward(load_environment_spec(args.env)))
+        env = args.env if args.task is None else args.task[0].env
+        resolve_defaults(args, _living_reward(load_environment_spec(env)))
     return {
         "bicrl": __version__,
         "sampler": args.sampler,
@@ -477,6 +491,8 @@ def run_identity(args) -> dict:
 
 
 def _input_files(args) -> list[str]:
+    if args.task is not None:
+        return [path for task in args.task for path in (task.env, task.demos)]
     if args.positions is None:
         return [args.env, args.demos]
     from bicrl.io import position_file_paths
@@ -645,9 +661,11 @@ def _n_bits(environment) -> int:
 
 
 def _infer_holding_the_lock(args, out: Path) -> int:
-    from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations, write_posterior
+    from bicrl.io import environment_from_spec, load_environment_spec, read_demonstrations
     from bicrl.io.demonstrations import check_demonstrations_file
 
+    if args.task is not None:
+        return _infer_tasks(args, out)
     # The spec is read once (a pipe can be read only once) and validated on its own, before the data.
     # Its keys are checked before anything imports JAX (parsing a prior imports NumPyro, building the
     # environment JAX): a bad ENV.json fails at once.
@@ -685,9 +703,6 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     identity = run_identity(args)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
 
-    from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
-    from bicrl.cli.compile_notice import compiling_notice
-    from bicrl.model.likelihood import n_demonstrators_of
     from bicrl.model.problem import make_problem
 
     if free_goals:
@@ -703,6 +718,41 @@ def _infer_holding_the_lock(args, out: Path) -> int:
         beta_scale_prior=scale_prior,
         **_constraint_arguments(environment),
     )
+    source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
+    extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
+    if discretisation is not None:
+        extra["discretisation"] = discretisation
+    if prior_note is not None:
+        extra["prior_note"] = prior_note
+    priors = (penalty_prior, constraint_prior, beta_prior, scale_prior)
+    return _sample_and_write(
+        args,
+        out,
+        problem,
+        identity,
+        priors,
+        (n_states, n_bits),
+        (environment, demonstrations, problem.feature_names),
+        extra,
+    )
+
+
+def _sample_and_write(args, out: Path, problem, identity: dict, priors, sizes, tree_inputs, extra: dict) -> int:
+    """Sample ``problem`` with checkpoints, write POSTERIOR.nc and print the verdict; the exit status.
+
+    ``priors`` are the parsed ``(penalty, constraint, beta, beta_scale)`` priors (the last two
+    None where not given), ``sizes`` the MDP's state count and the bits of a draw,
+    ``tree_inputs`` the ``(environment, demonstrations, feature_names)`` of
+    :func:`~bicrl.cli.report.posterior_tree`, ``extra`` the attributes naming the inputs.
+    """
+    from bicrl.checkpoint import remove_checkpoint, run_with_checkpoints
+    from bicrl.cli.compile_notice import compiling_notice
+    from bicrl.io import write_posterior
+    from bicrl.model.likelihood import n_demonstrators_of
+
+    penalty_prior, constraint_prior, beta_prior, scale_prior = priors
+    n_states, n_bits = sizes
+    environment, demonstrations, feature_names = tree_inputs
     run_settings = _run_settings(args)
 
     started = time.perf_counter()
@@ -740,17 +790,9 @@ def _infer_holding_the_lock(args, out: Path) -> int:
             args.beta_scale_prior,
         ),
     }
-    source = "positions " + " ".join(args.positions) if args.positions is not None else str(args.demos)
-    extra = {"command": "bicrl infer", "environment": str(args.env), "demonstrations": source}
-    if discretisation is not None:
-        extra["discretisation"] = discretisation
-    if prior_note is not None:
-        extra["prior_note"] = prior_note
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
-    tree = posterior_tree(
-        mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations, problem.feature_names
-    )
+    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations, feature_names)
     verdict_text = judge_convergence(tree, str(out))
     write_posterior(out, tree)
     if outcome.interrupted:
@@ -761,7 +803,66 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     chains = "chain" if args.chains == 1 else "chains"
     print(
         f"Wrote {out}: {args.sampler}, {args.chains} {chains} x {args.steps} draws "
-        f"from {demonstrations.n_pairs} pairs in {elapsed:.2f} s"
+        f"from {problem.demonstrations.n_pairs} pairs in {elapsed:.2f} s"
     )
     print(verdict_text)
     return 0
+
+
+def _infer_tasks(args, out: Path) -> int:
+    """``bicrl infer --task ENV.json:DEMOS.csv ...``: the tasks as one problem (:mod:`bicrl.cli.task_inputs`).
+
+    Every file is checked before JAX is imported; the posterior's ``constraints`` has the
+    first task's layout (``row, col`` on a grid) or the shared features, and its attributes
+    name every task (``tasks``). The model's groups (prior, observed data) are left out: they
+    are one environment's.
+    """
+    from bicrl.cli.task_inputs import check_task_files, read_tasks
+
+    specs = check_task_files(args.task)
+    resolve_defaults(args)
+    penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
+    beta_prior = _rationality_prior(args)
+    tasks = read_tasks(args.task, specs)
+    if not KERNELS[args.sampler].feature_constraints:
+        supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
+        raise UsageError(
+            f"--sampler: {args.sampler} does not sample several tasks (their shared bits are feature constraints); "
+            f"use --sampler {supported}"
+        )
+    first = tasks.environments[0]
+    n_states = sum(environment.mdp.n_states for environment in tasks.environments)
+    n_bits = first.mdp.n_states if tasks.feature_names is None else len(tasks.feature_names)
+    check_memory(
+        "--steps",
+        f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
+        3 * 4 * args.steps * args.chains * (n_bits + 4),
+    )
+
+    identity = run_identity(args)
+    import numpyro  # noqa: F401  # before arviz (see the project's API notes)
+
+    from bicrl.model.tasks import make_multitask_problem
+
+    problem, _ = make_multitask_problem(
+        [environment.mdp for environment in tasks.environments],
+        list(tasks.demonstrations),
+        features=None if tasks.feature_names is None else [environment.features for environment in tasks.environments],
+        feature_names=tasks.feature_names,
+        names=[task.env for task in args.task],
+        # With --beta-prior the model ignores beta; a valid number keeps make_problem's check.
+        beta=DEFAULT_BETA if beta_prior is not None else fixed_beta(args),
+        penalty_prior=penalty_prior,
+        constraint_prior=constraint_prior,
+        beta_prior=beta_prior,
+    )
+    extra = {
+        "command": "bicrl infer",
+        "environment": str(args.task[0].env),
+        "demonstrations": " ".join(task.demos for task in args.task),
+        "tasks": " ".join(str(task) for task in args.task),
+    }
+    # Bits shared by state are the first task's states: its layout names them (row, col on a grid).
+    tree_inputs = (first, None, tasks.feature_names)
+    priors = (penalty_prior, constraint_prior, beta_prior, None)
+    return _sample_and_write(args, out, problem, identity, priors, (n_states, n_bits), tree_inputs, extra)

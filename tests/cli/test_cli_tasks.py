@@ -1,0 +1,106 @@
+"""``bicrl infer --task ENV.json:DEMOS.csv ...``: several tasks sharing their bits and the penalty."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from bicrl.io import read_posterior
+from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run, write_problem
+
+STEPS = 100
+# The same 3 x 3 grid with the goal in the opposite corner, and two pairs walking towards it.
+OTHER_GOAL = {**ENV_SPEC, "goal": [[2, 2]], "start": [[0, 0]]}
+OTHER_DEMOS = "row,col,action\n0,0,1\n1,0,3\n"
+
+
+@pytest.fixture
+def tasks(tmp_path):
+    files = write_problem(tmp_path)
+    files["other_env"] = tmp_path / "other.json"
+    files["other_env"].write_text(json.dumps(OTHER_GOAL))
+    files["other_demos"] = tmp_path / "other.csv"
+    files["other_demos"].write_text(OTHER_DEMOS)
+    files["out"] = tmp_path / "posterior.nc"
+    return files
+
+
+def _task_options(files):
+    return (
+        "--task",
+        f"{files['env']}:{files['demos']}",
+        "--task",
+        f"{files['other_env']}:{files['other_demos']}",
+    )
+
+
+def test_two_tasks_give_one_posterior_over_the_grid(capsys, tasks):
+    status, out, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN, "--steps", STEPS)
+    assert status == 0, err
+    assert f"Wrote {tasks['out']}: gridwalk, 1 chain x {STEPS} draws from 6 pairs" in out
+    tree = read_posterior(tasks["out"])
+    constraints = tree["posterior"]["constraints"]
+    assert constraints.dims == ("chain", "draw", "row", "col") and constraints.shape == (1, STEPS, 3, 3)
+    assert tree.attrs["tasks"] == " ".join(_task_options(tasks)[1::2])
+    assert tree.attrs["convergence"] in ("converged", "not converged")
+
+
+def test_the_default_sampler_runs_several_tasks(capsys, tasks):
+    options = ("--chains", "1", "--warmup", "10", "--steps", "20")
+    status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *options)
+    assert status == 0, err
+    assert read_posterior(tasks["out"])["posterior"]["constraints"].shape == (1, 20, 3, 3)
+
+
+@pytest.mark.parametrize(
+    ("make_bad", "fragment"),
+    [
+        (lambda files: ("--task", f"{files['env']}"), "task: must be ENV.json:DEMOS.csv"),
+        (lambda files: ("--task", f"{files['env']}:"), "task: must be ENV.json:DEMOS.csv"),
+        (lambda files: ("--task", f"{files['env']}:{files['folder']}/missing.csv"), "missing.csv"),
+        (lambda files: ("--env", files["env"], *_task_options(files)), "--task: not with --env"),
+        (lambda files: ("--demos", files["demos"], *_task_options(files)), "not allowed with argument"),
+        (lambda files: ("--demos", files["demos"]), "--env: required with --demos"),
+        (
+            lambda files: (*_task_options(files), "--sampler", "dhmcgibbs"),
+            "--sampler: dhmcgibbs does not sample several tasks",
+        ),
+    ],
+)
+def test_bad_task_options_are_refused_in_one_line(capsys, tasks, make_bad, fragment):
+    status, _, err = run(capsys, "infer", *make_bad(tasks), "--out", tasks["out"])
+    assert_one_line_error(status, err, fragment)
+    assert not tasks["out"].exists()
+
+
+def test_tasks_of_different_grids_are_refused_naming_the_file_before_jax(tasks):
+    tasks["other_env"].write_text(json.dumps({**OTHER_GOAL, "rows": 4}))
+    argv = ["infer", *_task_options(tasks), "--out", str(tasks["out"])]
+    code = (
+        "import sys\nfrom bicrl import cli\n"
+        f"status = cli.main({[str(arg) for arg in argv]!r})\n"
+        "print('jax' in sys.modules, status)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["False", "2"], result.stderr
+    (line,) = result.stderr.splitlines()
+    assert line.startswith(f"bicrl: error: {tasks['other_env']}: rows, cols: a 4 x 3 grid, but {tasks['env']} is 3 x 3")
+
+
+def test_tasks_whose_state_counts_differ_are_refused_naming_the_file(capsys, tasks):
+    # A 2-state MDP with the grid's 4 actions: the sizes differ only once it is built.
+    transitions = [[[1.0, 0.0]] * 4, [[0.0, 1.0]] * 4]
+    tabular = {"type": "tabular", "transitions": transitions, "rewards": [0.0, -1.0], "terminal": [0], "start": [1]}
+    tasks["other_env"].write_text(json.dumps({**tabular, "gamma": 0.95}))
+    tasks["other_demos"].write_text("state,action\n1,0\n")
+    status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN)
+    assert_one_line_error(status, err, f"{tasks['other_env']}: n_states is 2, but {tasks['env']} has 9")
+
+
+def test_a_demonstrator_column_is_refused_naming_the_file(capsys, tasks):
+    tasks["other_demos"].write_text("row,col,action,demonstrator\n0,0,1,ann\n")
+    status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN)
+    assert_one_line_error(status, err, f"{tasks['other_demos']}: demonstrator: ")
