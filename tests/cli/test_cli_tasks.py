@@ -47,6 +47,9 @@ def test_two_tasks_give_one_posterior_over_the_grid(capsys, tasks):
     assert tree.attrs["tasks"] == " ".join(_task_options(tasks)[1::2])
     assert tree.attrs["convergence"] in ("converged", "not converged")
 
+    status, out, err = run(capsys, "summarize", tasks["out"], "--env", tasks["env"])
+    assert status == 0, err
+
 
 def test_the_default_sampler_runs_several_tasks(capsys, tasks):
     options = ("--chains", "1", "--warmup", "10", "--steps", "20")
