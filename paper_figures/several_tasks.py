@@ -108,13 +108,15 @@ def make_tasks(size: int, cells, n_trajectories: int, seed: int):
 
 
 def infer(problem, grid_shape, settings, seed: int):
-    """gibbs on ``problem``: posterior mean (S,), penalty mean, verdict, seconds."""
+    """gibbs on ``problem``: posterior mean (S,), penalty mean, the verdict's fields, seconds."""
     started = time.perf_counter()
     mcmc = run_sampler("gibbs", problem, make_run_settings(**settings, seed=seed))
     seconds = time.perf_counter() - started
     tree = mcmc_to_datatree(mcmc, grid_shape)
     mean = state_vector(posterior_mean_constraints(tree))
-    return mean, float(tree["posterior"]["penalty"].mean()), bool(convergence(tree).converged), seconds
+    verdict = convergence(tree)
+    judged = {"converged": bool(verdict.converged), "max_rhat": float(verdict.max_rhat)}
+    return mean, float(tree["posterior"]["penalty"].mean()), judged, seconds
 
 
 def metrics(mean, truth) -> dict:
@@ -129,14 +131,14 @@ def run_count(size: int, cells, n_trajectories: int, settings: dict, seed: int) 
     problem, _ = make_multitask_problem(
         [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks]
     )
-    mean, penalty, converged, seconds = infer(problem, grid_shape, settings, seed)
-    joint = {**metrics(mean, truth), "penalty": penalty, "converged": converged, "seconds": seconds}
+    mean, penalty, judged, seconds = infer(problem, grid_shape, settings, seed)
+    joint = {**metrics(mean, truth), "penalty": penalty, **judged, "seconds": seconds}
     separate = []
     for environment, demonstrations in tasks:
-        mean, penalty, converged, seconds = infer(
+        mean, penalty, judged, seconds = infer(
             make_problem(environment.mdp, demonstrations), grid_shape, settings, seed
         )
-        separate.append({**metrics(mean, truth), "penalty": penalty, "converged": converged, "seconds": seconds})
+        separate.append({**metrics(mean, truth), "penalty": penalty, **judged, "seconds": seconds})
     row = {
         "n_trajectories": n_trajectories,
         "pairs_per_task": [int(demonstrations.n_pairs) for _, demonstrations in tasks],
@@ -147,31 +149,41 @@ def run_count(size: int, cells, n_trajectories: int, settings: dict, seed: int) 
     return row
 
 
+COLUMNS = (
+    "n_per_task",
+    "joint_tpr",
+    "joint_fpr",
+    "separate_tpr",
+    "separate_fpr",
+    "joint_penalty",
+    "separate_penalty",
+    "joint_max_rhat",
+    "separate_max_rhat",
+    "joint_seconds",
+    "separate_seconds",
+)
+
+
 def table(rows) -> str:
+    """One line per count: the joint run's rates, the separate runs' means (R-hat: the worst task's)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(
-        [
-            "n_per_task",
-            "joint_tpr",
-            "joint_fpr",
-            "separate_tpr",
-            "separate_fpr",
-            "joint_converged",
-            "separate_converged",
-        ]
-    )
+    writer.writerow(COLUMNS)
     for row in rows:
-        separate = row["separate"]
+        joint, separate = row["joint"], row["separate"]
         writer.writerow(
             [
                 row["n_trajectories"],
-                f"{row['joint']['tpr']:.3f}",
-                f"{row['joint']['fpr']:.4f}",
+                f"{joint['tpr']:.3f}",
+                f"{joint['fpr']:.4f}",
                 f"{np.mean([each['tpr'] for each in separate]):.3f}",
                 f"{np.mean([each['fpr'] for each in separate]):.4f}",
-                int(row["joint"]["converged"]),
-                sum(each["converged"] for each in separate),
+                f"{joint['penalty']:.2f}",
+                f"{np.mean([each['penalty'] for each in separate]):.2f}",
+                f"{joint['max_rhat']:.3f}",
+                f"{max(each['max_rhat'] for each in separate):.3f}",
+                f"{joint['seconds']:.0f}",
+                f"{sum(each['seconds'] for each in separate):.0f}",
             ]
         )
     return buffer.getvalue()
