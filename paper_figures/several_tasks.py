@@ -18,8 +18,8 @@ For each demonstration count n (trajectories per task):
 Both with ``gibbs`` (``--chains`` chains, ``--warmup`` + ``--steps`` sweeps), priors
 Uniform(-30, 0) x Beta(1, 9) (the command line's defaults). The estimate is the posterior
 mean > 0.5; TPR and FPR over the grid's states (for separate inference, the mean over the
-four tasks' estimates, each of the whole grid). Writes ``several_tasks.json`` and
-``several_tasks.csv`` into ``--out``.
+four tasks' estimates, each of the whole grid). Writes ``several_tasks_<size>.json`` (every
+run) and ``several_tasks_<size>.csv`` (the table) into ``--out``.
 
     .venv/bin/python paper_figures/several_tasks.py [--size 24] [--counts 20 50 100 200] [--seed 0]
 """
@@ -201,8 +201,8 @@ def main(argv=None) -> None:
     record_text, table_text = json.dumps(record, indent=1), table(rows)
     atomic_write_all(
         [
-            (args.out / "several_tasks.json", lambda temporary: temporary.write_text(record_text)),
-            (args.out / "several_tasks.csv", lambda temporary: temporary.write_text(table_text)),
+            (args.out / f"several_tasks_{args.size}.json", lambda temporary: temporary.write_text(record_text)),
+            (args.out / f"several_tasks_{args.size}.csv", lambda temporary: temporary.write_text(table_text)),
         ]
     )
     print(table_text)
