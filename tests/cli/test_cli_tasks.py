@@ -107,3 +107,40 @@ def test_a_demonstrator_column_is_refused_naming_the_file(capsys, tasks):
     tasks["other_demos"].write_text("row,col,action,demonstrator\n0,0,1,ann\n")
     status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN)
     assert_one_line_error(status, err, f"{tasks['other_demos']}: demonstrator: ")
+
+
+def _feature_tasks(tasks, other_names=None):
+    """The 3 x 3 grid and a 2 x 2 layout, both with lava, grass and mud (test_cli_features.py's)."""
+    from tests.cli.test_cli_features import FEATURE_SPEC, OTHER_SPEC
+
+    tasks["env"].write_text(json.dumps(FEATURE_SPEC))
+    other = {**OTHER_SPEC, "constraint_on": "feature"}
+    if other_names is not None:
+        other["feature_names"] = other_names
+    tasks["other_env"].write_text(json.dumps(other))
+    tasks["other_demos"].write_text("row,col,action\n1,0,0\n")
+    return tasks
+
+
+def test_tasks_of_different_layouts_share_feature_bits(capsys, tasks):
+    _feature_tasks(tasks)
+    status, out, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN, "--steps", STEPS)
+    assert status == 0, err
+    constraints = read_posterior(tasks["out"])["posterior"]["constraints"]
+    assert constraints.dims == ("chain", "draw", "feature")
+    assert constraints.coords["feature"].values.tolist() == ["lava", "grass", "mud"]
+    assert "from 5 pairs" in out
+
+
+def test_tasks_whose_feature_names_differ_are_refused_naming_the_file(capsys, tasks):
+    _feature_tasks(tasks, other_names=["lava", "mud", "grass"])
+    status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN)
+    assert_one_line_error(status, err, f"{tasks['other_env']}: features: names")
+
+
+def test_a_mix_of_feature_and_state_bits_is_refused_naming_the_file(capsys, tasks):
+    from tests.cli.test_cli_features import FEATURE_SPEC
+
+    tasks["env"].write_text(json.dumps(FEATURE_SPEC))
+    status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *PAPER_RUN)
+    assert_one_line_error(status, err, f"{tasks['other_env']}: constraint_on: tasks share bits either by feature")
