@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bicrl.model.demonstrations import Demonstrations, make_demonstrations
+from bicrl.model.features import validate_features
 from bicrl.model.mdp import TabularMDP, mdp_from_successors
 
 __all__ = ["TaskUnion", "make_multitask_problem", "union_demonstrations", "union_of_tasks"]
@@ -116,8 +117,6 @@ def union_of_tasks(mdps, features=None, names=None) -> TaskUnion:
 
 def _union_features(features, n_states, names) -> np.ndarray:
     """Stacked identities without ``features``, else the stacked, checked feature matrices."""
-    from bicrl.model.features import validate_features
-
     if features is None:
         return np.tile(np.eye(n_states[0], dtype=np.int32), (len(n_states), 1))
     features = list(features)
