@@ -187,7 +187,7 @@ def test_positions_usage_errors(capsys, tmp_path, no_sampling):
     assert_one_line_error(status, err, "--positions: needs a pointmass environment, ")
     assert "grid.json" in err
     status, _, err = run(capsys, "infer", *PAPER_RUN, "--env", point_mass, "--out", out)
-    assert_one_line_error(status, err, "one of the arguments --demos --positions is required")
+    assert_one_line_error(status, err, "one of the arguments --demos --task --positions is required")
     status, _, err = run(
         capsys, "infer", *PAPER_RUN, "--env", point_mass, "--demos", demos, "--positions", HUMAN_GLOB, "--out", out
     )
