@@ -19,6 +19,7 @@ import pytest
 from jax.scipy.special import logsumexp
 
 from bicrl.analysis.convert import mcmc_to_datatree
+from bicrl.analysis.exact import exact_posterior
 from bicrl.model import make_multitask_problem
 from bicrl.model.bicrl_model import constraint_log_likelihood
 from bicrl.samplers.registry import run_sampler
@@ -83,3 +84,16 @@ def test_gibbs_on_two_tasks_matches_the_enumeration_over_both_tasks(float64):
     tree = mcmc_to_datatree(mcmc, (2, 3))
     assert tree["posterior"]["constraints"].dims == ("chain", "draw", "row", "col")
     print(assert_close_to_exact(tree, exact, grid_shape=(2, 3)))
+
+
+def test_the_enumeration_over_both_tasks_is_the_union_problem_enumerated(float64):
+    # exact_posterior on the union MDP with its feature matrix (one route) against the tasks'
+    # summed log-likelihoods (the other): the union is the tasks side by side.
+    tasks = two_goal_tasks(n_trajectories=1)
+    problem, _ = make_multitask_problem(
+        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks], **PRIORS
+    )
+    union = exact_posterior(problem.mdp, problem.demonstrations, features=problem.features, n_panels=40, **PRIORS)
+    summed = enumerate_tasks(tasks)
+    np.testing.assert_allclose(union.constraint_marginals, summed.constraint_marginals, atol=1e-6)
+    assert union.penalty_mean == pytest.approx(summed.penalty_mean, abs=1e-6)
