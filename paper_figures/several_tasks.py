@@ -189,13 +189,8 @@ def table(rows) -> str:
     return buffer.getvalue()
 
 
-def main(argv=None) -> None:
-    args = parse_arguments(argv)
-    enable_compilation_cache()
-    count = args.constraints if args.constraints is not None else args.size**2 // 12
-    cells = true_cells(args.size, count, args.seed)
-    settings = {"num_chains": args.chains, "num_samples": args.steps, "num_warmup": args.warmup}
-    rows = [run_count(args.size, cells, n, settings, args.seed) for n in args.counts]
+def write_outputs(args, cells, rows) -> str:
+    """Write the record and the table of the counts done so far (atomically, both or neither); the table."""
     record = {"arguments": {**vars(args), "out": str(args.out)}, "true_cells": cells, "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     record_text, table_text = json.dumps(record, indent=1), table(rows)
@@ -205,6 +200,20 @@ def main(argv=None) -> None:
             (args.out / f"several_tasks_{args.size}.csv", lambda temporary: temporary.write_text(table_text)),
         ]
     )
+    return table_text
+
+
+def main(argv=None) -> None:
+    args = parse_arguments(argv)
+    enable_compilation_cache()
+    count = args.constraints if args.constraints is not None else args.size**2 // 12
+    cells = true_cells(args.size, count, args.seed)
+    settings = {"num_chains": args.chains, "num_samples": args.steps, "num_warmup": args.warmup}
+    rows = []
+    for n in args.counts:
+        rows.append(run_count(args.size, cells, n, settings, args.seed))
+        # After every count, so that a long run stopped early keeps the counts it finished.
+        table_text = write_outputs(args, cells, rows)
     print(table_text)
 
 
