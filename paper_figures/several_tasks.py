@@ -16,8 +16,8 @@ For each demonstration count n (trajectories per task):
 - **separate**: each task alone (:func:`bicrl.model.make_problem`), its own bits and penalty.
 
 Both with ``gibbs`` (``--chains`` chains, ``--warmup`` + ``--steps`` sweeps), priors
-Uniform(-30, 0) x Beta(1, 9) (the command line's defaults). The estimate is the posterior
-mean > 0.5; TPR and FPR over the grid's states (for separate inference, the mean over the
+Uniform(-30, ``--penalty-upper``) x Beta(1, 9) (by default 0: the command line's defaults).
+The estimate is the posterior mean > 0.5; TPR and FPR over the grid's states (for separate inference, the mean over the
 four tasks' estimates, each of the whole grid). Writes ``several_tasks_<size>.json`` (every
 run) and ``several_tasks_<size>.csv`` (the table) into ``--out``.
 
@@ -39,6 +39,7 @@ numpyro.set_host_device_count(2)  # before JAX starts: the chains run side by si
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+import numpyro.distributions as dist  # noqa: E402
 
 from bicrl.analysis.convergence import convergence  # noqa: E402
 from bicrl.analysis.convert import mcmc_to_datatree  # noqa: E402
@@ -68,6 +69,12 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--chains", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=None, help="gibbs's warm-up sweeps (default: its own)")
     parser.add_argument("--steps", type=int, default=None, help="gibbs's kept sweeps (default: its own)")
+    parser.add_argument(
+        "--penalty-upper",
+        type=float,
+        default=0.0,
+        help="the penalty prior is Uniform(-30, this); -1, the living reward, keeps a constraint from being a bonus",
+    )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     return parser.parse_args(argv)
 
@@ -124,19 +131,19 @@ def metrics(mean, truth) -> dict:
     return {"tpr": found["tpr"], "fpr": found["fpr"]}
 
 
-def run_count(size: int, cells, n_trajectories: int, settings: dict, seed: int) -> dict:
+def run_count(size: int, cells, n_trajectories: int, settings: dict, seed: int, priors: dict) -> dict:
     tasks = make_tasks(size, cells, n_trajectories, seed)
     truth = tasks[0][0].true_constraints
     grid_shape = (size, size)
     problem, _ = make_multitask_problem(
-        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks]
+        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks], **priors
     )
     mean, penalty, judged, seconds = infer(problem, grid_shape, settings, seed)
     joint = {**metrics(mean, truth), "penalty": penalty, **judged, "seconds": seconds}
     separate = []
     for environment, demonstrations in tasks:
         mean, penalty, judged, seconds = infer(
-            make_problem(environment.mdp, demonstrations), grid_shape, settings, seed
+            make_problem(environment.mdp, demonstrations, **priors), grid_shape, settings, seed
         )
         separate.append({**metrics(mean, truth), "penalty": penalty, **judged, "seconds": seconds})
     row = {
@@ -209,9 +216,10 @@ def main(argv=None) -> None:
     count = args.constraints if args.constraints is not None else args.size**2 // 12
     cells = true_cells(args.size, count, args.seed)
     settings = {"num_chains": args.chains, "num_samples": args.steps, "num_warmup": args.warmup}
+    priors = {"penalty_prior": dist.Uniform(-30.0, args.penalty_upper)}
     rows = []
     for n in args.counts:
-        rows.append(run_count(args.size, cells, n, settings, args.seed))
+        rows.append(run_count(args.size, cells, n, settings, args.seed, priors))
         # After every count, so that a long run stopped early keeps the counts it finished.
         table_text = write_outputs(args, cells, rows)
     print(table_text)
