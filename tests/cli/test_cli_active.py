@@ -275,6 +275,8 @@ def test_a_bad_expert_file_is_a_one_line_error_before_any_work(files, capsys, tm
     assert_one_line_error(status, err, "--expert-file: folder")
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_min_information_stops_before_a_query_not_worth_asking(files, capsys, tmp_path):
     # M_D answers among 4 actions carry at most M_D log 4 nats (4.2 here): no query is worth 100.
     out = tmp_path / "out"
@@ -348,6 +350,8 @@ def test_ask_prints_each_state_waits_for_the_file_to_grow_and_resumes(files, tmp
     assert read_posterior(out / "posterior.nc").attrs["expert"] == f"answers in {answers} (asked with --ask)"
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_ask_gives_up_after_the_timeout_and_writes_nothing(files, capsys, tmp_path):
     out = tmp_path / "out"
     answers = tmp_path / "answers.csv"

@@ -295,6 +295,8 @@ def test_potential_energy_is_differentiable(mdp, constraints, demonstrations):
     np.testing.assert_allclose(gradient, finite_difference, rtol=1e-5)
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_nuts_runs_on_the_penalty(mdp, constraints, demonstrations, rng_key):
     mcmc = MCMC(NUTS(_penalty_model), num_warmup=200, num_samples=200, progress_bar=False)
     mcmc.run(rng_key, mdp, constraints, demonstrations)

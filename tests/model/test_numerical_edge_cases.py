@@ -301,6 +301,8 @@ def test_unconverged_value_iteration_gives_a_nan_log_likelihood(float32):
     assert np.isnan(float(log_likelihood))  # so that no sampler trusts the unconverged Q
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_gridwalk_rejects_every_proposal_whose_value_iteration_did_not_converge(float32):
     """One Grid-Walk step at a time, with a solver allowed a single sweep.
 
@@ -354,6 +356,8 @@ def _proposal(kernel, state):
     return {**state.z, "penalty": state.z["penalty"] + kernel.step_size * noise}
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_gridwalk_chain_at_extreme_settings_has_finite_draws(float32):
     # beta 1e3, gamma 0.999 and a prior reaching -1e4, float32: every draw and log joint finite.
     import numpyro.distributions as dist

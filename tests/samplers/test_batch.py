@@ -26,6 +26,10 @@ from bicrl.samplers.run import run_grid_walk
 from bicrl.samplers.run_settings import make_run_settings
 from tests.conftest import true_constraint_vector
 
+# Every case compiles a batch sampler of its own: in the slow run, which CI runs too (benchmarks/README.md,
+# "Wall time of the test suite").
+pytestmark = pytest.mark.slow
+
 STEPS = 300
 SEEDS = (11, 12, 13)
 

@@ -68,6 +68,8 @@ def test_recorded_conditionals_are_probabilities_and_every_bit_is_visited():
     assert np.all((penalty > -30.0) & (penalty < 0.0))
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_warm_up_checks_come_at_the_end_of_annealing_and_halfway_to_the_end_of_warm_up():
     environment, demonstrations = _problem()
     mcmc = run_sampler(

@@ -22,6 +22,10 @@ from bicrl.samplers.density import split_log_density
 from bicrl.samplers.informed import InformedFlip, informed_log_acceptance, informed_log_weights
 from bicrl.samplers.multiflip import InformedMultiFlip, product_log_proposal
 
+# Every case compiles an informed kernel of its own: in the slow run, which CI runs too (benchmarks/README.md,
+# "Wall time of the test suite").
+pytestmark = pytest.mark.slow
+
 PENALTY = -3.0
 PRIOR = dist.Bernoulli(0.3)
 

@@ -89,6 +89,8 @@ def test_kernels_that_cannot_move_beta_refuse_it_in_one_line(tiny, name):
     assert "\n" not in str(error.value)
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_grid_walk_moves_beta_and_keeps_it_in_support(tiny):
     environment, demonstrations = tiny
     # A bounded prior: a proposal beyond 3 must be refused (NumPyro's Uniform.log_prob does not check).

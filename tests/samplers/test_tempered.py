@@ -106,6 +106,8 @@ def test_bad_settings_are_refused(options, match):
         ReplicaExchange(**options)
 
 
+# A long compile-bound case: in the slow run, which CI runs too (benchmarks/README.md, "Wall time of the test suite").
+@pytest.mark.slow
 def test_replicas_keep_their_parts_consistent_and_the_cold_replica_is_the_sample(three_states):
     args, kwargs = three_states
     mdp, demonstrations = args
