@@ -43,7 +43,7 @@ from bicrl.cli.options import (
 from bicrl.cli.report import judge_convergence, posterior_tree, run_record
 from bicrl.cli.task_inputs import check_task_options, task_files, task_pair
 from bicrl.cli.termination import exit_status_of
-from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, setting_defaults
+from bicrl.samplers.registry import KERNEL_NAMES, KERNELS, kernels_with, setting_defaults
 
 # The rationality without --beta or --beta-prior.
 DEFAULT_BETA = 1.0
@@ -71,7 +71,7 @@ POSITIONS_GIBBS_SETTINGS = {"grid_size": 64, "walk_moves": 4, "walk_step_size": 
 # 6000 sweeps left the smallest ESS at 122 or 344, below the verdict's 400 (benchmarks/README.md, "Recorded
 # positions, ninth session").
 POSITIONS_GIBBS_STEPS = 8000
-KERNELS_WITH_LATENT_BETA = tuple(name for name, spec in KERNELS.items() if spec.latent_rationality)
+KERNELS_WITH_LATENT_BETA = kernels_with("latent_rationality")
 
 __all__ = ["MAX_CHECKPOINTS_PER_RUN", "add_parser", "files", "run", "run_identity"]
 
@@ -620,7 +620,7 @@ def _check_demonstrators(args, demonstrations, beta_prior, scale_prior=None) -> 
         )
         return
     if not KERNELS[args.sampler].per_demonstrator_rationality:
-        supported = " or ".join(name for name, spec in KERNELS.items() if spec.per_demonstrator_rationality)
+        supported = " or ".join(kernels_with("per_demonstrator_rationality"))
         raise UsageError(
             f"{args.demos}: demonstrator: one beta per demonstrator (--beta-prior with a demonstrator column) "
             f"needs --sampler {supported}, not {args.sampler}"
@@ -636,17 +636,26 @@ def _check_constraint_target(args, environment) -> None:
         ``"--sampler: ..."``, naming the sampler and the ENV.json field.
     """
     if environment.constrains_features and not KERNELS[args.sampler].feature_constraints:
-        supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
+        supported = " or ".join(kernels_with("feature_constraints"))
         raise UsageError(
             f"--sampler: {args.sampler} does not sample feature constraints ({args.env}: constraint_on is "
             f'"feature"); use --sampler {supported}'
         )
     if environment.constrains_state_actions and not KERNELS[args.sampler].state_action_constraints:
-        supported = " or ".join(name for name, spec in KERNELS.items() if spec.state_action_constraints)
+        supported = " or ".join(kernels_with("state_action_constraints"))
         raise UsageError(
             f"--sampler: {args.sampler} does not sample state-action constraints ({args.env}: constraint_on is "
             f'"state_action"); use --sampler {supported}'
         )
+
+
+def _check_draw_memory(args, n_bits: int) -> None:
+    """Refuse (``check_memory``) kept draws that would not fit: ``--steps`` x ``--chains`` x (bits + 4 scalars)."""
+    check_memory(
+        "--steps",
+        f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
+        3 * 4 * args.steps * args.chains * (n_bits + 4),
+    )
 
 
 def _constraint_arguments(environment) -> dict:
@@ -702,11 +711,7 @@ def _infer_holding_the_lock(args, out: Path) -> int:
     # ones) and a few float32 scalars; the posterior file is built from copies.
     n_states = environment.mdp.n_states
     n_bits = _n_bits(environment)
-    check_memory(
-        "--steps",
-        f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
-        3 * 4 * args.steps * args.chains * (n_bits + 4),
-    )
+    _check_draw_memory(args, n_bits)
 
     identity = run_identity(args)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)
@@ -833,7 +838,7 @@ def _infer_tasks(args, out: Path) -> int:
     beta_prior = _rationality_prior(args)
     tasks = read_tasks(args.task, specs)
     if not KERNELS[args.sampler].feature_constraints:
-        supported = " or ".join(name for name, spec in KERNELS.items() if spec.feature_constraints)
+        supported = " or ".join(kernels_with("feature_constraints"))
         raise UsageError(
             f"--sampler: {args.sampler} does not sample several tasks (their shared bits are feature constraints); "
             f"use --sampler {supported}"
@@ -841,11 +846,7 @@ def _infer_tasks(args, out: Path) -> int:
     first = tasks.environments[0]
     n_states = sum(environment.mdp.n_states for environment in tasks.environments)
     n_bits = first.mdp.n_states if tasks.feature_names is None else len(tasks.feature_names)
-    check_memory(
-        "--steps",
-        f"{args.steps} draws x {args.chains} chain(s) x {n_bits} bits",
-        3 * 4 * args.steps * args.chains * (n_bits + 4),
-    )
+    _check_draw_memory(args, n_bits)
 
     identity = run_identity(args)
     import numpyro  # noqa: F401  # before arviz (see the project's API notes)

@@ -59,6 +59,7 @@ __all__ = [
     "extra_fields",
     "kernel_run_settings",
     "kernel_settings",
+    "kernels_with",
     "kernels_with_setting",
     "log_likelihood_evaluations",
     "recorded_settings",
@@ -308,6 +309,12 @@ def setting_defaults(setting: str) -> dict:
     return {name: declared[setting] for name, declared in defaults.items() if setting in declared}
 
 
+def kernels_with(capability: str) -> tuple[str, ...]:
+    """The kernels (in registry order) whose :class:`KernelSpec` flag ``capability`` is true (e.g.
+    ``"feature_constraints"``): the ones an error message offers instead."""
+    return tuple(name for name, spec in KERNELS.items() if getattr(spec, capability))
+
+
 def kernels_with_setting(setting: str) -> tuple[str, ...]:
     """The kernels (in registry order) that have the setting ``setting`` (no kernel imported)."""
     return tuple(setting_defaults(setting))
@@ -434,7 +441,7 @@ def check_constraint_kind(name: str, problem: Problem) -> None:
         return
     for what, flag, has_kind in _CONSTRAINT_KINDS:
         if has_kind(problem) and not getattr(spec, flag):
-            supported = " or ".join(kernel for kernel, other in KERNELS.items() if getattr(other, flag))
+            supported = " or ".join(kernels_with(flag))
             raise ValueError(f"sampler {name}: {what} need sampler {supported}, not {name}")
 
 
