@@ -65,6 +65,9 @@ def test_tempering_records_the_swap_rate_of_each_pair(tiny_problem):
     np.testing.assert_allclose(swap_rate.mean("draw").values, expected)
 
 
+# Two tempered programs (with and without the diagnostics): in the slow run, which CI runs too; Grid Walk's
+# case above checks the same bookkeeping in the default suite.
+@pytest.mark.slow
 def test_tempering_records_the_cold_replicas_acceptance_per_move_type_without_changing_the_draws(tiny_problem):
     settings = {"num_samples": 60, "temperatures": (1.0, 0.5, 0.0), "flip_ratio": 2.0}
     plain = _run("tempered", tiny_problem, diagnostics=False, **settings)

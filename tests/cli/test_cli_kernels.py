@@ -138,7 +138,8 @@ def test_compare_refuses_a_missing_file(capsys, problem, tmp_path):
 @pytest.mark.parametrize(
     ("options", "recorded"),
     [
-        # In the slow run (CI runs both): each case compiles its kernel's program afresh.
+        # In the slow run (CI runs both): each case compiles its kernel's program afresh, and the default
+        # kernel's recorded settings are checked by test_cli_defaults.py.
         pytest.param(
             ["--sampler", "informed"],
             {"sampler": "informed", "flip_ratio": 4.0, "step_size": 1.0, "warmup": 0},
@@ -149,6 +150,7 @@ def test_compare_refuses_a_missing_file(capsys, problem, tmp_path):
             ["--sampler", "tempered", "--temperatures", "1,0.5,0", "--flip-ratio", "2"],
             {"sampler": "tempered", "temperatures": "1,0.5,0", "flip_ratio": 2.0, "chains": 2},
             id="tempered",
+            marks=pytest.mark.slow,
         ),
     ],
 )

@@ -50,23 +50,34 @@ def test_pair_counts_give_the_same_likelihood_bit_for_bit():
     assert np.asarray(by_pairs).tobytes() == np.asarray(by_counts).tobytes()
 
 
-def test_samplers_get_counts_whose_shape_does_not_depend_on_the_data_length(small_grid):
+def test_samplers_get_counts_whose_shape_does_not_depend_on_the_data_length(small_grid, monkeypatch):
     # The compiled programs' shapes are the MDP's, so that one compilation (and one
     # persistent-cache entry) serves every data set on it.
     from bicrl.model import make_problem, simulate_boltzmann_demonstrations
-    from bicrl.samplers.registry import run_sampler
+    from bicrl.samplers import registry
     from bicrl.samplers.run_settings import make_run_settings
+    from tests.hostile_helpers import StubKernel, StubReachedError
 
+    received = []
+
+    class RecordingStub(StubKernel):
+        """Stops the run at the kernel's init, after recording the model arguments it was given."""
+
+        def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+            received.append(model_args[1])
+            raise StubReachedError
+
+    monkeypatch.setattr(registry, "build_kernel", lambda name, model=None, **settings: RecordingStub())
     truth = np.asarray(small_grid.true_constraints, np.int32)
-    lengths, arguments = [], []
+    lengths = []
     for n_trajectories in (3, 7):
         demos = simulate_boltzmann_demonstrations(
             jax.random.key(n_trajectories), small_grid.mdp, truth, -8.0, 1.0, n_trajectories, small_grid.start_states
         )
         lengths.append(int(demos.state.shape[0]))
-        mcmc = run_sampler("gridwalk", make_problem(small_grid.mdp, demos), make_run_settings(num_samples=5))
-        arguments.append(mcmc._args[1])
+        with pytest.raises(StubReachedError):
+            registry.run_sampler("gridwalk", make_problem(small_grid.mdp, demos), make_run_settings(num_samples=5))
     assert lengths[0] != lengths[1]
     shape = (small_grid.mdp.n_states, small_grid.mdp.n_actions)
-    assert [(type(a).__name__, a.counts.shape) for a in arguments] == [("PairCounts", shape)] * 2
-    assert [float(a.counts.sum()) for a in arguments] == lengths
+    assert [(type(a).__name__, a.counts.shape) for a in received] == [("PairCounts", shape)] * 2
+    assert [float(a.counts.sum()) for a in received] == lengths

@@ -95,6 +95,9 @@ def test_a_problem_is_validated_once_and_run_sampler_trusts_it(tiny, validations
     assert len(validations) == 1
 
 
+# A full run of bicrl compare (about 30 s of compilation): in the slow run, which CI runs too; run_sampler's
+# own trust is the case above.
+@pytest.mark.slow
 def test_measure_kernel_trusts_its_problem(tiny, validations):
     """The run and the timed loop of bicrl compare use the problem as it is: no validation per kernel."""
     from bicrl.compare import compare_kernels

@@ -45,9 +45,17 @@ def _assert_same(first, second):
         np.testing.assert_array_equal(first[name], second[name], err_msg=name)
 
 
-# One chain in the slow run (CI runs both): three chains take the batched path.
-@pytest.mark.parametrize("num_chains", [pytest.param(1, marks=pytest.mark.slow), 3])
-def test_same_draws_as_numpyro_mcmc_for_any_chunk_size(problem, num_chains):
+# One chain, and the extreme chunk sizes, in the slow run (CI runs them): three chains take the batched
+# path, and a chunk of 6 steps of 47 cuts the run at uneven boundaries. Each chunk size is a program.
+@pytest.mark.parametrize(
+    ("num_chains", "chunk_sizes"),
+    [
+        pytest.param(1, (None, 1, 6, 1000), marks=pytest.mark.slow, id="1-chain"),
+        pytest.param(3, (None, 6), id="3-chains"),
+        pytest.param(3, (1, 1000), marks=pytest.mark.slow, id="3-chains-extreme-chunks"),
+    ],
+)
+def test_same_draws_as_numpyro_mcmc_for_any_chunk_size(problem, num_chains, chunk_sizes):
     reference = MCMC(
         GridWalk(flip_ratio=2.0),
         num_warmup=7,
@@ -59,7 +67,7 @@ def test_same_draws_as_numpyro_mcmc_for_any_chunk_size(problem, num_chains):
     reference.run(jax.random.key(5), *problem, extra_fields=("potential_energy", "accept_prob"))
     expected = _draws(reference)
     assert expected["constraints"].shape == (num_chains, 40, 9)
-    for chunk_size in (None, 1, 6, 1000):
+    for chunk_size in chunk_sizes:
         chunked = ChunkedMCMC(
             GridWalk(flip_ratio=2.0),
             num_warmup=7,

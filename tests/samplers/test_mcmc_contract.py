@@ -4,7 +4,8 @@ Every case is parametrised over the stock class and ours, on small models (a two
 Normal model with NUTS or SA, a 3 x 3 BICRL problem with Grid Walk), so that the module
 stays fast. A behaviour ChunkedMCMC does not support yet is marked
 ``xfail(strict=True)`` for ChunkedMCMC only, naming issue 21: the module passes and shows
-what is left; a strict xfail that starts passing fails, so that its mark goes.
+what is left; a strict xfail that starts passing fails, so that its mark goes. The stock
+class's cases run in the slow run (``-m slow``, which CI runs too).
 """
 
 import contextlib
@@ -39,11 +40,15 @@ def _todo(reason):
     return pytest.param(ChunkedMCMC, id="ChunkedMCMC", marks=mark)
 
 
-BOTH = [pytest.param(MCMC, id="MCMC"), pytest.param(ChunkedMCMC, id="ChunkedMCMC")]
+# The stock class's cases show that each expectation is NumPyro's own behaviour; they do not
+# change with bicrl's code, so they run in the slow run (CI runs it after the default suite),
+# and the default suite checks ChunkedMCMC against the same expectations.
+_STOCK = pytest.param(MCMC, id="MCMC", marks=pytest.mark.slow)
+BOTH = [_STOCK, pytest.param(ChunkedMCMC, id="ChunkedMCMC")]
 
 
 def _both_but(reason):
-    return [pytest.param(MCMC, id="MCMC"), _todo(reason)]
+    return [_STOCK, _todo(reason)]
 
 
 def _mcmc(cls, kernel, **settings):
@@ -392,7 +397,9 @@ def test_discrete_hmc_gibbs_with_several_chains_by_default(cls):
     assert mcmc.get_samples(group_by_chain=True)["heads"].shape == (2, 3)
 
 
-@pytest.mark.parametrize("chunk_size", [1, 4])
+# A chunk of one step in the slow run (CI runs both): 4 steps a chunk with thinning 3 already cuts
+# the kept draws across chunk boundaries.
+@pytest.mark.parametrize("chunk_size", [pytest.param(1, marks=pytest.mark.slow), 4])
 def test_thinned_draws_are_numpyros_for_any_chunk_size(grid_problem, chunk_size):
     settings = dict(num_warmup=3, num_samples=11, num_chains=2, chain_method="vectorized", thinning=3)
     runs = []

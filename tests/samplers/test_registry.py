@@ -191,7 +191,9 @@ def _starts(names, args, kwargs, key):
 @pytest.mark.parametrize(
     "names",
     [
-        pytest.param(("gridwalk", "informed", "tempered", "multiflip"), id="self-batched"),
+        pytest.param(("gridwalk", "multiflip"), id="self-batched"),
+        # Each kernel compiles its own init: the other self-batched kernels in the slow run, which CI runs too.
+        pytest.param(("gridwalk", "informed", "tempered"), marks=pytest.mark.slow, id="self-batched-more"),
         pytest.param(("gridwalk", "dhmcgibbs", "mixedhmc"), marks=pytest.mark.slow, id="hmc"),
     ],
 )
