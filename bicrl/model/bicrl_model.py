@@ -37,6 +37,7 @@ import numpyro.distributions as dist
 from bicrl.model.demonstrations import Demonstrations
 from bicrl.model.features import FEATURE_DIM, state_constraints
 from bicrl.model.implicit_planning import value_iteration_implicit
+from bicrl.model.lean_beta import lean_beta
 from bicrl.model.likelihood import boltzmann_log_likelihood, n_demonstrators_of
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards
@@ -269,7 +270,8 @@ def _latent_sites(mdp: TabularMDP, penalty_prior, constraint_prior, features=Non
         default_constraint_prior() if constraint_prior is None else constraint_prior
     )
     if isinstance(constraint_prior, dist.Beta):
-        probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, constraint_prior)
+        # The same prior, compiled without NumPyro's boundary branch (bicrl.model.lean_beta).
+        probability = numpyro.sample(CONSTRAINT_PROBABILITY_SITE, lean_beta(constraint_prior))
     else:
         probability = constraint_prior.probs
     if features is not None:

@@ -16,6 +16,8 @@ its warm-up has found. Used by :meth:`bicrl.samplers.gibbs.GibbsSweep.check_chai
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -45,7 +47,11 @@ def log_bits_prior(constraints, beta_prior, log_prior, penalty_log_prior):
     a, b = beta_prior
     n_states = constraints.shape[-1]
     n_on = jnp.sum(constraints, axis=-1).astype(log_prior.dtype)
-    return jax.scipy.special.betaln(a + n_on, b + n_states - n_on) - jax.scipy.special.betaln(a, b)
+    # B(a + k, b + S - k) / B(a, b) through log-gammas, the constants on the host: JAX's betaln
+    # is about 1,450 XLA operations (bicrl.model.lean_beta), and the bound needs no such accuracy.
+    constant = math.lgamma(a + b + n_states) + math.lgamma(a) + math.lgamma(b) - math.lgamma(a + b)
+    gammaln = jax.scipy.special.gammaln
+    return gammaln(a + n_on) + gammaln(b + n_states - n_on) - jnp.asarray(constant, log_prior.dtype)
 
 
 def log_mass_bounds(log_likelihood, grid_log_likelihood, bits_log_prior):
