@@ -10,8 +10,16 @@ Latent sites
     With ``constraint_on="state_action"`` it is one bit per (state, action), shape (S * A,),
     state-major, inside ``plate("state_action")``: a constrained action's reward is the
     penalty (:mod:`bicrl.model.state_actions`).
-``penalty`` : float, shape ()
-    The reward ``r_p <= 0`` that replaces a constraint state's nominal reward.
+``penalty`` : float, shape () or (T,)
+    The reward ``r_p <= 0`` that replaces a constraint state's nominal reward. With a
+    ``task_membership`` (several tasks with per-task penalties, :mod:`~bicrl.model.tasks`)
+    one per task inside ``plate("task", T)``: a constrained state of task ``t`` gets
+    ``penalty[t]``, and given the two sites below each is an independent
+    ``TruncatedNormal(penalty_location, penalty_spread, high=0)``
+    (:func:`~bicrl.model.priors.task_penalty_prior`).
+``penalty_location``, ``penalty_spread`` : float, shape ()
+    Only with a ``task_membership``: the hierarchical prior's location (prior
+    ``penalty_prior``) and spread (prior ``penalty_spread_prior``) of the tasks' penalties.
 ``constraint_probability`` : float, shape ()
     Only with a hierarchical ``Beta(a, b)`` constraint prior: the shared p.
 ``beta`` : float, shape () or (D,)
@@ -37,16 +45,19 @@ import numpyro.distributions as dist
 from bicrl.model.demonstrations import Demonstrations
 from bicrl.model.features import FEATURE_DIM, state_constraints
 from bicrl.model.implicit_planning import value_iteration_implicit
-from bicrl.model.likelihood import boltzmann_log_likelihood, n_demonstrators_of
+from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_task_log_likelihoods, n_demonstrators_of
 from bicrl.model.mdp import TabularMDP
 from bicrl.model.planning import DEFAULT_MAX_ITERATIONS, constrained_rewards
 from bicrl.model.priors import (
     default_constraint_prior,
     default_penalty_prior,
+    default_penalty_spread_prior,
     scaled_rationality_prior,
+    task_penalty_prior,
     validate_constraint_prior,
     validate_penalty_prior,
     validate_rationality_prior,
+    validate_spread_prior,
 )
 from bicrl.model.state_actions import (
     STATE_ACTION_DIM,
@@ -61,6 +72,10 @@ __all__ = [
     "constraint_log_likelihood",
     "CONSTRAINTS_SITE",
     "PENALTY_SITE",
+    "PENALTY_LOCATION_SITE",
+    "PENALTY_SPREAD_SITE",
+    "TASK_DIM",
+    "TASK_LOG_LIKELIHOOD_SITE",
     "CONSTRAINT_PROBABILITY_SITE",
     "DEMONSTRATOR_DIM",
     "RATIONALITY_SITE",
@@ -77,6 +92,12 @@ RATIONALITY_SCALE_SITE = "beta_scale"
 # The plate of per-demonstrator rationalities: ArviZ names the dim of ``beta`` after it.
 DEMONSTRATOR_DIM = "demonstrator"
 LOG_LIKELIHOOD_SITE = "log_likelihood"
+# Per-task penalties: the hierarchical prior's two sites, the plate of the penalties (ArviZ
+# names the dim of ``penalty`` after it) and the per-task log likelihoods the Gibbs kernel reads.
+PENALTY_LOCATION_SITE = "penalty_location"
+PENALTY_SPREAD_SITE = "penalty_spread"
+TASK_DIM = "task"
+TASK_LOG_LIKELIHOOD_SITE = "task_log_likelihood"
 VALUE_FUNCTION_SITE = "value_function"
 
 
@@ -101,7 +122,8 @@ def constraint_log_likelihood(
     constraints : Array, shape (S,) or (S, A), 0/1
         One bit per state, or one per (state, action) (a constrained action's reward is
         then the penalty, :func:`~bicrl.model.state_actions.constrained_action_rewards`).
-    penalty : Array, shape ()
+    penalty : Array, shape () or (S,)
+        One penalty, or one per state (per-task penalties, each state its task's).
     beta : float
     warm_start, tolerance, max_iterations
         As in :func:`bicrl_model`.
@@ -134,6 +156,8 @@ def bicrl_model(
     features=None,
     constraint_on: str = "state",
     beta_scale_prior: dist.Distribution | None = None,
+    task_membership=None,
+    penalty_spread_prior: dist.Distribution | None = None,
 ):
     """BICRL: a posterior over constraint states and penalty given demonstrations.
 
@@ -187,6 +211,19 @@ def bicrl_model(
         ``log beta_d ~ Normal(log beta_scale, s)``). Needs ``beta_prior`` and
         per-demonstrator ``demonstrations``. Default None: independent betas, exactly the
         model without this argument.
+    task_membership : Array, shape (S, T), 0/1, optional
+        Per-task penalties for the disjoint union of ``T`` tasks (:mod:`~bicrl.model.tasks`):
+        ``task_membership[s, t] = 1`` when state ``s`` belongs to task ``t``. ``penalty``
+        then has shape (T,), inside ``plate("task", T)``, with the hierarchical prior
+        ``penalty_location ~ penalty_prior``, ``penalty_spread ~ penalty_spread_prior``,
+        ``penalty[t] ~ TruncatedNormal(penalty_location, penalty_spread, high=0)``. With
+        ``warm_start`` the tasks' log likelihoods (T,) are recorded as the deterministic site
+        ``task_log_likelihood``. One demonstrator (a scalar ``beta``) only. Default None:
+        one penalty, exactly the model without this argument.
+    penalty_spread_prior : numpyro Distribution, optional
+        With ``task_membership``: the prior of ``penalty_spread``, scalar, continuous,
+        positive support. Default ``HalfNormal(10)``
+        (:data:`~bicrl.model.priors.DEFAULT_PENALTY_SPREAD_PRIOR`).
 
     Raises
     ------
@@ -196,16 +233,31 @@ def bicrl_model(
         ``beta_scale_prior`` comes without ``beta_prior`` or per-demonstrator data.
     """
     constraint_on = validate_constraint_on(constraint_on, features)
-    constraints, penalty = _latent_sites(mdp, penalty_prior, constraint_prior, features, constraint_on)
+    constraints, penalty = _latent_sites(
+        mdp, penalty_prior, constraint_prior, features, constraint_on, task_membership, penalty_spread_prior
+    )
     if beta_prior is not None or beta_scale_prior is not None:
         beta = _rationality_site(beta_prior, n_demonstrators_of(demonstrations), beta_scale_prior)
     if features is not None:
         constraints = state_constraints(features, constraints)
     if constraint_on == "state_action":
         constraints = constraints.reshape(mdp.n_states, mdp.n_actions)
-    log_likelihood, solution = constraint_log_likelihood(
-        mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
-    )
+    if task_membership is None:
+        log_likelihood, solution = constraint_log_likelihood(
+            mdp, demonstrations, constraints, penalty, beta, warm_start, tolerance, max_iterations
+        )
+    else:
+        # Each state gets its task's penalty; the factor is the sum of the tasks' log likelihoods,
+        # so that it equals the sum the kernel keeps when it accepts some tasks' moves and not others.
+        state_penalty = penalty[jnp.argmax(task_membership, axis=-1)]
+        _, solution = constraint_log_likelihood(
+            mdp, demonstrations, constraints, state_penalty, beta, warm_start, tolerance, max_iterations
+        )
+        task_log_likelihood = boltzmann_task_log_likelihoods(solution.q_values, demonstrations, beta, task_membership)
+        task_log_likelihood = jnp.where(solution.converged, task_log_likelihood, jnp.nan)
+        log_likelihood = jnp.sum(task_log_likelihood)
+        if warm_start is not None:
+            numpyro.deterministic(TASK_LOG_LIKELIHOOD_SITE, task_log_likelihood)
     numpyro.factor(LOG_LIKELIHOOD_SITE, log_likelihood)
     if warm_start is not None:
         numpyro.deterministic(VALUE_FUNCTION_SITE, solution.values)
@@ -221,6 +273,8 @@ def bicrl_prior(
     features=None,
     constraint_on: str = "state",
     beta_scale_prior: dist.Distribution | None = None,
+    task_membership=None,
+    penalty_spread_prior: dist.Distribution | None = None,
     **solver_options,
 ):
     """The priors of :func:`bicrl_model` alone: the same latent sites, no likelihood.
@@ -229,7 +283,15 @@ def bicrl_prior(
     so that ``Predictive(bicrl_prior, num_samples=n)(key, *model_args, **model_kwargs)``
     draws from the prior of a run without solving an MDP per draw.
     """
-    _latent_sites(mdp, penalty_prior, constraint_prior, features, validate_constraint_on(constraint_on, features))
+    _latent_sites(
+        mdp,
+        penalty_prior,
+        constraint_prior,
+        features,
+        validate_constraint_on(constraint_on, features),
+        task_membership,
+        penalty_spread_prior,
+    )
     if beta_prior is not None or beta_scale_prior is not None:
         n_demonstrators = None if demonstrations is None else n_demonstrators_of(demonstrations)
         _rationality_site(beta_prior, n_demonstrators, beta_scale_prior)
@@ -257,12 +319,21 @@ def _rationality_site(beta_prior, n_demonstrators=None, beta_scale_prior=None):
         return numpyro.sample(RATIONALITY_SITE, prior)
 
 
-def _latent_sites(mdp: TabularMDP, penalty_prior, constraint_prior, features=None, constraint_on: str = "state"):
+def _latent_sites(
+    mdp: TabularMDP,
+    penalty_prior,
+    constraint_prior,
+    features=None,
+    constraint_on: str = "state",
+    task_membership=None,
+    penalty_spread_prior=None,
+):
     """Sample ``constraint_probability`` (Beta prior only), ``constraints`` and ``penalty``; return the last two.
 
     ``constraints`` has one bit per state, one per feature (plate ``feature``) with
     ``features``, or one per (state, action) (plate ``state_action``, flat) with
-    ``constraint_on="state_action"``.
+    ``constraint_on="state_action"``. With ``task_membership`` (S, T) ``penalty_location``
+    and ``penalty_spread`` come after the bits, then ``penalty`` (T,) in ``plate("task")``.
     """
     penalty_prior = validate_penalty_prior(default_penalty_prior() if penalty_prior is None else penalty_prior)
     constraint_prior = validate_constraint_prior(
@@ -280,5 +351,13 @@ def _latent_sites(mdp: TabularMDP, penalty_prior, constraint_prior, features=Non
         plate_name, n_bits = "state", mdp.n_states
     with numpyro.plate(plate_name, n_bits):
         constraints = numpyro.sample(CONSTRAINTS_SITE, dist.Bernoulli(probs=probability))
-    penalty = numpyro.sample(PENALTY_SITE, penalty_prior)
+    if task_membership is None:
+        return constraints, numpyro.sample(PENALTY_SITE, penalty_prior)
+    spread_prior = validate_spread_prior(
+        default_penalty_spread_prior() if penalty_spread_prior is None else penalty_spread_prior
+    )
+    location = numpyro.sample(PENALTY_LOCATION_SITE, penalty_prior)
+    spread = numpyro.sample(PENALTY_SPREAD_SITE, spread_prior)
+    with numpyro.plate(TASK_DIM, task_membership.shape[-1]):
+        penalty = numpyro.sample(PENALTY_SITE, task_penalty_prior(location, spread))
     return constraints, penalty

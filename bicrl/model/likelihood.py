@@ -16,6 +16,7 @@ __all__ = [
     "boltzmann_log_likelihood",
     "boltzmann_log_policy",
     "boltzmann_policy",
+    "boltzmann_task_log_likelihoods",
     "demonstrator_counts",
     "n_demonstrators_of",
     "pair_counts",
@@ -202,6 +203,34 @@ def boltzmann_log_likelihood(q_values, demonstrations, beta):
     counts = state_action_counts(demonstrations, *q_values.shape, dtype=log_policy.dtype)
     # Pairs never demonstrated contribute nothing, even where log_policy is -inf.
     return jnp.sum(jnp.where(counts > 0, counts * log_policy, 0.0))
+
+
+def boltzmann_task_log_likelihoods(q_values, demonstrations, beta, task_membership):
+    """Each task's share of :func:`boltzmann_log_likelihood`: the sum over the pairs at its states.
+
+    For the disjoint union of several tasks (:mod:`~bicrl.model.tasks`), whose per-task
+    penalties the Gibbs kernel draws from each task's own conditional.
+
+    Parameters
+    ----------
+    q_values : Array, shape (S, A)
+    demonstrations : Demonstrations or PairCounts
+        All tasks' pairs, in the union's state ids (one demonstrator).
+    beta : float
+    task_membership : Array, shape (S, T), 0/1
+        ``task_membership[s, t] = 1`` when state ``s`` belongs to task ``t`` (one task per state).
+
+    Returns
+    -------
+    Array, shape (T,)
+        Summing to :func:`boltzmann_log_likelihood` (up to rounding).
+    """
+    log_policy = boltzmann_log_policy(q_values, beta)
+    counts = state_action_counts(demonstrations, *q_values.shape, dtype=log_policy.dtype)
+    per_state = jnp.sum(jnp.where(counts > 0, counts * log_policy, 0.0), axis=-1)
+    # A segment sum, not membership.T @ per_state: 0 * -inf would make another task's sum NaN.
+    task_of_state = jnp.argmax(task_membership, axis=-1)
+    return jax.ops.segment_sum(per_state, task_of_state, num_segments=task_membership.shape[-1])
 
 
 def boltzmann_log_policy(q_values, beta):

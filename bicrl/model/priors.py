@@ -27,6 +27,10 @@ __all__ = [
     "validate_constraint_prior",
     "validate_rationality_prior",
     "scaled_rationality_prior",
+    "DEFAULT_PENALTY_SPREAD_PRIOR",
+    "default_penalty_spread_prior",
+    "task_penalty_prior",
+    "validate_spread_prior",
 ]
 
 
@@ -40,11 +44,64 @@ DEFAULT_PENALTY_PRIOR = "Uniform(-30, 0)"
 DEFAULT_CONSTRAINT_PRIOR = "Beta(1, 9)"
 # The paper's prior (Section 4.1), for reproductions.
 PAPER_CONSTRAINT_PRIOR = "Bernoulli(0.5)"
+# Per-task penalties (several tasks): the prior of the spread of the tasks' penalties around
+# their shared location. Its scale is a third of the default penalty prior's width, so that
+# tasks whose penalties differ by a good part of that range are plausible a priori.
+DEFAULT_PENALTY_SPREAD_PRIOR = "HalfNormal(10)"
 
 
 def default_penalty_prior() -> dist.Distribution:
     """The default penalty prior, :data:`DEFAULT_PENALTY_PRIOR` (``Uniform(-30, 0)``)."""
     return parse_distribution(DEFAULT_PENALTY_PRIOR, "default penalty prior")
+
+
+def default_penalty_spread_prior() -> dist.Distribution:
+    """The default prior of the tasks' penalty spread, :data:`DEFAULT_PENALTY_SPREAD_PRIOR` (``HalfNormal(10)``)."""
+    return parse_distribution(DEFAULT_PENALTY_SPREAD_PRIOR, "default penalty spread prior")
+
+
+def task_penalty_prior(location, spread) -> dist.Distribution:
+    """A task's penalty given the hierarchical location and spread: ``TruncatedNormal(location, spread, high=0)``.
+
+    A normal around the shared location, cut at 0 so that every penalty stays ``<= 0``. It
+    has a closed-form ``cdf`` and ``icdf`` (NumPyro's right-truncated normal), which the
+    Gibbs kernel's griddy penalty draw needs (:mod:`~bicrl.samplers.penalty_grid`).
+
+    Parameters
+    ----------
+    location : Array, shape ()
+        ``<= 0`` (a draw of the penalty prior); it may be traced.
+    spread : Array, shape ()
+        ``> 0``; it may be traced.
+
+    Returns
+    -------
+    numpyro Distribution
+        Scalar, support ``(-inf, 0]``.
+    """
+    return dist.TruncatedNormal(location, spread, high=0.0)
+
+
+def validate_spread_prior(prior, name: str = "penalty_spread_prior") -> dist.Distribution:
+    """Check that ``prior`` is a scalar continuous distribution with positive support (the tasks' penalty spread).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``: not a NumPyro distribution, discrete, not scalar, a support not
+        bounded below by 0, or a log density that is not finite at its own draw.
+    """
+    _check_continuous_scalar(prior, name)
+    lower_bound = getattr(prior.support, "lower_bound", None)
+    lower_value = _concrete(lower_bound) if lower_bound is not None else None
+    if lower_bound is None or (lower_value is not None and not float(lower_value) >= 0.0):
+        raise ValueError(
+            f"{name} must have positive support (spread > 0); {type(prior).__name__} has support {prior.support}"
+        )
+    draw, log_density = _probe(prior)
+    if log_density is not None and not np.isfinite(log_density):
+        raise ValueError(f"{name} has log density {log_density} at its own draw {draw}: its parameters are too extreme")
+    return prior
 
 
 def default_constraint_prior() -> dist.Distribution:

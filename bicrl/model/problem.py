@@ -64,6 +64,14 @@ class Problem(NamedTuple):
     beta_scale_prior : numpyro Distribution or None
         Prior of the demonstrators' shared rationality scale ``beta_scale`` (a hierarchical
         rationality, :func:`~bicrl.model.bicrl_model`); None (the default) for independent betas.
+    task_membership : ndarray, shape (S, T), int32, or None
+        Per-task penalties (several tasks, :func:`~bicrl.model.tasks.make_multitask_problem`):
+        state ``s`` belongs to task ``t`` where it is 1; ``penalty`` is then one per task under
+        a hierarchical prior (:func:`~bicrl.model.bicrl_model`). None (the default): one penalty.
+    task_names : tuple of T str, or None
+        With ``task_membership``: the coordinate of ``penalty``'s ``task`` dim.
+    penalty_spread_prior : numpyro Distribution or None
+        With ``task_membership``: the prior of ``penalty_spread``; None for the model's default.
     """
 
     mdp: TabularMDP
@@ -76,6 +84,9 @@ class Problem(NamedTuple):
     feature_names: tuple | None = None
     constraint_on: str = "state"
     beta_scale_prior: dist.Distribution | None = None
+    task_membership: np.ndarray | None = None
+    task_names: tuple | None = None
+    penalty_spread_prior: dist.Distribution | None = None
 
     def model_kwargs(self) -> dict:
         """Keyword arguments of :func:`~bicrl.model.bicrl_model`: ``beta`` and the priors given.
@@ -92,6 +103,10 @@ class Problem(NamedTuple):
             model_kwargs["constraint_on"] = self.constraint_on
         if self.beta_scale_prior is not None:
             model_kwargs["beta_scale_prior"] = self.beta_scale_prior
+        if self.task_membership is not None:
+            model_kwargs["task_membership"] = jnp.asarray(self.task_membership, jnp.int32)
+            if self.penalty_spread_prior is not None:
+                model_kwargs["penalty_spread_prior"] = self.penalty_spread_prior
         return model_kwargs
 
     def model_args(self) -> tuple[TabularMDP, PairCounts]:

@@ -16,8 +16,14 @@ The constraint bits are shared through feature constraints (:mod:`bicrl.model.fe
 - tasks with features (one ``(S_t, K)`` matrix each, the same K features): the stacked
   matrices, so that bit ``k`` constrains feature ``k`` wherever it is present in any task.
 
-The penalty is one, shared by the tasks. Every kernel that samples feature constraints
-(registry flag ``feature_constraints``) samples the union unchanged.
+By default the penalty is one, shared by the tasks: every kernel that samples feature
+constraints (registry flag ``feature_constraints``) samples the union unchanged. With
+``task_penalties="hierarchical"`` each task has its own penalty, ``penalty`` of shape (T,)
+inside ``plate("task", T)``, under a hierarchical prior: a shared location
+``penalty_location ~ penalty_prior`` and spread ``penalty_spread ~ penalty_spread_prior``,
+and given them each ``penalty[t] ~ TruncatedNormal(location, spread, high=0)``
+(:func:`~bicrl.model.bicrl_model`); a constrained state of task ``t`` gets ``penalty[t]``.
+Only the kernels with the registry flag ``task_penalties`` sample it.
 """
 
 from __future__ import annotations
@@ -30,7 +36,11 @@ from bicrl.model.demonstrations import Demonstrations, make_demonstrations
 from bicrl.model.features import validate_features
 from bicrl.model.mdp import TabularMDP, mdp_from_successors
 
-__all__ = ["TaskUnion", "make_multitask_problem", "union_demonstrations", "union_of_tasks"]
+__all__ = ["TASK_PENALTIES", "TaskUnion", "make_multitask_problem", "union_demonstrations", "union_of_tasks"]
+
+# The ways the tasks' penalties relate: one shared penalty (the default), or one per task
+# under a hierarchical prior. The command line's --task-penalties offers these.
+TASK_PENALTIES = ("shared", "hierarchical")
 
 
 class TaskUnion(NamedTuple):
@@ -61,6 +71,11 @@ class TaskUnion(NamedTuple):
     def task_states(self, task: int) -> np.ndarray:
         """The union ids of task ``task``'s states, shape (S_t,)."""
         return self.offsets[task] + np.arange(self.n_states[task])
+
+    def membership(self) -> np.ndarray:
+        """``membership[s, t] = 1`` where union state ``s`` belongs to task ``t``, shape (sum_t S_t, T), int32."""
+        task_of_state = np.repeat(np.arange(self.n_tasks), self.n_states)
+        return np.eye(self.n_tasks, dtype=np.int32)[task_of_state]
 
 
 def union_of_tasks(mdps, features=None, names=None) -> TaskUnion:
@@ -205,8 +220,18 @@ def union_demonstrations(union: TaskUnion, demonstrations) -> Demonstrations:
     )
 
 
-def make_multitask_problem(mdps, demonstrations, *, features=None, feature_names=None, names=None, **problem_options):
-    """One :class:`~bicrl.model.problem.Problem` for several tasks that share constraint bits and the penalty.
+def make_multitask_problem(
+    mdps,
+    demonstrations,
+    *,
+    features=None,
+    feature_names=None,
+    names=None,
+    task_penalties: str = "shared",
+    penalty_spread_prior=None,
+    **problem_options,
+):
+    """One :class:`~bicrl.model.problem.Problem` for several tasks that share constraint bits (and the penalty).
 
     Parameters
     ----------
@@ -220,10 +245,21 @@ def make_multitask_problem(mdps, demonstrations, *, features=None, feature_names
         With ``features``; default ``"0" .. "K-1"`` (without ``features`` the bits are the
         states ``"0" .. "S-1"``: give a grid's shape to the ArviZ conversion for ``row, col``).
     names : sequence of T str, optional
-        The tasks' names in error messages.
+        The tasks' names in error messages, and with per-task penalties the coordinate of
+        ``penalty``'s ``task`` dim; default ``"task 0"`` ...
+    task_penalties : {"shared", "hierarchical"}
+        ``"shared"`` (the default): one penalty for every task, the problem exactly as without
+        this argument. ``"hierarchical"``: one penalty per task, ``penalty`` of shape (T,),
+        given the latent ``penalty_location`` (prior ``penalty_prior``) and
+        ``penalty_spread`` (prior ``penalty_spread_prior``) each an independent
+        ``TruncatedNormal(location, spread, high=0)``. Needs two or more tasks.
+    penalty_spread_prior : numpyro Distribution, optional
+        With ``task_penalties="hierarchical"`` only: scalar, continuous, positive support.
+        Default ``HalfNormal(10)`` (:data:`~bicrl.model.priors.DEFAULT_PENALTY_SPREAD_PRIOR`).
     **problem_options
         ``beta``, ``penalty_prior``, ``constraint_prior``, ``beta_prior``: as in
-        :func:`~bicrl.model.problem.make_problem` (one of each, shared by the tasks).
+        :func:`~bicrl.model.problem.make_problem` (one of each, shared by the tasks; with
+        per-task penalties ``penalty_prior`` is the prior of their location).
 
     Returns
     -------
@@ -236,8 +272,11 @@ def make_multitask_problem(mdps, demonstrations, *, features=None, feature_names
     ValueError
         As :func:`union_of_tasks`, :func:`union_demonstrations` and
         :func:`~bicrl.model.problem.make_problem`; ``feature_names`` without ``features``;
-        ``constraint_on`` or ``beta_scale_prior`` (not for several tasks).
+        ``constraint_on`` or ``beta_scale_prior`` (not for several tasks); ``task_penalties``
+        not one of :data:`TASK_PENALTIES`, ``"hierarchical"`` with one task, a
+        ``penalty_spread_prior`` without it or not of positive support.
     """
+    from bicrl.model.priors import validate_spread_prior
     from bicrl.model.problem import make_problem
 
     for option in ("constraint_on", "beta_scale_prior"):
@@ -245,7 +284,18 @@ def make_multitask_problem(mdps, demonstrations, *, features=None, feature_names
             raise ValueError(f"{option}: not supported with several tasks")
     if features is None and feature_names is not None:
         raise ValueError("feature_names given without features")
+    if task_penalties not in TASK_PENALTIES:
+        raise ValueError(f"task_penalties must be one of {TASK_PENALTIES}, got {task_penalties!r}")
+    if penalty_spread_prior is not None:
+        if task_penalties != "hierarchical":
+            raise ValueError("penalty_spread_prior needs task_penalties='hierarchical' (one penalty per task)")
+        penalty_spread_prior = validate_spread_prior(penalty_spread_prior)
     union = union_of_tasks(mdps, features, names)
+    if task_penalties == "hierarchical" and union.n_tasks < 2:
+        raise ValueError(
+            "task_penalties='hierarchical' needs two or more tasks (with one, its penalty and the prior's "
+            "location cannot be told apart)"
+        )
     if feature_names is None:
         feature_names = tuple(str(bit) for bit in range(union.features.shape[1]))
     problem = make_problem(
@@ -255,4 +305,10 @@ def make_multitask_problem(mdps, demonstrations, *, features=None, feature_names
         feature_names=feature_names,
         **problem_options,
     )
+    if task_penalties == "hierarchical":
+        task_names = tuple(f"task {task}" for task in range(union.n_tasks)) if names is None else tuple(map(str, names))
+        # Built here from the union, so valid by construction (make_problem validated the rest).
+        problem = problem._replace(
+            task_membership=union.membership(), task_names=task_names, penalty_spread_prior=penalty_spread_prior
+        )
     return problem, union

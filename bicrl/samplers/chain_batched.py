@@ -33,10 +33,17 @@ class ChainBatchedKernel(MetropolisKernel):
 
     # Whether the subclass moves a latent ``beta`` (a model with a ``beta_prior``); the others refuse one.
     moves_rationality = False
+    # Whether the subclass moves per-task penalties (a model with a ``task_membership``).
+    moves_task_penalties = False
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._beta_prior = find_beta_prior(
-            self._model, model_args, model_kwargs, type(self).__name__, latent_rationality=self.moves_rationality
+            self._model,
+            model_args,
+            model_kwargs,
+            type(self).__name__,
+            latent_rationality=self.moves_rationality,
+            task_penalties=self.moves_task_penalties,
         )
         self._penalty_prior = penalty_prior_of(self._model, model_args, model_kwargs)
         single_chain = is_prng_key(rng_key)

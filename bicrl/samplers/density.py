@@ -22,9 +22,12 @@ from numpyro.infer.util import compute_log_probs
 from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
+    PENALTY_LOCATION_SITE,
     PENALTY_SITE,
+    PENALTY_SPREAD_SITE,
     RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
+    TASK_LOG_LIKELIHOOD_SITE,
     VALUE_FUNCTION_SITE,
 )
 
@@ -59,12 +62,16 @@ class DensityParts(NamedTuple):
     bit_log_prior : Array, shape (2, S)
         ``log P(C_s = 0)`` and ``log P(C_s = 1)`` of every bit under the current prior (a
         plate of independent Bernoullis), for the closed-form prior of a bit flip.
+    task_log_likelihood : Array, shape (T,), or None
+        Each task's share of ``log_likelihood`` with per-task penalties (the model's
+        ``task_log_likelihood`` site); None without.
     """
 
     log_prior: jnp.ndarray
     log_likelihood: jnp.ndarray
     value_function: jnp.ndarray
     bit_log_prior: jnp.ndarray
+    task_log_likelihood: jnp.ndarray | None = None
 
 
 def split_log_density(model, model_args, model_kwargs, params, warm_start) -> DensityParts:
@@ -100,7 +107,14 @@ def split_log_density(model, model_args, model_kwargs, params, warm_start) -> De
     n_states = params[CONSTRAINTS_SITE].shape[-1]
     bits = jnp.stack([jnp.zeros(n_states, jnp.int32), jnp.ones(n_states, jnp.int32)])
     bit_log_prior = jnp.broadcast_to(bernoulli.log_prob(bits), (2, n_states)).astype(dtype)
-    return DensityParts(log_prior, log_likelihood, trace[VALUE_FUNCTION_SITE]["value"], bit_log_prior)
+    task_site = trace.get(TASK_LOG_LIKELIHOOD_SITE)
+    return DensityParts(
+        log_prior,
+        log_likelihood,
+        trace[VALUE_FUNCTION_SITE]["value"],
+        bit_log_prior,
+        None if task_site is None else task_site["value"],
+    )
 
 
 def evaluate_batch(model, model_args, model_kwargs, params, warm_starts) -> DensityParts:
@@ -146,7 +160,9 @@ def bit_log_priors(bit_log_prior, constraints):
     return jnp.where(constraints == 1, log_off - log_on, log_on - log_off)
 
 
-def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_rationality: bool = False):
+def find_beta_prior(
+    model, model_args, model_kwargs, kernel_name: str, latent_rationality: bool = False, task_penalties: bool = False
+):
     """Check the model's latent sites; return ``(a, b)`` of a Beta prior on the shared probability, or None.
 
     Parameters
@@ -154,6 +170,9 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_ra
     latent_rationality : bool
         Whether the kernel can move a latent ``beta`` (a model with a ``beta_prior``), and
         with it a shared ``beta_scale`` (a ``beta_scale_prior``).
+    task_penalties : bool
+        Whether the kernel can move per-task penalties (a model with a ``task_membership``:
+        the latent ``penalty_location`` and ``penalty_spread`` besides ``penalty``).
 
     Raises
     ------
@@ -180,6 +199,13 @@ def find_beta_prior(model, model_args, model_kwargs, kernel_name: str, latent_ra
                 "gridwalk sampler, or a fixed beta"
             )
         latent = latent - {RATIONALITY_SITE, RATIONALITY_SCALE_SITE}
+    if PENALTY_LOCATION_SITE in latent:
+        if not task_penalties:
+            raise ValueError(
+                f"{kernel_name} cannot sample per-task penalties (a hierarchical penalty prior): use the gibbs "
+                "sampler, or one shared penalty"
+            )
+        latent = latent - {PENALTY_LOCATION_SITE, PENALTY_SPREAD_SITE}
     unknown = latent - {CONSTRAINTS_SITE, PENALTY_SITE, CONSTRAINT_PROBABILITY_SITE}
     if unknown or not {CONSTRAINTS_SITE, PENALTY_SITE} <= latent:
         raise ValueError(

@@ -84,6 +84,16 @@ One step of :class:`GibbsSweep` is a sweep:
    for feature bits as it does for state bits (it uses only the bits' prior and the
    likelihood), so restarts stay on with feature constraints.
 
+**Per-task penalties** (several tasks with ``task_penalties="hierarchical"``,
+:mod:`~bicrl.samplers.task_penalty_moves`): the sweep opens with one re-evaluation of the
+current point (the tasks' log likelihoods, which the state does not keep), and
+:data:`~bicrl.samplers.task_penalty_moves.TASK_HYPER_MOVES` moves each of
+``penalty_location`` and ``penalty_spread`` follow the rationality's. Step 4's grid sets
+every task's penalty to a cell's midpoint (cells of the task prior at the chain's current
+hyperparameters) and keeps each task's log likelihood; each penalty move then draws every
+task's penalty from its own grid, in one solve, and accepts each task's draw by its own test.
+Walk moves, joint moves and restarts are not implemented for them (refused, or off).
+
 Penalty priors without ``cdf``/``icdf`` get Gaussian random-walk moves with prior jumps
 instead (:func:`~bicrl.samplers.density.propose_penalty`, jump probability 0.5), no
 joint moves and no restarts.
@@ -109,7 +119,9 @@ import numpy as np
 from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
+    PENALTY_LOCATION_SITE,
     PENALTY_SITE,
+    PENALTY_SPREAD_SITE,
     RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
     bicrl_model,
@@ -125,6 +137,15 @@ from bicrl.samplers.rationality_moves import (
     propose_log_rationality,
     rationality_prior_of,
     rationality_scale_prior_of,
+)
+from bicrl.samplers.task_penalty_moves import (
+    TASK_HYPER_MOVES,
+    draw_task_penalties,
+    n_tasks_of,
+    propose_location,
+    task_cells,
+    task_log_ratios,
+    task_prior_log_probs,
 )
 
 __all__ = ["GibbsSweep", "GibbsState"]
@@ -247,6 +268,7 @@ class GibbsSweep(ChainBatchedKernel):
     """
 
     moves_rationality = True
+    moves_task_penalties = True
 
     def __init__(
         self,
@@ -283,6 +305,7 @@ class GibbsSweep(ChainBatchedKernel):
         self._latent_rationality = False
         self._hierarchical_rationality = False
         self._n_demonstrators = None
+        self._n_tasks = None
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._use_grid = None  # decided for the penalty prior found by the base class
@@ -295,11 +318,15 @@ class GibbsSweep(ChainBatchedKernel):
             self._n_demonstrators = int(rationality_prior.batch_shape[0])
         self._anneal_sweeps = int(self.anneal * num_warmup)
         self._check_function = None
+        self._n_tasks = n_tasks_of(model_kwargs)
+        if self._n_tasks is not None and (self.walk_moves or self.joint_moves):
+            raise ValueError("walk_moves and joint_moves are not implemented with per-task penalties: leave them at 0")
         return super().init(rng_key, num_warmup, init_params, model_args, model_kwargs)
 
     def _uses_grid(self) -> bool:
         if self._use_grid is None:
-            self._use_grid = penalty_grid.has_quantiles(self._penalty_prior)
+            # Per-task penalties: their truncated normal prior always has the quantiles.
+            self._use_grid = self._n_tasks is not None or penalty_grid.has_quantiles(self._penalty_prior)
         return self._use_grid
 
     # ------------------------------------------------------------------ init
@@ -360,8 +387,16 @@ class GibbsSweep(ChainBatchedKernel):
         n_probability = int(self._beta_prior is not None)
         n_pairs = n_states if self.pair_moves is None else self.pair_moves
         n_joint = self.joint_moves if use_grid else 0
+        n_tasks = self._n_tasks
+        # Per-task penalties: one re-evaluation of the current point first (the state does not keep
+        # the tasks' log likelihoods), and the hyperparameters' moves after the rationality's.
+        n_refresh = 1 if n_tasks else 0
+        n_hyper = 2 * TASK_HYPER_MOVES if n_tasks else 0
         # Where each kind of move starts in the scan.
-        start_probability = n_rationality + n_scale
+        start_rationality = n_refresh
+        start_scale = start_rationality + n_rationality
+        start_hyper = start_scale + n_scale
+        start_probability = start_hyper + n_hyper
         start_bits = start_probability + n_probability
         start_pairs = start_bits + n_states
         start_grid = start_pairs + n_pairs
@@ -381,9 +416,13 @@ class GibbsSweep(ChainBatchedKernel):
         partners, degree = self._siblings(model_args, model_kwargs, n_states)
         move_keys = jax.vmap(lambda key: jax.random.split(key, n_moves), out_axes=1)(key_moves)
         chains = jnp.arange(n_chains)
+        shared_grid = use_grid and not n_tasks
         midpoints = (
-            penalty_grid.penalty_cells(self._penalty_prior, n_grid, dtype) if use_grid else jnp.zeros((0,), dtype)
+            penalty_grid.penalty_cells(self._penalty_prior, n_grid, dtype) if shared_grid else jnp.zeros((0,), dtype)
         )
+        if n_tasks:
+            task_of_state = jnp.argmax(model_kwargs["task_membership"], axis=-1)
+            state_ids = jnp.arange(task_of_state.shape[0])
         temperature = self._temperature(states.i, dtype)
 
         def flip(constraints, site):
@@ -401,13 +440,17 @@ class GibbsSweep(ChainBatchedKernel):
             return jax.vmap(penalty_grid.log_grid_density)(temperature[:, None] * grid_ll, cell)
 
         def move(carry, inputs):
-            z, log_prior, log_likelihood, values, grid, joint_grid, stats = carry
+            z, log_prior, log_likelihood, values, grid, joint_grid, stats, task_ll = carry
             grid_ll, grid_values = grid
             joint_ll, joint_values = joint_grid
             t, key = inputs
             key_draw, key_within, key_accept = jax.vmap(lambda k: jax.random.split(k, 3), out_axes=1)(key)
-            is_rationality = t < n_rationality
-            is_scale = (t >= n_rationality) & (t < start_probability)
+            is_refresh = t < n_refresh
+            is_rationality = (t >= start_rationality) & (t < start_scale)
+            is_scale = (t >= start_scale) & (t < start_hyper)
+            is_hyper = (t >= start_hyper) & (t < start_probability)
+            is_location = is_hyper & ((t - start_hyper) % 2 == 0)
+            is_spread = is_hyper & ((t - start_hyper) % 2 == 1)
             is_probability = (t >= start_probability) & (t < start_bits)
             is_bit = (t >= start_bits) & (t < start_pairs)
             is_pair = (t >= start_pairs) & (t < start_grid)
@@ -448,7 +491,8 @@ class GibbsSweep(ChainBatchedKernel):
                 if self._n_demonstrators is not None:
                     # One demonstrator's beta per move, in turn (each with its own accept test):
                     # given the bits and the penalty the betas are independent.
-                    moved = (jnp.arange(self._n_demonstrators) == t % self._n_demonstrators) & is_rationality
+                    moved = jnp.arange(self._n_demonstrators) == (t - start_rationality) % self._n_demonstrators
+                    moved = moved & is_rationality
                     proposed_beta = jnp.where(moved, proposed_beta, z[RATIONALITY_SITE])
                     rationality_correction = jnp.sum(jnp.where(moved, rationality_correction, 0.0), axis=-1)
                     proposal[RATIONALITY_SITE] = proposed_beta
@@ -460,6 +504,13 @@ class GibbsSweep(ChainBatchedKernel):
                     key_draw, z[RATIONALITY_SCALE_SITE]
                 )
                 proposal[RATIONALITY_SCALE_SITE] = jnp.where(is_scale, proposed_scale, z[RATIONALITY_SCALE_SITE])
+            if n_tasks:
+                location, spread = z[PENALTY_LOCATION_SITE], z[PENALTY_SPREAD_SITE]
+                proposal[PENALTY_LOCATION_SITE] = jnp.where(
+                    is_location, jax.vmap(propose_location)(key_draw, location, spread), location
+                )
+                proposed_spread, spread_correction = jax.vmap(propose_log_rationality)(key_draw, spread)
+                proposal[PENALTY_SPREAD_SITE] = jnp.where(is_spread, proposed_spread, spread)
             # The move's kind is the same for every chain (t is not batched), so lax.cond runs
             # only the proposal it needs: the Beta draw's rejection loop and the penalty's
             # icdf in every bit visit cost a third of a sweep.
@@ -471,7 +522,27 @@ class GibbsSweep(ChainBatchedKernel):
                     ),
                     lambda: z[CONSTRAINT_PROBABILITY_SITE],
                 )
-            if use_grid:
+            if n_tasks:
+                # The cells of each chain's task prior at its current hyperparameters (they do not
+                # move between the grid's points and the penalty draws from it).
+                cells = jax.vmap(lambda loc, sd: task_cells(loc, sd, n_grid, dtype))(location, spread)
+
+                def task_proposal():
+                    drawn, drawn_cell, log_correction = jax.vmap(
+                        lambda kc, kw, ll, r, loc, sd: draw_task_penalties(kc, kw, ll, r, loc, sd, dtype)
+                    )(key_draw, key_within, temperature[:, None, None] * grid_ll, z[PENALTY_SITE], location, spread)
+                    # Each state starts from the value function of its own task's drawn cell.
+                    warm_start = grid_values[chains[:, None], drawn_cell[:, task_of_state], state_ids[None]]
+                    return drawn, jnp.asarray(log_correction, dtype), warm_start
+
+                def no_task_proposal():
+                    return z[PENALTY_SITE], jnp.zeros((n_chains, n_tasks), dtype), values
+
+                drawn_penalty, task_correction, drawn_warm = jax.lax.cond(is_penalty, task_proposal, no_task_proposal)
+                at_cell = jnp.broadcast_to(cells[:, grid_index][:, None], (n_chains, n_tasks)).astype(dtype)
+                penalty = jnp.where(is_grid, at_cell, drawn_penalty)
+                warm = jnp.where(is_grid, grid_values[:, grid_index], drawn_warm)
+            elif use_grid:
 
                 def penalty_proposal():
                     # Independence MH from the grid at the current bits (penalty moves), or from the
@@ -526,6 +597,10 @@ class GibbsSweep(ChainBatchedKernel):
                 log_ratio = jnp.where(is_rationality, log_ratio + rationality_correction, log_ratio)
             if n_scale:
                 log_ratio = jnp.where(is_scale, log_ratio + scale_correction, log_ratio)
+            if n_tasks:
+                # The walk on log(spread): its Jacobian; the re-evaluation changes nothing.
+                log_ratio = jnp.where(is_spread, log_ratio + spread_correction, log_ratio)
+                log_ratio = jnp.where(is_refresh, -jnp.inf, log_ratio)
             log_ratio = jnp.where(moves_penalty & ~jnp.isfinite(new_log_prior), -jnp.inf, log_ratio)
             log_ratio = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
             # The conjugate draw is a Gibbs step: always taken (its likelihood is unchanged).
@@ -540,7 +615,9 @@ class GibbsSweep(ChainBatchedKernel):
             log_odds_on = jnp.where(current_bit == 1, -log_ratio, log_ratio)
             conditional = jnp.where(is_bit, conditional.at[chains, site].set(jax.nn.sigmoid(log_odds_on)), conditional)
             if use_grid:
-                finite_ll = jnp.where(jnp.isnan(new_log_likelihood), -jnp.inf, new_log_likelihood)
+                # Per-task penalties: every task's log likelihood at the cell, shape (C, T).
+                cell_ll = parts.task_log_likelihood if n_tasks else new_log_likelihood
+                finite_ll = jnp.where(jnp.isnan(cell_ll), -jnp.inf, cell_ll)
                 grid_ll = jnp.where(is_grid, grid_ll.at[:, grid_index].set(finite_ll), grid_ll)
                 grid_values = jnp.where(is_grid, grid_values.at[:, grid_index].set(new_values), grid_values)
             if n_joint:  # (C, K, S) selects in every move otherwise, for moves that never come
@@ -550,6 +627,30 @@ class GibbsSweep(ChainBatchedKernel):
                 taken = (is_joint & accept)[:, None]
                 grid_ll = jnp.where(taken, joint_ll, grid_ll)
                 grid_values = jnp.where(taken[..., None], joint_values, grid_values)
+            accepted_point = (proposal, new_log_prior, new_log_likelihood, new_values)
+            if n_tasks:
+                # A penalty move: each task's draw has its own test; the point taken keeps the draws
+                # accepted and the other tasks' penalties, log likelihoods and value functions (the
+                # union has no transition between tasks, so a task's values depend on its penalty only).
+                new_task_ll = parts.task_log_likelihood
+                task_ratio = task_log_ratios(temperature[:, None], new_task_ll, task_ll, task_correction)
+                task_info = jax.vmap(lambda k, r: metropolis_accept(k, r, dtype))(key_accept, task_ratio)
+                task_accept = task_info.accept & is_penalty
+                prior_change = jax.vmap(task_prior_log_probs)(location, spread, proposal[PENALTY_SITE])
+                prior_change = prior_change - jax.vmap(task_prior_log_probs)(location, spread, z[PENALTY_SITE])
+                mixed_task_ll = jnp.where(task_accept, new_task_ll, task_ll)
+                mixed_point = (
+                    {**z, PENALTY_SITE: jnp.where(task_accept, proposal[PENALTY_SITE], z[PENALTY_SITE])},
+                    log_prior + jnp.sum(jnp.where(task_accept, prior_change, 0.0), axis=-1),
+                    jnp.sum(mixed_task_ll, axis=-1),
+                    jnp.where(task_accept[:, task_of_state], new_values, values),
+                )
+                accepted_point = jax.tree.map(lambda a, b: jnp.where(is_penalty, a, b), mixed_point, accepted_point)
+                accept = jnp.where(is_penalty, jnp.any(task_accept, axis=-1), accept)
+                accept_prob = jnp.where(is_penalty, jnp.mean(task_info.accept_prob, axis=-1), accept_prob)
+                task_ll = jnp.where(accept[:, None], new_task_ll, task_ll)
+                task_ll = jnp.where(is_penalty, mixed_task_ll, task_ll)
+                task_ll = jnp.where(is_refresh, new_task_ll, task_ll)
             stats = _SweepCounts(
                 conditional=conditional,
                 flips=stats.flips + (is_bit & accept),
@@ -558,15 +659,12 @@ class GibbsSweep(ChainBatchedKernel):
                 bit_accept=stats.bit_accept + jnp.where(is_bit | is_pair, accept_prob, 0.0),
                 penalty_accept=stats.penalty_accept + jnp.where(is_penalty, accept_prob, 0.0),
             )
-            current = select(
-                accept,
-                (proposal, new_log_prior, new_log_likelihood, new_values),
-                (z, log_prior, log_likelihood, values),
-            )
-            return (*current, (grid_ll, grid_values), (joint_ll, joint_values), stats), None
+            current = select(accept, accepted_point, (z, log_prior, log_likelihood, values))
+            return (*current, (grid_ll, grid_values), (joint_ll, joint_values), stats, task_ll), None
 
         zero = jnp.zeros(n_chains, dtype)
-        unset = jnp.full((n_chains, n_grid), -jnp.inf, dtype)
+        # Per-task penalties keep every task's log likelihood at each cell, (C, K, T).
+        unset = jnp.full((n_chains, n_grid, *((n_tasks,) if n_tasks else ())), -jnp.inf, dtype)
         carry = (
             states.z,
             states.log_prior,
@@ -575,9 +673,13 @@ class GibbsSweep(ChainBatchedKernel):
             (unset, states.grid_values),
             (unset, states.grid_values),
             _SweepCounts(states.conditional_probability, zero, zero, zero, zero, zero),
+            # Set by the sweep's first move (per-task penalties only; zero-size otherwise).
+            jnp.zeros((n_chains, n_tasks or 0), dtype),
         )
         carry, _ = jax.lax.scan(move, carry, (jnp.arange(n_moves), move_keys))
-        z, log_prior, log_likelihood, values, (grid_ll, grid_values), _, stats = carry
+        z, log_prior, log_likelihood, values, (grid_ll, grid_values), _, stats, _ = carry
+        if n_tasks:  # the state's (C, K) grid: the union's log likelihood at each cell
+            grid_ll = jnp.sum(grid_ll, axis=-1)
         i = states.i + 1
         potential = -(log_prior + log_likelihood)
         n_penalty = self.penalty_moves + n_walk
@@ -610,9 +712,9 @@ class GibbsSweep(ChainBatchedKernel):
         """After how many sweeps :class:`~bicrl.samplers.chunked.ChunkedMCMC` calls :meth:`check_chains`.
 
         The annealing's end, then halfway from there to the warm-up's end; none with
-        ``restart_mass=0``, a penalty prior without a grid, or a latent rationality.
+        ``restart_mass=0``, a penalty prior without a grid, a latent rationality or per-task penalties.
         """
-        if not self.restart_mass or not self._uses_grid() or self._latent_rationality:
+        if not self.restart_mass or not self._uses_grid() or self._latent_rationality or self._n_tasks:
             return ()
         end_of_annealing = max(int(self.anneal * num_warmup), 1)
         checks = {end_of_annealing, (end_of_annealing + num_warmup) // 2}
