@@ -50,7 +50,7 @@ import arviz_base as az
 import numpy as np
 import xarray as xr
 
-from bicrl.model.bicrl_model import CONSTRAINTS_SITE, DEMONSTRATOR_DIM, RATIONALITY_SITE
+from bicrl.model.bicrl_model import CONSTRAINTS_SITE, DEMONSTRATOR_DIM, PENALTY_SITE, RATIONALITY_SITE, TASK_DIM
 from bicrl.model.features import FEATURE_DIM
 from bicrl.model.state_actions import ACTION_DIM
 
@@ -164,6 +164,7 @@ def samples_to_datatree(
     demonstrator_names=None,
     feature_names=None,
     action_names=None,
+    task_names=None,
 ) -> xr.DataTree:
     """Build the DataTree from arrays with leading ``(chain, draw)`` dims.
 
@@ -193,6 +194,9 @@ def samples_to_datatree(
         State-action constraints: ``constraints`` (chain, draw, S * A), state-major, gets
         dims (chain, draw, row, col, action) on a grid, else (chain, draw, state, action),
         with these names as the ``action`` coordinate (``state_coords`` sit on the state dims).
+    task_names : sequence of T str, optional
+        Per-task penalties: the coordinate of the ``task`` dim of a ``penalty`` of shape
+        (chain, draw, T); by default ``0 .. T-1``.
 
     Raises
     ------
@@ -200,7 +204,8 @@ def samples_to_datatree(
         If ``feature_names`` does not name each of ``constraints``' K bits, or ``action_names``
         do not divide its bits into states; if a
         ``state_coords`` entry does not have one value per state, or its name is a
-        dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``.
+        dimension name; if ``demonstrator_names`` does not name each of ``beta``'s ``D``, or
+        ``task_names`` each of ``penalty``'s ``T``.
     """
     if feature_names is not None:
         names = np.asarray(list(feature_names))
@@ -238,6 +243,14 @@ def samples_to_datatree(
             )
         stat_dims[RATIONALITY_SITE] = [DEMONSTRATOR_DIM]
         coords = {**coords, DEMONSTRATOR_DIM: names}
+    penalty = samples.get(PENALTY_SITE)
+    if penalty is not None and np.ndim(penalty) == 3:
+        n_tasks = np.shape(penalty)[2]
+        names = np.arange(n_tasks) if task_names is None else np.asarray(list(task_names))
+        if names.shape != (n_tasks,):
+            raise ValueError(f"task_names must name each of penalty's {n_tasks} tasks, got {names.tolist()!r:.80}")
+        stat_dims[PENALTY_SITE] = [TASK_DIM]
+        coords = {**coords, TASK_DIM: names}
     posterior = {name: np.asarray(value) for name, value in samples.items()}
     n_states = posterior[CONSTRAINTS_SITE].shape[-1] // (n_actions or 1)
     coordinates = _state_coordinates(state_coords, grid_shape, n_states)
@@ -258,7 +271,7 @@ def samples_to_datatree(
             value = np.asarray(value)
             if name == CONSTRAINTS_SITE:
                 data_vars[name] = (["chain", *dims], grid_constraints(value, grid_shape, n_actions))
-            elif name == RATIONALITY_SITE and name in stat_dims:
+            elif name in (RATIONALITY_SITE, PENALTY_SITE) and name in stat_dims:
                 data_vars[name] = (["chain", *stat_dims[name]], value)
             else:
                 data_vars[name] = (["chain"], value)
@@ -281,6 +294,7 @@ def mcmc_to_datatree(
     demonstrator_names=None,
     feature_names=None,
     action_names=None,
+    task_names=None,
 ) -> xr.DataTree:
     """Convert a finished :class:`numpyro.infer.MCMC` run of a BICRL kernel.
 
@@ -302,7 +316,8 @@ def mcmc_to_datatree(
     (chain, draw, feature); the model's groups are then not implemented (refused). With
     state-action constraints, ``action_names`` (the environment's) gives ``constraints`` dims
     (chain, draw, row, col, action) on a grid (:func:`samples_to_datatree`); the model's
-    groups are not implemented for them either.
+    groups are not implemented for them either. With per-task penalties, ``penalty`` has dims
+    (chain, draw, task), its coordinate ``task_names`` (the problem's).
     """
     if feature_names is not None and environment is not None:
         raise ValueError("mcmc_to_datatree: the model's groups with feature constraints are not implemented")
@@ -364,6 +379,7 @@ def mcmc_to_datatree(
         demonstrator_names=demonstrator_names,
         feature_names=feature_names,
         action_names=action_names,
+        task_names=task_names,
     )
     if (environment is None) != (demonstrations is None):
         raise ValueError("mcmc_to_datatree: the model's groups need both environment= and demonstrations=")
