@@ -87,9 +87,8 @@ def enumerate_hierarchical(tasks) -> HierarchicalPosterior:
     configurations = np.array(list(itertools.product((0, 1), repeat=n_bits)), np.int32)
     # TN(r; mu, s, high=0) at every (mu, s, r), times the r quadrature weights: (M * N, R).
     mu, s = np.meshgrid(locations, spreads, indexing="ij")
-    density = stats.truncnorm.pdf(
-        penalties[None, :], -np.inf, (0.0 - mu.ravel()[:, None]) / s.ravel()[:, None], mu.ravel()[:, None], s.ravel()[:, None]
-    )
+    loc, scale = mu.ravel()[:, None], s.ravel()[:, None]
+    density = stats.truncnorm.pdf(penalties[None, :], -np.inf, (0.0 - loc) / scale, loc, scale)
     weighted = density * penalty_weights[None, :]
     # The hyperparameters' uniform priors are constants: only the quadrature weights remain.
     log_hyper = np.log(location_weights[:, None] * spread_weights[None, :]).ravel()
@@ -147,7 +146,8 @@ def test_gibbs_with_task_penalties_matches_the_enumeration(float64):
         mcse["penalty_location"]
     )
     report = (
-        f"bits sampled {np.round(sampled_bits, 4)} exact {np.round(exact.constraint_marginals, 4)} z {np.round(bit_z, 2)}\n"
+        f"bits sampled {np.round(sampled_bits, 4)} exact {np.round(exact.constraint_marginals, 4)} "
+        f"z {np.round(bit_z, 2)}\n"
         f"penalties sampled {np.round(posterior['penalty'].values.mean(axis=(0, 1)), 3)} "
         f"exact {np.round(exact.penalty_means, 3)} z {np.round(penalty_z, 2)}\n"
         f"location sampled {float(posterior['penalty_location'].mean()):.3f} exact {exact.location_mean:.3f} "
