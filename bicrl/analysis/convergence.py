@@ -40,7 +40,9 @@ from bicrl.analysis.convert import CONDITIONAL_FIELD, MASS_BOUND_ATTRIBUTE, REST
 from bicrl.model.bicrl_model import (
     CONSTRAINT_PROBABILITY_SITE,
     CONSTRAINTS_SITE,
+    PENALTY_LOCATION_SITE,
     PENALTY_SITE,
+    PENALTY_SPREAD_SITE,
     RATIONALITY_SCALE_SITE,
     RATIONALITY_SITE,
 )
@@ -217,7 +219,10 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     Parameters
     ----------
     tree : xarray.DataTree
-        With ``posterior.constraints`` (chain, draw, ...) and ``posterior.penalty`` (chain, draw).
+        With ``posterior.constraints`` (chain, draw, ...) and ``posterior.penalty`` (chain, draw),
+        or (chain, draw, task) with per-task penalties: then each task's penalty is judged as
+        a quantity of its own (``penalty[name]``), as are ``penalty_location`` and
+        ``penalty_spread``, and ``chain_penalty_means`` are of the tasks' mean penalty.
     max_rhat, min_ess : float
         The thresholds.
 
@@ -228,7 +233,16 @@ def convergence(tree, max_rhat: float = MAX_RHAT, min_ess: float = MIN_ESS) -> C
     posterior = tree["posterior"]
     n_chains, n_draws, *bit_shape = posterior[CONSTRAINTS_SITE].shape
     penalty = np.asarray(posterior[PENALTY_SITE].values, dtype=float)
-    scalars = {PENALTY_SITE: penalty}
+    if penalty.ndim == 3:  # one penalty per task: each judged as a quantity of its own
+        task_names = posterior[PENALTY_SITE].coords[posterior[PENALTY_SITE].dims[2]].values.tolist()
+        scalars = {f"{PENALTY_SITE}[{name}]": penalty[:, :, index] for index, name in enumerate(task_names)}
+        for site in (PENALTY_LOCATION_SITE, PENALTY_SPREAD_SITE):
+            if site in posterior:
+                scalars[site] = np.asarray(posterior[site].values, dtype=float)
+        # Chains in different modes show in the tasks' mean penalty as in a shared one.
+        penalty = penalty.mean(axis=2)
+    else:
+        scalars = {PENALTY_SITE: penalty}
     if CONSTRAINT_PROBABILITY_SITE in posterior:
         scalars[CONSTRAINT_PROBABILITY_SITE] = np.asarray(posterior[CONSTRAINT_PROBABILITY_SITE].values, dtype=float)
     if RATIONALITY_SITE in posterior:

@@ -19,9 +19,11 @@ from bicrl.cli.options import (
     DEFAULT_CHAINS,
     DEFAULT_CONSTRAINT_PRIOR,
     DEFAULT_PENALTY_PRIOR,
+    DEFAULT_PENALTY_SPREAD_PRIOR,
     DEFAULT_SAMPLER,
     INIT_STRATEGIES,
     INIT_WORDS,
+    TASK_PENALTIES,
     HelpFormatter,
     UsageError,
     add_prior_options,
@@ -32,6 +34,7 @@ from bicrl.cli.options import (
     kernel_default,
     kernel_option_help,
     kernel_settings,
+    parse_penalty_spread_prior,
     parse_priors,
     parse_rationality_prior,
     parse_rationality_scale_prior,
@@ -96,6 +99,21 @@ def add_parser(commands) -> None:
         help="instead of --env and --demos, one of several tasks (repeat it): the tasks share the constraint bits "
         "and the penalty, by state (the same grid or state count, e.g. other goals) or by feature (every ENV.json "
         'constraint_on "feature", the same feature names); the posterior has the bits of one task\'s layout',
+    )
+    infer.add_argument(
+        "--task-penalties",
+        choices=TASK_PENALTIES,
+        default=None,
+        help="with two or more --task: 'shared' (the default) one penalty for every task; 'hierarchical' one per task "
+        "(the posterior's penalty has a task dim), given a shared location (prior --penalty-prior) and spread "
+        "(--penalty-spread-prior) each a TruncatedNormal(location, spread, high=0); sampler gibbs only",
+    )
+    infer.add_argument(
+        "--penalty-spread-prior",
+        default=None,
+        metavar="DIST",
+        help=f"with --task-penalties hierarchical: the prior of the tasks' penalty spread (positive support; default "
+        f"{DEFAULT_PENALTY_SPREAD_PRIOR!r})",
     )
     data.add_argument(
         "--positions",
@@ -245,6 +263,7 @@ def files(args):
     from bicrl.io.output_lock import lock_path
 
     check_task_options(args)  # here, the first use of args after parsing, before --env is read
+    _check_task_penalty_options(args)
     out = Path(args.out)
     # A checkpoint is written beside --out on Ctrl-C even without --checkpoint-every; --resume reads it back.
     outputs = [
@@ -315,10 +334,19 @@ def _check_checkpoint_interval(args) -> None:
 
 
 def _expected_run(
-    args, n_states: int, penalty_prior, constraint_prior, beta_prior=None, n_demonstrators=None, scale_prior=None
+    args,
+    n_states: int,
+    penalty_prior,
+    constraint_prior,
+    beta_prior=None,
+    n_demonstrators=None,
+    scale_prior=None,
+    task_names=None,
+    spread_prior=None,
 ):
     """What a checkpoint of this run must hold (:mod:`bicrl.checkpoint_checks`); ``beta`` of shape
-    ``(n_demonstrators,)`` with one per demonstrator, and ``beta_scale`` with a shared scale."""
+    ``(n_demonstrators,)`` with one per demonstrator, and ``beta_scale`` with a shared scale; with
+    per-task penalties (``task_names``) ``penalty`` of shape (T,), ``penalty_location`` and ``penalty_spread``."""
     import numpyro.distributions as dist
 
     from bicrl.checkpoint_checks import ExpectedRun, SiteSupport
@@ -329,6 +357,15 @@ def _expected_run(
             False, (), lambda values: penalty_prior.support(values), f"the support of {args.penalty_prior}"
         ),
     }
+    if task_names is not None:
+        # Given the hyperparameters a task's penalty is a normal cut at 0: <= 0 is what holds for every one.
+        sites["penalty"] = SiteSupport(False, (len(task_names),), lambda values: values <= 0, "<= 0")
+        sites["penalty_location"] = SiteSupport(
+            False, (), lambda values: penalty_prior.support(values), f"the support of {args.penalty_prior}"
+        )
+        sites["penalty_spread"] = SiteSupport(
+            False, (), lambda values: spread_prior.support(values), f"the support of {_recorded_spread_prior(args)}"
+        )
     if isinstance(constraint_prior, dist.Beta):
         sites["constraint_probability"] = SiteSupport(False, (), lambda values: (values >= 0) & (values <= 1), "[0, 1]")
     if beta_prior is not None and scale_prior is None:
@@ -470,6 +507,13 @@ def _read_positions(patterns: list[str], environment, spec: dict, env_path):
         raise UsageError(f"--positions: {error}") from error
 
 
+def _recorded_spread_prior(args) -> str | None:
+    """``--penalty-spread-prior`` as run (its default when not given) with per-task penalties, else None."""
+    if getattr(args, "task_penalties", None) != "hierarchical":
+        return None
+    return args.penalty_spread_prior or DEFAULT_PENALTY_SPREAD_PRIOR
+
+
 def run_identity(args) -> dict:
     """What makes two ``infer`` runs the same Markov chain (a resume must match it)."""
     from bicrl.checkpoint import file_digest
@@ -490,6 +534,7 @@ def run_identity(args) -> dict:
             args.constraint_prior,
             args.beta_prior,
             args.beta_scale_prior,
+            _recorded_spread_prior(args),
         ),
         "seed": args.seed,
         "input_sha256": [file_digest(path) for path in _input_files(args)],
@@ -537,6 +582,43 @@ def run(args) -> int:
         for path in (out, checkpoint_path(out)):
             remove_stale_temporaries(path)
         return _infer_holding_the_lock(args, out)
+
+
+def _check_task_penalty_options(args) -> None:
+    """Refuse per-task penalty options that do not fit the command, before anything is read.
+
+    Raises
+    ------
+    UsageError
+        ``--task-penalties`` without two or more ``--task``, ``hierarchical`` with a sampler
+        without the registry flag ``task_penalties``; ``--penalty-spread-prior`` without
+        ``--task-penalties hierarchical``.
+    """
+    hierarchical = args.task_penalties == "hierarchical"
+    if args.penalty_spread_prior is not None and not hierarchical:
+        raise UsageError("--penalty-spread-prior: needs --task-penalties hierarchical (one penalty per task)")
+    if args.task_penalties is None:
+        return
+    if args.task is None or len(args.task) < 2:
+        given = "no --task" if args.task is None else "one --task"
+        raise UsageError(f"--task-penalties: needs two or more --task ENV.json:DEMOS.csv, got {given}")
+    if not hierarchical:
+        return
+    if not KERNELS[args.sampler].task_penalties:
+        supported = " or ".join(kernels_with("task_penalties"))
+        raise UsageError(
+            f"--task-penalties hierarchical: {args.sampler} does not sample per-task penalties; "
+            f"use --sampler {supported}"
+        )
+
+
+def _penalty_spread_prior(args):
+    """The parsed ``--penalty-spread-prior`` (its default with ``--task-penalties hierarchical``), else None."""
+    if args.task_penalties != "hierarchical":
+        return None
+    if args.penalty_spread_prior is None:
+        args.penalty_spread_prior = DEFAULT_PENALTY_SPREAD_PRIOR
+    return parse_penalty_spread_prior(args.penalty_spread_prior)
 
 
 def fixed_beta(args) -> float | None:
@@ -766,6 +848,7 @@ def _sample_and_write(args, out: Path, problem, identity: dict, priors, sizes, t
     penalty_prior, constraint_prior, beta_prior, scale_prior = priors
     n_states, n_bits = sizes
     environment, demonstrations, feature_names = tree_inputs
+    task_names = getattr(problem, "task_names", None)
     run_settings = _run_settings(args)
 
     started = time.perf_counter()
@@ -785,6 +868,8 @@ def _sample_and_write(args, out: Path, problem, identity: dict, priors, sizes, t
                 beta_prior,
                 n_demonstrators_of(problem.model_args()[1]),
                 scale_prior,
+                task_names,
+                getattr(problem, "penalty_spread_prior", None),
             ),
         )
     mcmc = outcome.mcmc
@@ -801,11 +886,14 @@ def _sample_and_write(args, out: Path, problem, identity: dict, priors, sizes, t
             args.constraint_prior,
             args.beta_prior,
             args.beta_scale_prior,
+            _recorded_spread_prior(args),
         ),
     }
     if outcome.interrupted:
         extra = {**extra, "complete": "no: interrupted; continue with bicrl infer ... --resume"}
-    tree = posterior_tree(mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations, feature_names)
+    tree = posterior_tree(
+        mcmc, environment, args.sampler, settings, args.seed, extra, demonstrations, feature_names, task_names
+    )
     verdict_text = judge_convergence(tree, str(out))
     write_posterior(out, tree)
     if outcome.interrupted:
@@ -835,6 +923,7 @@ def _infer_tasks(args, out: Path) -> int:
     specs = check_task_files(args.task)
     resolve_defaults(args)
     penalty_prior, constraint_prior = parse_priors(args.penalty_prior, args.constraint_prior)
+    spread_prior = _penalty_spread_prior(args)
     beta_prior = _rationality_prior(args)
     tasks = read_tasks(args.task, specs)
     if not KERNELS[args.sampler].feature_constraints:
@@ -864,7 +953,14 @@ def _infer_tasks(args, out: Path) -> int:
         penalty_prior=penalty_prior,
         constraint_prior=constraint_prior,
         beta_prior=beta_prior,
+        task_penalties=args.task_penalties or "shared",
+        penalty_spread_prior=spread_prior,
     )
+    if problem.task_names is not None:
+        # The coordinate of penalty's task dim: the ENV files' stems where they tell the tasks apart.
+        stems = [Path(task.env).stem for task in args.task]
+        names = stems if len(set(stems)) == len(stems) else [str(task) for task in args.task]
+        problem = problem._replace(task_names=tuple(names))
     extra = {
         "command": "bicrl infer",
         "environment": str(args.task[0].env),

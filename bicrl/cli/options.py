@@ -19,6 +19,7 @@ __all__ = [
     "DEFAULT_CHAINS",
     "DEFAULT_CONSTRAINT_PRIOR",
     "DEFAULT_PENALTY_PRIOR",
+    "DEFAULT_PENALTY_SPREAD_PRIOR",
     "DEFAULT_SAMPLER",
     "HelpFormatter",
     "INIT_STRATEGIES",
@@ -28,6 +29,7 @@ __all__ = [
     "PAPER_FLIP_RATIO",
     "PAPER_STEP_SIZE",
     "Parser",
+    "TASK_PENALTIES",
     "UsageError",
     "add_prior_options",
     "check_kernel_options",
@@ -37,6 +39,7 @@ __all__ = [
     "kernel_default",
     "kernel_option_help",
     "kernel_settings",
+    "parse_penalty_spread_prior",
     "parse_priors",
     "per_kernel",
     "probability",
@@ -50,6 +53,9 @@ __all__ = [
 DEFAULT_PENALTY_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_PENALTY_PRIOR")
 DEFAULT_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_CONSTRAINT_PRIOR")
 PAPER_CONSTRAINT_PRIOR = module_constant("bicrl.model.priors", "PAPER_CONSTRAINT_PRIOR")
+DEFAULT_PENALTY_SPREAD_PRIOR = module_constant("bicrl.model.priors", "DEFAULT_PENALTY_SPREAD_PRIOR")
+# bicrl.model.tasks.TASK_PENALTIES (--task-penalties' choices), read from its source likewise.
+TASK_PENALTIES = module_constant("bicrl.model.tasks", "TASK_PENALTIES")
 DEFAULT_SAMPLER = DEFAULT_KERNEL
 DEFAULT_CHAINS = 4
 # The paper's Grid Walk (Section 4.1): bit flips per penalty move and the penalty proposal's sd.
@@ -194,6 +200,19 @@ def _parse_prior(text: str, option: str, validate):
         if message.startswith(f"{option} "):
             message = f"{option}: {message.removeprefix(option + ' ')}"
         raise UsageError(message) from error
+
+
+def parse_penalty_spread_prior(text: str):
+    """The prior of the tasks' penalty spread, from ``--penalty-spread-prior``'s text.
+
+    Raises
+    ------
+    UsageError
+        ``"--penalty-spread-prior: ..."``: not a distribution, or one without positive support.
+    """
+    from bicrl.model.priors import validate_spread_prior
+
+    return _parse_prior(text, "--penalty-spread-prior", validate_spread_prior)
 
 
 def parse_priors(penalty_text: str, constraint_text: str):

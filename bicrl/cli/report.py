@@ -317,6 +317,7 @@ def run_record(
     constraint_prior: str,
     beta_prior: str | None = None,
     beta_scale_prior: str | None = None,
+    penalty_spread_prior: str | None = None,
 ) -> dict:
     """A run's settings as POSTERIOR.nc's attributes and a checkpoint's identity record them.
 
@@ -333,6 +334,9 @@ def run_record(
         what it was before the option existed).
     beta_scale_prior : str or None
         ``--beta-scale-prior`` as given: recorded beside ``beta_prior`` (left out without it).
+    penalty_spread_prior : str or None
+        With per-task penalties (``--task-penalties hierarchical``) the prior of their spread,
+        recorded with ``task_penalties: "hierarchical"`` (both left out with one shared penalty).
 
     Returns
     -------
@@ -341,18 +345,30 @@ def run_record(
     rationality = {"beta": beta} if beta_prior is None else {"beta_prior": beta_prior}
     if beta_scale_prior is not None:
         rationality["beta_scale_prior"] = beta_scale_prior
+    penalties = {}
+    if penalty_spread_prior is not None:
+        penalties = {"task_penalties": "hierarchical", "penalty_spread_prior": penalty_spread_prior}
     return {
         "steps": run_settings.num_samples,
         "warmup": run_settings.num_warmup,
         "chains": run_settings.num_chains,
         **rationality,
         "penalty_prior": penalty_prior,
+        **penalties,
         "constraint_prior": constraint_prior,
     }
 
 
 def posterior_tree(
-    mcmc, environment, sampler: str, settings: dict, seed: int, extra: dict, demonstrations=None, feature_names=None
+    mcmc,
+    environment,
+    sampler: str,
+    settings: dict,
+    seed: int,
+    extra: dict,
+    demonstrations=None,
+    feature_names=None,
+    task_names=None,
 ):
     """The DataTree of a run, its attributes saying how it was made (:func:`bicrl.io.posterior_attributes`).
 
@@ -361,7 +377,8 @@ def posterior_tree(
     With ``feature_names`` (feature constraints), ``constraints`` has dims (chain, draw, feature)
     and the model's groups are left out (not implemented for feature bits); with state-action
     constraints, dims (chain, draw, row, col, action) on a grid (else (chain, draw, state,
-    action)), the model's groups left out too.
+    action)), the model's groups left out too. With ``task_names`` (per-task penalties)
+    ``penalty`` has dims (chain, draw, task).
     """
     from bicrl.analysis.convert import environment_state_coords, mcmc_to_datatree
     from bicrl.io import posterior_attributes
@@ -375,7 +392,9 @@ def posterior_tree(
         extra=extra,
     )
     if feature_names is not None:
-        return mcmc_to_datatree(mcmc, attrs={**attrs, "constraint_on": "feature"}, feature_names=feature_names)
+        return mcmc_to_datatree(
+            mcmc, attrs={**attrs, "constraint_on": "feature"}, feature_names=feature_names, task_names=task_names
+        )
     if environment.constrains_state_actions:
         return mcmc_to_datatree(
             mcmc,
@@ -389,6 +408,7 @@ def posterior_tree(
         environment.grid_shape,
         attrs,
         environment_state_coords(environment),
+        task_names=task_names,
         environment=None if demonstrations is None else environment,
         demonstrations=demonstrations,
         prior_seed=seed,

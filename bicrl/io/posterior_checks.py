@@ -16,6 +16,8 @@ _SAMPLE_DIMS = ("chain", "draw")
 # One bit per state (flat or on a grid), one per feature (feature constraints), or one per
 # (state, action) pair (state-action constraints).
 _STATE_DIMS = (("state",), ("row", "col"), ("feature",), ("state", "action"), ("row", "col", "action"))
+# The penalty's own dims: none (one shared penalty), or one per task (per-task penalties).
+_PENALTY_DIMS = ((), ("task",))
 
 
 def _fail(source, where: str, detail: str):
@@ -128,7 +130,10 @@ def validate_posterior_tree(tree, source) -> None:
         if sizes[dim] < 1:
             _fail(source, f"posterior/{dim}", f"has {sizes[dim]} entries: there is nothing to summarise")
     _check_bits(source, "posterior/constraints", posterior["constraints"])
-    _check_dims(source, "posterior/penalty", posterior["penalty"], _SAMPLE_DIMS, ())
+    penalty_dims = tuple(posterior["penalty"].dims[2:])
+    if penalty_dims not in _PENALTY_DIMS:
+        penalty_dims = ()  # the error below names the dims expected of one shared penalty
+    _check_dims(source, "posterior/penalty", posterior["penalty"], _SAMPLE_DIMS, penalty_dims)
     _check_real(source, "posterior/penalty", posterior["penalty"], at_most=0.0)
     if "constraint_probability" in posterior.data_vars:
         variable = posterior["constraint_probability"]
@@ -159,8 +164,8 @@ def validate_posterior_tree(tree, source) -> None:
                 _fail(source, f"map_estimate/{name}", "no such variable")
         _check_dims(source, "map_estimate/constraints", group["constraints"], ("chain",), state_dims)
         _check_bits(source, "map_estimate/constraints", group["constraints"])
-        for name in ("lp", "penalty"):
-            _check_dims(source, f"map_estimate/{name}", group[name], ("chain",), ())
+        _check_dims(source, "map_estimate/lp", group["lp"], ("chain",), ())
+        _check_dims(source, "map_estimate/penalty", group["penalty"], ("chain",), penalty_dims)
         _check_real(source, "map_estimate/lp", group["lp"])
         _check_real(source, "map_estimate/penalty", group["penalty"], at_most=0.0)
         has_lp = True

@@ -119,6 +119,10 @@ class KernelSpec(NamedTuple):
         Whether it samples state-action constraints (a problem with
         ``constraint_on="state_action"``: one bit per (state, action); tested against
         enumeration). :func:`run_sampler` refuses the others.
+    task_penalties : bool
+        Whether it samples per-task penalties under their hierarchical prior (several tasks
+        with ``task_penalties="hierarchical"``, ``bicrl infer --task-penalties hierarchical``;
+        tested against enumeration). :func:`run_sampler` and ``bicrl infer`` refuse the others.
     solves : callable or None
         The cost model: ``solves(n_states, settings, mean_num_steps, beta_prior)``, the
         value-iteration solves of one iteration (see :func:`log_likelihood_evaluations`).
@@ -138,6 +142,7 @@ class KernelSpec(NamedTuple):
     per_demonstrator_rationality: bool = False
     feature_constraints: bool = False
     state_action_constraints: bool = False
+    task_penalties: bool = False
 
     @property
     def build(self):
@@ -207,6 +212,7 @@ KERNELS: dict[str, KernelSpec] = {
         per_demonstrator_rationality=True,
         feature_constraints=True,
         state_action_constraints=True,
+        task_penalties=True,
     ),
     "gridwalk": KernelSpec(
         summary="Grid Walk (the paper's Metropolis: one bit flip or a penalty step)",
@@ -425,11 +431,16 @@ _CONSTRAINT_KINDS = (
         "state_action_constraints",
         lambda problem: getattr(problem, "constraint_on", "state") == "state_action",
     ),
+    (
+        "per-task penalties (task_penalties hierarchical)",
+        "task_penalties",
+        lambda problem: getattr(problem, "task_membership", None) is not None,
+    ),
 )
 
 
 def check_constraint_kind(name: str, problem: Problem) -> None:
-    """Refuse feature or state-action constraints for a kernel not tested on them.
+    """Refuse feature or state-action constraints, or per-task penalties, for a kernel not tested on them.
 
     Raises
     ------
