@@ -77,6 +77,12 @@ def posterior_mean_penalty(tree) -> float:
     return float(tree["posterior"][PENALTY_SITE].mean().values)
 
 
+def _scalar_or_tasks(value):
+    """A shared penalty as a float; per-task penalties as a float array (T,)."""
+    value = np.asarray(value, dtype=float)
+    return float(value) if value.ndim == 0 else value
+
+
 def map_constraints(tree) -> tuple[xr.DataArray, float]:
     """The MAP estimate (highest log joint visited by any chain): constraints and penalty.
 
@@ -87,18 +93,19 @@ def map_constraints(tree) -> tuple[xr.DataArray, float]:
     -------
     constraints : xarray.DataArray of bool, shape (rows, cols) or (S,)
         With the posterior's state dims and coordinates.
-    penalty : float
+    penalty : float, or ndarray of shape (T,)
+        One per task with per-task penalties (``penalty`` of dims (chain, draw, task)).
     """
     if "map_estimate" in tree.children:
         group = tree["map_estimate"]
         best = int(np.argmax(group["lp"].values))
         constraints = group[CONSTRAINTS_SITE].isel(chain=best)
-        penalty = float(group[PENALTY_SITE].values[best])
+        penalty = _scalar_or_tasks(group[PENALTY_SITE].values[best])
     else:
         lp = tree["sample_stats"]["lp"].values
         chain, draw = np.unravel_index(int(np.argmax(lp)), lp.shape)
         constraints = tree["posterior"][CONSTRAINTS_SITE].isel(chain=chain, draw=draw)
-        penalty = float(tree["posterior"][PENALTY_SITE].values[chain, draw])
+        penalty = _scalar_or_tasks(tree["posterior"][PENALTY_SITE].values[chain, draw])
     # The sample coordinates of the chosen draw say nothing about the states.
     constraints = constraints.drop_vars([name for name in ("chain", "draw") if name in constraints.coords])
     return constraints.astype(bool).rename("map_constraints"), penalty

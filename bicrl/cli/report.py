@@ -221,8 +221,10 @@ def format_metrics(tree, truth, truths_named: str = "true constraints") -> str:
     n_true = int(truth.sum())
     map_mask, map_penalty = map_constraints(tree)
     top_mask = top_m_constraints(posterior_mean_constraints(tree), n_true)
+    # Per-task penalties: the MAP's penalty of each task, in task order.
+    penalties = ", ".join(f"{value:.2f}" for value in np.atleast_1d(map_penalty))
     rows = [
-        (f"MAP (penalty {map_penalty:.2f})", classification_metrics(map_mask, truth)),
+        (f"MAP (penalty {penalties})", classification_metrics(map_mask, truth)),
         (f"top-{n_true} by posterior mean", classification_metrics(top_mask, truth)),
     ]
     width = max(len(label) for label, _ in rows)
