@@ -212,3 +212,25 @@ def test_a_shared_rationality_scale_whose_chains_disagree_is_unconverged():
     verdict = convergence(tree)
     assert not verdict.converged
     assert verdict.worst == "beta_scale"
+
+
+def test_every_task_s_penalty_and_the_hyperparameters_are_judged():
+    # Per-task penalties: one task's chains disagree, and the verdict names that task.
+    rng = np.random.default_rng(3)
+    _, constraints = _independent_draws()
+    penalty = rng.normal(-10.0, 2.0, (N_CHAINS, N_DRAWS, 2))
+    penalty[0, :, 1] -= 8.0
+    samples = {
+        "constraints": constraints,
+        "penalty": penalty,
+        "penalty_location": rng.normal(-10.0, 1.0, (N_CHAINS, N_DRAWS)),
+        "penalty_spread": rng.gamma(4.0, 1.0, (N_CHAINS, N_DRAWS)),
+    }
+    tree = samples_to_datatree(samples, {"lp": np.zeros((N_CHAINS, N_DRAWS))}, grid_shape=(2, 3), task_names=["a", "b"])
+    verdict = convergence(tree)
+    assert not verdict.converged and verdict.worst == "penalty[b]"
+    assert len(verdict.chain_penalty_means) == N_CHAINS
+    penalty[0, :, 1] += 8.0
+    stats = {"lp": np.zeros((N_CHAINS, N_DRAWS))}
+    agreeing = samples_to_datatree({**samples, "penalty": penalty}, stats, grid_shape=(2, 3), task_names=["a", "b"])
+    assert convergence(agreeing).converged
