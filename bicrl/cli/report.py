@@ -144,7 +144,8 @@ def refuse_non_state_constraints(environment, env_label, command: str) -> None:
 
 
 def refuse_non_state_posterior(tree, posterior_label, command: str) -> None:
-    """Refuse a posterior over feature or state-action constraints in a command not implemented for it.
+    """Refuse a posterior over feature or state-action constraints, or with per-task penalties, in a command not
+    implemented for it.
 
     Raises
     ------
@@ -163,6 +164,11 @@ def refuse_non_state_posterior(tree, posterior_label, command: str) -> None:
         raise UsageError(
             f"{posterior_label}: posterior/constraints: state-action constraints are not implemented for bicrl "
             f"{command} (bicrl summarize takes them)"
+        )
+    if "task" in tree["posterior"]["penalty"].dims:
+        raise UsageError(
+            f"{posterior_label}: posterior/penalty: per-task penalties are not implemented for bicrl {command} "
+            "(bicrl summarize takes them)"
         )
 
 

@@ -178,7 +178,8 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
  - **i** - sweeps done (0 at the start).
  - **z** - current latent values: ``constraints`` int32 (S,), ``penalty`` (), and
    ``constraint_probability`` () with a Beta prior, ``beta`` () or (D,) with a beta prior,
-   ``beta_scale`` () with a hierarchical one.
+   ``beta_scale`` () with a hierarchical one; with per-task penalties ``penalty`` (T,),
+   ``penalty_location`` () and ``penalty_spread`` ().
  - **potential_energy** - minus the model's log joint at ``z``.
  - **log_prior**, **log_likelihood** - its two parts.
  - **value_function** - (S,) value function of ``z`` (the warm start).
@@ -193,7 +194,8 @@ GibbsState.__doc__ = """State of :class:`GibbsSweep`.
  - **joint_flip_rate** - fraction of joint moves of the last sweep that were taken.
  - **penalty_accept_prob** - mean acceptance probability of the last sweep's penalty moves.
  - **grid_log_likelihood** - (K,) log likelihood at the penalty grid of the current bits
-   (from the last sweep; -inf before the first).
+   (from the last sweep; -inf before the first); with per-task penalties the union's, every
+   task's penalty at the cell (the sweep keeps each task's apart, (K, T), and discards them).
  - **restarts** - int32, times the chain was restarted from another chain in the warm-up.
  - **log_mass_bound** - the smallest, over the warm-up checks so far, log of the bound on the
    share of the posterior mass in the chain's region (nan before the first check).

@@ -40,6 +40,10 @@ def test_hierarchical_penalties_have_a_task_dim_and_are_judged(capsys, tasks):  
     assert status == 0, err
     assert "penalty[env]" in out and "penalty[other]" in out and "penalty_location" in out
     assert "MAP (penalty " in out
+    # Planning from per-task penalties is not implemented: refused in one line.
+    plan = ("--posterior", tasks["out"], "--env", tasks["env"], "--out", tasks["folder"] / "plan.json")
+    status, _, err = run(capsys, "plan", *plan)
+    assert_one_line_error(status, err, "posterior/penalty: per-task penalties are not implemented for bicrl plan")
 
 
 @pytest.mark.parametrize(
