@@ -527,7 +527,12 @@ class GibbsSweep(ChainBatchedKernel):
             if n_tasks:
                 # The cells of each chain's task prior at its current hyperparameters (they do not
                 # move between the grid's points and the penalty draws from it).
-                cells = jax.vmap(lambda loc, sd: task_cells(loc, sd, n_grid, dtype))(location, spread)
+                # Only the grid's moves need them: lax.cond spares the other moves C x K inverse CDFs.
+                cells = jax.lax.cond(
+                    is_grid,
+                    lambda: jax.vmap(lambda loc, sd: task_cells(loc, sd, n_grid, dtype))(location, spread),
+                    lambda: jnp.zeros((n_chains, n_grid), dtype),
+                )
 
                 def task_proposal():
                     drawn, drawn_cell, log_correction = jax.vmap(
