@@ -4,6 +4,7 @@ The exact posterior is tested in tests/samplers/test_task_penalties_exact.py (sl
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
@@ -104,3 +105,19 @@ def test_the_union_membership_names_each_state_s_task():
     tasks = two_goal_tasks(n_trajectories=1)
     union = union_of_tasks([environment.mdp for environment, _ in tasks])
     assert union.membership()[:6, 0].all() and union.membership()[6:, 1].all()
+
+
+def test_task_log_likelihoods_sum_to_the_union_s_and_keep_an_impossible_pair_to_its_task():
+    from bicrl.model.demonstrations import make_demonstrations
+    from bicrl.model.likelihood import boltzmann_log_likelihood, boltzmann_task_log_likelihoods
+
+    q_values = jnp.array([[0.0, 1.0], [2.0, 0.0], [0.0, 0.0], [1.0, -1.0]])
+    membership = jnp.array([[1, 0], [1, 0], [0, 1], [0, 1]])
+    pairs = make_demonstrations([0, 1, 2, 3, 3], [1, 0, 0, 1, 0], [0, 0, 1, 1, 1], n_states=4, n_actions=2)
+    per_task = boltzmann_task_log_likelihoods(q_values, pairs, 2.0, membership)
+    assert per_task.shape == (2,)
+    assert float(per_task.sum()) == pytest.approx(float(boltzmann_log_likelihood(q_values, pairs, 2.0)), abs=1e-6)
+    # An action of probability 0 in task 0 (an infinite Q gap) leaves task 1's sum finite.
+    impossible = q_values.at[0, 1].set(-jnp.inf)
+    per_task = boltzmann_task_log_likelihoods(impossible, pairs, 2.0, membership)
+    assert float(per_task[0]) == -np.inf and np.isfinite(float(per_task[1]))
