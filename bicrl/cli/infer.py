@@ -106,7 +106,8 @@ def add_parser(commands) -> None:
         default=None,
         help="with two or more --task: 'shared' (the default) one penalty for every task; 'hierarchical' one per task "
         "(the posterior's penalty has a task dim), given a shared location (prior --penalty-prior) and spread "
-        "(--penalty-spread-prior) each a TruncatedNormal(location, spread, high=0); sampler gibbs only",
+        f"(--penalty-spread-prior) each a TruncatedNormal(location, spread, high=0); sampler "
+        f"{' or '.join(kernels_with('task_penalties'))} only",
     )
     infer.add_argument(
         "--penalty-spread-prior",
