@@ -221,7 +221,24 @@ def find_beta_prior(
 
 
 def penalty_prior_of(model, model_args, model_kwargs):
-    """The prior distribution of the model's ``penalty`` site (from a seeded trace)."""
+    """The prior distribution of the model's ``penalty`` site (from a seeded trace).
+
+    The trace is abstract (``jax.eval_shape``) when the prior's parameters do not depend on
+    other sites: an eager run of the model would draw every site and solve the MDP op by op,
+    compiling dozens of small programs (seconds of a cold start). A prior built from other
+    sites' draws (per-task penalties, given their location and spread) comes from an eager
+    trace, whose draws are concrete.
+    """
+    priors = []
+
+    def record_prior(rng_key):
+        trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
+        priors.append(trace[PENALTY_SITE]["fn"])
+        return 0
+
+    jax.eval_shape(record_prior, jax.random.key(0))
+    if not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(priors[0])):
+        return priors[0]
     trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
     return trace[PENALTY_SITE]["fn"]
 
