@@ -95,6 +95,9 @@ def test_nan_and_out_of_support_proposals_are_rejected(data):
     assert 0 < int(mcmc.last_state.stats.penalty_accepts) < int(mcmc.last_state.stats.penalty_proposals)
 
 
+# In the slow run (CI runs it): the pinned hashes of tests/samplers/test_draw_hashes.py fix Grid Walk's draws
+# for a seed in the default suite.
+@pytest.mark.slow
 def test_same_seed_same_draws(data):
     environment, demonstrations = data
     problem = make_problem(environment.mdp, demonstrations)
@@ -160,6 +163,9 @@ def test_move_counts_and_map_tracking(data):
     assert int(last.stats.flip_accepts) <= int(last.stats.flip_proposals)
 
 
+# In the slow run (CI runs it): NumPyro's own MCMC with Grid Walk's batched chains is also run by
+# tests/samplers/test_mcmc_contract.py; this case adds the progress bar and ArviZ's converter.
+@pytest.mark.slow
 def test_works_under_mcmc_with_chains_progress_bar_and_arviz(data):
     environment, demonstrations = data
     mcmc = MCMC(GridWalk(), num_warmup=50, num_samples=100, num_chains=3, chain_method="vectorized", progress_bar=True)
