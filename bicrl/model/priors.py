@@ -91,17 +91,7 @@ def validate_spread_prior(prior, name: str = "penalty_spread_prior") -> dist.Dis
         Naming ``name``: not a NumPyro distribution, discrete, not scalar, a support not
         bounded below by 0, or a log density that is not finite at its own draw.
     """
-    _check_continuous_scalar(prior, name)
-    lower_bound = getattr(prior.support, "lower_bound", None)
-    lower_value = _concrete(lower_bound) if lower_bound is not None else None
-    if lower_bound is None or (lower_value is not None and not float(lower_value) >= 0.0):
-        raise ValueError(
-            f"{name} must have positive support (spread > 0); {type(prior).__name__} has support {prior.support}"
-        )
-    draw, log_density = _probe(prior)
-    if log_density is not None and not np.isfinite(log_density):
-        raise ValueError(f"{name} has log density {log_density} at its own draw {draw}: its parameters are too extreme")
-    return prior
+    return _validate_positive_scalar_prior(prior, name, "spread")
 
 
 def default_constraint_prior() -> dist.Distribution:
@@ -247,12 +237,17 @@ def validate_rationality_prior(prior, name: str = "beta_prior") -> dist.Distribu
         Naming ``name``: not a NumPyro distribution, discrete, not scalar, a support not
         bounded below by 0, or a log density that is not finite at its own draw.
     """
+    return _validate_positive_scalar_prior(prior, name, "beta")
+
+
+def _validate_positive_scalar_prior(prior, name: str, quantity: str) -> dist.Distribution:
+    """The checks of the rationality and spread priors; ``quantity`` names the variable in the message."""
     _check_continuous_scalar(prior, name)
     lower_bound = getattr(prior.support, "lower_bound", None)
     lower_value = _concrete(lower_bound) if lower_bound is not None else None
     if lower_bound is None or (lower_value is not None and not float(lower_value) >= 0.0):
         raise ValueError(
-            f"{name} must have positive support (beta > 0); {type(prior).__name__} has support {prior.support}"
+            f"{name} must have positive support ({quantity} > 0); {type(prior).__name__} has support {prior.support}"
         )
     draw, log_density = _probe(prior)
     if log_density is not None and not np.isfinite(log_density):

@@ -32,6 +32,13 @@ def two_goal_tasks(n_trajectories=3):
     return tasks
 
 
+def multitask_problem(tasks, **options):
+    """:func:`make_multitask_problem` of ``(environment, demonstrations)`` pairs, as :func:`two_goal_tasks` gives."""
+    return make_multitask_problem(
+        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks], **options
+    )
+
+
 def test_value_iteration_on_the_union_is_each_task_solved_alone(float64):
     tasks = two_goal_tasks()
     union = union_of_tasks([environment.mdp for environment, _ in tasks])

@@ -20,7 +20,7 @@ from bicrl.model.bicrl_model import (
 )
 from bicrl.model.priors import task_penalty_prior
 from bicrl.model.tasks import union_of_tasks
-from tests.model.test_tasks import two_goal_tasks
+from tests.model.test_tasks import multitask_problem, two_goal_tasks
 
 
 @pytest.fixture(scope="module")
@@ -28,14 +28,8 @@ def tasks():
     return two_goal_tasks(n_trajectories=1)
 
 
-def _problem(tasks, **options):
-    return make_multitask_problem(
-        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks], **options
-    )
-
-
 def test_hierarchical_penalties_are_one_per_task_in_a_task_plate(tasks):
-    problem, union = _problem(tasks, task_penalties="hierarchical", names=["left", "right"])
+    problem, union = multitask_problem(tasks, task_penalties="hierarchical", names=["left", "right"])
     assert problem.task_names == ("left", "right")
     np.testing.assert_array_equal(problem.task_membership, union.membership())
     assert problem.task_membership.shape == (12, 2) and problem.task_membership.sum(axis=0).tolist() == [6, 6]
@@ -53,7 +47,7 @@ def test_hierarchical_penalties_are_one_per_task_in_a_task_plate(tasks):
 
 def test_each_task_s_penalty_is_its_own_and_the_log_likelihoods_add_up(tasks, float64):
     # Task 1's penalty changes only task 1's log likelihood; the factor is the tasks' sum.
-    problem, _ = _problem(tasks, task_penalties="hierarchical")
+    problem, _ = multitask_problem(tasks, task_penalties="hierarchical")
     bits = np.array([0, 1, 0, 0, 1, 0], np.int32)
 
     def sites(penalty):
@@ -75,8 +69,8 @@ def test_each_task_s_penalty_is_its_own_and_the_log_likelihoods_add_up(tasks, fl
 
 
 def test_the_shared_default_is_the_problem_without_the_option(tasks):
-    shared, _ = _problem(tasks, task_penalties="shared")
-    plain, _ = _problem(tasks)
+    shared, _ = multitask_problem(tasks, task_penalties="shared")
+    plain, _ = multitask_problem(tasks)
     assert shared.task_membership is None and shared.task_names is None
     assert shared.model_kwargs().keys() == plain.model_kwargs().keys()
     assert "task_membership" not in shared.model_kwargs()
@@ -92,7 +86,7 @@ def test_the_shared_default_is_the_problem_without_the_option(tasks):
 )
 def test_bad_task_penalty_options_are_refused(tasks, options, fragment):
     with pytest.raises(ValueError, match=fragment):
-        _problem(tasks, **options)
+        multitask_problem(tasks, **options)
 
 
 def test_hierarchical_penalties_need_two_tasks(tasks):

@@ -9,10 +9,9 @@ import jax
 import numpy as np
 import pytest
 
-from bicrl.model import make_multitask_problem
 from bicrl.samplers.registry import run_sampler
 from bicrl.samplers.run_settings import make_run_settings
-from tests.model.test_tasks import two_goal_tasks
+from tests.model.test_tasks import multitask_problem, two_goal_tasks
 
 
 @pytest.fixture(scope="module")
@@ -20,14 +19,8 @@ def tasks():
     return two_goal_tasks(n_trajectories=1)
 
 
-def _problem(tasks, **options):
-    return make_multitask_problem(
-        [environment.mdp for environment, _ in tasks], [demonstrations for _, demonstrations in tasks], **options
-    )
-
-
 def test_kernels_without_per_task_penalties_refuse_them(tasks):
-    problem, _ = _problem(tasks, task_penalties="hierarchical")
+    problem, _ = multitask_problem(tasks, task_penalties="hierarchical")
     with pytest.raises(ValueError, match="per-task penalties .* need sampler gibbs, not gridwalk"):
         run_sampler("gridwalk", problem, make_run_settings(num_samples=2, num_chains=1))
 
@@ -50,7 +43,7 @@ def _digest(leaf) -> str:
 # Slow: compiling gibbs on the union takes about 20 s on 2 cores.
 @pytest.mark.slow
 def test_shared_penalty_draws_of_gibbs_are_unchanged(tasks):
-    problem, _ = _problem(tasks, task_penalties="shared")
+    problem, _ = multitask_problem(tasks, task_penalties="shared")
     mcmc = run_sampler("gibbs", problem, make_run_settings(num_samples=20, num_warmup=10, num_chains=2, seed=5))
     hashes = {site: _digest(value) for site, value in mcmc.get_samples(group_by_chain=True).items()}
     state = hashlib.sha256()
