@@ -33,6 +33,7 @@ from bicrl.model.bicrl_model import (
 
 __all__ = [
     "DensityParts",
+    "abstract_trace",
     "bit_log_priors",
     "check_finite_start",
     "evaluate_batch",
@@ -160,6 +161,24 @@ def bit_log_priors(bit_log_prior, constraints):
     return jnp.where(constraints == 1, log_off - log_on, log_on - log_off)
 
 
+def abstract_trace(model, model_args, model_kwargs):
+    """The model's seeded trace, made abstractly (``jax.eval_shape``): its sites and their distributions.
+
+    Nothing is computed: an eager run of the model would draw every site and solve the MDP
+    op by op, compiling dozens of small programs (seconds of a cold start). The sites'
+    values are tracers of that abstract run, valid only inside it; a distribution whose
+    parameters do not depend on other sites has concrete parameters.
+    """
+    traces = []
+
+    def record_trace(rng_key):
+        traces.append(handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs))
+        return 0
+
+    jax.eval_shape(record_trace, jax.random.key(0))
+    return traces[0]
+
+
 def find_beta_prior(
     model, model_args, model_kwargs, kernel_name: str, latent_rationality: bool = False, task_penalties: bool = False
 ):
@@ -181,16 +200,8 @@ def find_beta_prior(
         latent ``beta`` the kernel cannot move, or puts a prior other than Beta on
         ``constraint_probability``.
     """
-    traces = []
-
-    def record_trace(rng_key):
-        traces.append(handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs))
-        return 0
-
-    # Abstractly: the sites' kinds and priors are all that is needed, and an eager run of
-    # the model would compile value iteration op by op (seconds).
-    jax.eval_shape(record_trace, jax.random.key(0))
-    trace = traces[0]
+    # The sites' kinds and priors are all that is needed.
+    trace = abstract_trace(model, model_args, model_kwargs)
     latent = {name for name, site in trace.items() if site["type"] == "sample" and not site["is_observed"]}
     if RATIONALITY_SITE in latent:
         if not latent_rationality:
@@ -223,22 +234,13 @@ def find_beta_prior(
 def penalty_prior_of(model, model_args, model_kwargs):
     """The prior distribution of the model's ``penalty`` site (from a seeded trace).
 
-    The trace is abstract (``jax.eval_shape``) when the prior's parameters do not depend on
-    other sites: an eager run of the model would draw every site and solve the MDP op by op,
-    compiling dozens of small programs (seconds of a cold start). A prior built from other
-    sites' draws (per-task penalties, given their location and spread) comes from an eager
-    trace, whose draws are concrete.
+    From :func:`abstract_trace` when the prior's parameters do not depend on other sites; a
+    prior built from other sites' draws (per-task penalties, given their location and
+    spread) comes from an eager trace, whose draws are concrete.
     """
-    priors = []
-
-    def record_prior(rng_key):
-        trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
-        priors.append(trace[PENALTY_SITE]["fn"])
-        return 0
-
-    jax.eval_shape(record_prior, jax.random.key(0))
-    if not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(priors[0])):
-        return priors[0]
+    prior = abstract_trace(model, model_args, model_kwargs)[PENALTY_SITE]["fn"]
+    if not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(prior)):
+        return prior
     trace = handlers.trace(handlers.seed(model, jax.random.key(0))).get_trace(*model_args, **model_kwargs)
     return trace[PENALTY_SITE]["fn"]
 

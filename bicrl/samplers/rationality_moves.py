@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from numpyro import handlers
 
 from bicrl.model.bicrl_model import RATIONALITY_SCALE_SITE, RATIONALITY_SITE
+from bicrl.samplers.density import abstract_trace
 
 __all__ = [
     "RATIONALITY_MOVES",
@@ -87,13 +87,5 @@ def rationality_scale_prior_of(model, model_args, model_kwargs):
 
 def _site_prior(name, model, model_args, model_kwargs):
     """The distribution of the latent sample site ``name`` in an abstract trace, or None without one."""
-    priors = []
-
-    def record_prior(rng_key):
-        trace = handlers.trace(handlers.seed(model, rng_key)).get_trace(*model_args, **model_kwargs)
-        site = trace.get(name)
-        priors.append(None if site is None or site["type"] != "sample" else site["fn"])
-        return 0
-
-    jax.eval_shape(record_prior, jax.random.key(0))
-    return priors[0]
+    site = abstract_trace(model, model_args, model_kwargs).get(name)
+    return None if site is None or site["type"] != "sample" else site["fn"]
