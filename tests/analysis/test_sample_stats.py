@@ -52,6 +52,8 @@ def test_grid_walk_records_each_move_types_acceptance_without_changing_the_draws
     np.testing.assert_allclose(np.nanmean(flip, axis=1), expected)
 
 
+# The tempered kernel's programs: in the slow run, which CI runs too.
+@pytest.mark.slow
 def test_tempering_records_the_swap_rate_of_each_pair(tiny_problem):
     mcmc = _run("tempered", tiny_problem, diagnostics=True, num_samples=60, temperatures=(1.0, 0.5, 0.0))
     swap_rate = mcmc_to_datatree(mcmc, grid_shape=(2, 2))["sample_stats"]["swap_rate"]

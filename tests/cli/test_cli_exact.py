@@ -60,8 +60,11 @@ TABULAR_DEMONSTRATIONS = "state,action\n0,0\n1,1\n0,0\n2,1\n1,0\n0,1\n2,0\n1,1\n
 
 @pytest.mark.parametrize(
     ("environment", "demonstrations", "penalty_prior"),
-    [(ENVIRONMENT, DEMONSTRATIONS, "Uniform(-20, 0)"), (TABULAR, TABULAR_DEMONSTRATIONS, "Uniform(-12, 0)")],
-    ids=["gridworld", "tabular"],
+    [
+        pytest.param(ENVIRONMENT, DEMONSTRATIONS, "Uniform(-20, 0)", id="gridworld"),
+        # A tabular ENV.json in the slow run (CI runs it): the same command on the other file format.
+        pytest.param(TABULAR, TABULAR_DEMONSTRATIONS, "Uniform(-12, 0)", id="tabular", marks=pytest.mark.slow),
+    ],
 )
 def test_infer_reproduces_the_exact_posterior(tmp_path, environment, demonstrations, penalty_prior):
     env_path, demos_path, out_path = tmp_path / "env.json", tmp_path / "demos.csv", tmp_path / "posterior.nc"

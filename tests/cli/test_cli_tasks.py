@@ -51,6 +51,8 @@ def test_two_tasks_give_one_posterior_over_the_grid(capsys, tasks):
     assert status == 0, err
 
 
+# A gibbs compilation (about 20 s): in the slow run, which CI runs too, beside the exact test of several tasks.
+@pytest.mark.slow
 def test_the_default_sampler_runs_several_tasks(capsys, tasks):
     options = ("--chains", "1", "--warmup", "10", "--steps", "20")
     status, _, err = run(capsys, "infer", *_task_options(tasks), "--out", tasks["out"], *options)

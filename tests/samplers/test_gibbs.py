@@ -137,11 +137,11 @@ class _RecordingGibbs(GibbsSweep):
         return super().check_chains(states)
 
 
-# The parallel and fixed-chunk cases compile two programs more each: in the slow run (CI runs both).
+# Each case compiles the sweep with a recording check (about 35 s): in the slow run, which CI runs too.
 @pytest.mark.parametrize(
     ("chain_method", "chunk_size"),
     [
-        ("vectorized", None),
+        pytest.param("vectorized", None, marks=pytest.mark.slow),
         pytest.param("parallel", 3, marks=pytest.mark.slow),
         pytest.param("vectorized", 4, marks=pytest.mark.slow),
     ],
