@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 from bicrl import cli
@@ -37,6 +39,18 @@ def run(capsys, *argv):
     status = cli.main([str(arg) for arg in argv])
     captured = capsys.readouterr()
     return status, captured.out, captured.err
+
+
+def run_in_a_fresh_process(*argv):
+    """``main(argv)`` in a new interpreter -> (whether it imported JAX, status, stderr)."""
+    code = (
+        "import sys\nfrom bicrl import cli\n"
+        f"status = cli.main({[str(arg) for arg in argv]!r})\n"
+        "print('jax' in sys.modules, status)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imported, status = result.stdout.split()
+    return imported == "True", int(status), result.stderr
 
 
 def assert_one_line_error(status, err, fragment):

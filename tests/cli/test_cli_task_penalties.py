@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from bicrl import cli
 from bicrl.io import read_posterior
-from tests.cli.helpers import assert_one_line_error, run
+from tests.cli.helpers import assert_one_line_error, run, run_in_a_fresh_process
 from tests.cli.test_cli_checkpoint import _run_until_checkpoint
 from tests.cli.test_cli_tasks import _task_options, tasks  # noqa: F401  # the fixture
 
@@ -85,14 +83,11 @@ def test_bad_task_penalty_options_are_refused_in_one_line(capsys, tasks, make_ba
 
 
 def test_a_kernel_without_task_penalties_is_refused_before_jax(tasks):  # noqa: F811
-    argv = ["infer", *map(str, _task_options(tasks)), "--task-penalties", "hierarchical", "--sampler", "gridwalk"]
-    code = (
-        "import sys\nfrom bicrl import cli\n"
-        f"status = cli.main({argv + ['--out', str(tasks['out'])]!r})\n"
-        "print('jax' in sys.modules, status)\n"
-    )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert result.stdout.split() == ["False", "2"], result.stderr
+    imported_jax, status, err = run_in_a_fresh_process(
+        "infer", *_task_options(tasks), "--task-penalties", "hierarchical", "--sampler", "gridwalk",
+        "--out", tasks["out"],
+    )  # fmt: skip
+    assert (imported_jax, status) == (False, 2), err
 
 
 @pytest.mark.slow

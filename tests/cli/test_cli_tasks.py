@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
 from bicrl.io import read_posterior
-from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run, write_problem
+from tests.cli.helpers import ENV_SPEC, PAPER_RUN, assert_one_line_error, run, run_in_a_fresh_process, write_problem
 
 STEPS = 100
 # The same 3 x 3 grid with the goal in the opposite corner, and two pairs walking towards it.
@@ -83,15 +81,9 @@ def test_bad_task_options_are_refused_in_one_line(capsys, tasks, make_bad, fragm
 
 def test_tasks_of_different_grids_are_refused_naming_the_file_before_jax(tasks):
     tasks["other_env"].write_text(json.dumps({**OTHER_GOAL, "rows": 4}))
-    argv = ["infer", *_task_options(tasks), "--out", str(tasks["out"])]
-    code = (
-        "import sys\nfrom bicrl import cli\n"
-        f"status = cli.main({[str(arg) for arg in argv]!r})\n"
-        "print('jax' in sys.modules, status)\n"
-    )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert result.stdout.split() == ["False", "2"], result.stderr
-    (line,) = result.stderr.splitlines()
+    imported_jax, status, err = run_in_a_fresh_process("infer", *_task_options(tasks), "--out", tasks["out"])
+    assert (imported_jax, status) == (False, 2), err
+    (line,) = err.splitlines()
     assert line.startswith(f"bicrl: error: {tasks['other_env']}: rows, cols: a 4 x 3 grid, but {tasks['env']} is 3 x 3")
 
 
